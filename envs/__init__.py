@@ -1,0 +1,30 @@
+"""Gymnasium environments of sb3-cher (installed as ``sb3_cher.envs``).
+
+The IDs are registered when ``sb3_cher`` is imported.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+
+def _register(env_id: str, entry_point: str, **kwargs) -> None:
+    if env_id not in registry:
+        register(id=env_id, entry_point=entry_point, **kwargs)
+
+
+_register(
+    "SpaceRobotDualArm-v0",
+    entry_point="sb3_cher.envs.space_robot_env:SpaceRobotDualArmEnv",
+    max_episode_steps=100,
+    kwargs={"reward_type": "sparse"},
+)
+_register(
+    "SpaceRobotDualArmDense-v0",
+    entry_point="sb3_cher.envs.space_robot_env:SpaceRobotDualArmEnv",
+    max_episode_steps=100,
+    kwargs={"reward_type": "dense"},
+)
+_register(
+    "ConstrainedPointGoal-v0",
+    entry_point="sb3_cher.envs.point_goal:ConstrainedPointGoalEnv",
+    max_episode_steps=50,
+)
