@@ -1,0 +1,1 @@
+"""Simulator wrapper around a PyBullet client (panda-gym style)."""

@@ -1,0 +1,1 @@
+"""Tasks (goals, rewards, costs) of the space-robot environments."""

@@ -1,0 +1,131 @@
+"""Evaluation of reach policies in the paper's Table 1 terms.
+
+Table 1 reports, over test episodes, the final distance of each end-effector to its target (e1, e2 in
+metres, mean ± std) and the episodic cost. Every evaluator here runs whole episodes with fresh seeds
+(``seed + i`` for episode ``i``) and a deterministic policy. Anything with an SB3-style
+``predict(obs, deterministic=True)`` works: a trained model or a model-based controller.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+
+class Predictor(Protocol):
+    """What an evaluated policy must provide (the SB3 ``predict`` signature)."""
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False):
+        ...
+
+
+@dataclass
+class EpisodeResult:
+    """One test episode: final per-arm errors, episodic cost and success at the end."""
+
+    seed: int
+    e1: float
+    e2: float
+    cost: float
+    success: bool
+    collisions: int
+    length: int
+
+
+@dataclass
+class EvaluationSummary:
+    """Aggregate of :class:`EpisodeResult` rows (mean and standard deviation over episodes)."""
+
+    env_id: str
+    episodes: list[EpisodeResult] = field(default_factory=list)
+
+    def _column(self, name: str) -> np.ndarray:
+        return np.array([getattr(ep, name) for ep in self.episodes], dtype=float)
+
+    def stats(self) -> dict[str, float]:
+        """Return mean/std of e1, e2 and cost, and the success rate."""
+        out: dict[str, float] = {"episodes": float(len(self.episodes))}
+        for name in ("e1", "e2", "cost"):
+            col = self._column(name)
+            out[f"{name}_mean"], out[f"{name}_std"] = float(col.mean()), float(col.std())
+        out["success_rate"] = float(self._column("success").mean())
+        out["collision_episodes"] = float((self._column("collisions") > 0).mean())
+        return out
+
+    def table(self) -> str:
+        """Return a Markdown table with the paper's Table 1 columns plus the success rate."""
+        s = self.stats()
+        return (
+            "| env | episodes | e1 (m) | e2 (m) | cost | success |\n|---|---|---|---|---|---|\n"
+            f"| {self.env_id} | {int(s['episodes'])} | {s['e1_mean']:.4f} ± {s['e1_std']:.4f} | "
+            f"{s['e2_mean']:.4f} ± {s['e2_std']:.4f} | {s['cost_mean']:.3f} ± {s['cost_std']:.3f} | "
+            f"{100 * s['success_rate']:.1f} % |"
+        )
+
+    def write_json(self, path: str) -> None:
+        with open(path, "w") as f:
+            json.dump({"env_id": self.env_id, "stats": self.stats(), "episodes": [asdict(e) for e in self.episodes]}, f, indent=2)
+
+    def write_csv(self, path: str) -> None:
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(asdict(self.episodes[0])))
+            writer.writeheader()
+            writer.writerows(asdict(e) for e in self.episodes)
+
+
+def run_episode(policy: Predictor, env: gym.Env, seed: int) -> EpisodeResult:
+    """Run one deterministic episode and return its final errors and episodic cost."""
+    obs, info = env.reset(seed=seed)
+    total_cost, collisions, length = 0.0, 0, 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        total_cost += float(info.get("cost", 0.0))
+        collisions += int(bool(info.get("collision", False)))
+        length += 1
+    return EpisodeResult(
+        seed=seed,
+        e1=float(info["e1"]),
+        e2=float(info["e2"]),
+        cost=total_cost,
+        success=bool(info["is_success"]),
+        collisions=collisions,
+        length=length,
+    )
+
+
+def evaluate(
+    policy: Predictor,
+    env_id: str,
+    n_episodes: int = 100,
+    seed: int = 10_000,
+    env_kwargs: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> EvaluationSummary:
+    """Evaluate ``policy`` on ``n_episodes`` fresh episodes of ``env_id``.
+
+    :param policy: anything with ``predict(obs, deterministic=True)``.
+    :param env_id: a registered env ID.
+    :param n_episodes: number of test episodes.
+    :param seed: seed of the first episode; episode ``i`` uses ``seed + i`` (keep it away from the
+        training seeds).
+    :param env_kwargs: constructor options of the env (e.g. ``{"random_start": True}``).
+    :param progress: show a progress bar.
+    """
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    env = gym.make(env_id, **(env_kwargs or {}))
+    summary = EvaluationSummary(env_id=env_id)
+    try:
+        for i in tqdm(range(n_episodes), desc=f"eval {env_id}", disable=not progress):
+            summary.episodes.append(run_episode(policy, env, seed + i))
+    finally:
+        env.close()
+    return summary
