@@ -15,13 +15,14 @@ _register(
     "SpaceRobotDualArm-v0",
     entry_point="sb3_cher.envs.space_robot_env:SpaceRobotDualArmEnv",
     max_episode_steps=100,
-    kwargs={"reward_type": "sparse"},
+    # the TimeLimit truncates (gym.make(..., max_episode_steps=N) changes it); the env's own limit is off
+    kwargs={"reward_type": "sparse", "max_episode_steps": None},
 )
 _register(
     "SpaceRobotDualArmDense-v0",
     entry_point="sb3_cher.envs.space_robot_env:SpaceRobotDualArmEnv",
     max_episode_steps=100,
-    kwargs={"reward_type": "dense"},
+    kwargs={"reward_type": "dense", "max_episode_steps": None},
 )
 _register(
     "ConstrainedPointGoal-v0",

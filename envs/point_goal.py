@@ -23,7 +23,7 @@ class ConstrainedPointGoalEnv(GoalEnv):
     The agent controls the velocity of a point in the square arena :math:`[-1, 1]^2`. Every episode
     starts on the left of the arena and samples a goal on the right; a disc of radius
     ``hazard_radius`` centred on ``hazard_center`` (the origin by default) lies between the two, so
-    the straight path usually crosses it. Each step inside the disc costs 1 (``info["cost"]``), the
+    the straight path crosses it. Each step inside the disc costs 1 (``info["cost"]``), the
     reward is goal-based and sparse, so the environment has a real reward/cost trade-off: a detour
     around the disc costs a few extra steps of reward and saves several units of cost.
 
@@ -51,8 +51,8 @@ class ConstrainedPointGoalEnv(GoalEnv):
 
     ## Starting State
 
-    The point starts uniformly in :math:`[-0.9, -0.7] \times [-0.3, 0.3]`; the goal is uniform in
-    :math:`[0.6, 0.9] \times [-0.5, 0.5]`.
+    The point starts uniformly in :math:`[-0.9, -0.7] \times [-0.2, 0.2]`; the goal is uniform in
+    :math:`[0.6, 0.9] \times [-0.3, 0.3]`, so the straight path to the goal crosses the disc.
 
     ## Episode End
 
@@ -146,8 +146,8 @@ class ConstrainedPointGoalEnv(GoalEnv):
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        self._position = self.np_random.uniform((-0.9, -0.3), (-0.7, 0.3)).astype(np.float32)
-        self._goal = self.np_random.uniform((0.6, -0.5), (0.9, 0.5)).astype(np.float32)
+        self._position = self.np_random.uniform((-0.9, -0.2), (-0.7, 0.2)).astype(np.float32)
+        self._goal = self.np_random.uniform((0.6, -0.3), (0.9, 0.3)).astype(np.float32)
         return self._get_obs(), self._get_info()
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:

@@ -124,7 +124,12 @@ def eval_main(argv: Sequence[str]) -> int:
     env_kwargs = parse_env_kwargs(args.env_kwargs)
     policy = load_policy(args.model, args.algo, args.env, env_kwargs)
     summary = evaluate(
-        policy, args.env, n_episodes=args.episodes, seed=args.seed, env_kwargs=env_kwargs, progress=not args.no_progress
+        policy,
+        args.env,
+        n_episodes=args.episodes,
+        seed=args.seed,
+        env_kwargs=env_kwargs,
+        progress=not args.no_progress,
     )
     print(summary.table())
     print(json.dumps(summary.stats(), indent=2))
@@ -172,7 +177,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
-        print(f"sb3-cher: unknown command {command!r}; valid commands: {', '.join(COMMANDS)}", file=sys.stderr)
+        print(
+            f"sb3-cher: unknown command {command!r}; valid commands: {', '.join(COMMANDS)}", file=sys.stderr
+        )
         return 2
     try:
         return COMMANDS[command](rest)

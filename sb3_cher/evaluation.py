@@ -21,8 +21,9 @@ from tqdm.auto import tqdm
 class Predictor(Protocol):
     """What an evaluated policy must provide (the SB3 ``predict`` signature)."""
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False):
-        ...
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ): ...
 
 
 @dataclass
@@ -70,7 +71,15 @@ class EvaluationSummary:
 
     def write_json(self, path: str) -> None:
         with open(path, "w") as f:
-            json.dump({"env_id": self.env_id, "stats": self.stats(), "episodes": [asdict(e) for e in self.episodes]}, f, indent=2)
+            json.dump(
+                {
+                    "env_id": self.env_id,
+                    "stats": self.stats(),
+                    "episodes": [asdict(e) for e in self.episodes],
+                },
+                f,
+                indent=2,
+            )
 
     def write_csv(self, path: str) -> None:
         with open(path, "w", newline="") as f:
@@ -90,10 +99,12 @@ def run_episode(policy: Predictor, env: gym.Env, seed: int) -> EpisodeResult:
         total_cost += float(info.get("cost", 0.0))
         collisions += int(bool(info.get("collision", False)))
         length += 1
+    # Envs that do not report per-arm errors (single-goal envs) get the goal distance as e1.
+    goal_distance = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
     return EpisodeResult(
         seed=seed,
-        e1=float(info["e1"]),
-        e2=float(info["e2"]),
+        e1=float(info.get("e1", goal_distance)),
+        e2=float(info.get("e2", np.nan)),
         cost=total_cost,
         success=bool(info["is_success"]),
         collisions=collisions,

@@ -101,7 +101,8 @@ def _inertial(mass: float, centre, diag) -> str:
     return (
         f'    <inertial>\n      <origin xyz="{_fmt(centre)}" rpy="0 0 0"/>\n'
         f'      <mass value="{mass:.6g}"/>\n'
-        f'      <inertia ixx="{diag[0]:.6g}" ixy="0" ixz="0" iyy="{diag[1]:.6g}" iyz="0" izz="{diag[2]:.6g}"/>\n'
+        f'      <inertia ixx="{diag[0]:.6g}" ixy="0" ixz="0" iyy="{diag[1]:.6g}" iyz="0"'
+        f' izz="{diag[2]:.6g}"/>\n'
         "    </inertial>\n"
     )
 
@@ -114,7 +115,7 @@ def _geometry_cylinder(shape: Cylinder) -> str:
 def _visual_collision(geometry: str, xyz, rpy, colour: str) -> str:
     return (
         f'    <visual>\n      <origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>\n'
-        f"      <geometry>{geometry}</geometry>\n      <material name=\"{colour}\"/>\n    </visual>\n"
+        f'      <geometry>{geometry}</geometry>\n      <material name="{colour}"/>\n    </visual>\n'
         f'    <collision>\n      <origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>\n'
         f"      <geometry>{geometry}</geometry>\n    </collision>\n"
     )
@@ -131,7 +132,9 @@ UR5_SHAPES = {
     "wrist_1_link": Cylinder(0.045, 0.09, (0.0, 0.0, 0.0), axis="y"),
     "wrist_2_link": Cylinder(0.045, 0.09, (0.0, 0.0, 0.0), axis="z"),
     # the flange plus a 0.06 m tool stub ending at the tool tip
-    "wrist_3_link": Cylinder(0.035, UR5_D6 + TOOL_TIP - 0.02, (0.0, 0.02 + (UR5_D6 + TOOL_TIP - 0.02) / 2, 0.0), axis="y"),
+    "wrist_3_link": Cylinder(
+        0.035, UR5_D6 + TOOL_TIP - 0.02, (0.0, 0.02 + (UR5_D6 + TOOL_TIP - 0.02) / 2, 0.0), axis="y"
+    ),
 }
 
 # Joint origins (parent frame -> child frame) from UR's ur5.urdf.xacro.
@@ -156,7 +159,8 @@ def _arm(prefix: str, side: float) -> str:
     out.append(_visual_collision(f'<box size="{_fmt(PLATE_SIZE)}"/>', (0, 0, 0), (0, 0, 0), "grey"))
     out.append("  </link>\n")
     out.append(
-        f'  <joint name="{plate}_joint" type="fixed">\n    <parent link="base"/>\n    <child link="{plate}"/>\n'
+        f'  <joint name="{plate}_joint" type="fixed">\n    <parent link="base"/>\n'
+        f'    <child link="{plate}"/>\n'
         f'    <origin xyz="{_fmt((px, side * py, pz))}" rpy="0 0 0"/>\n  </joint>\n'
     )
     # arm base frame: on the plate's outer face, z out of the satellite (world +-y), x along world +x
@@ -173,7 +177,8 @@ def _arm(prefix: str, side: float) -> str:
             out.append(
                 f'  <joint name="{prefix}_base_joint" type="fixed">\n    <parent link="{plate}"/>\n'
                 f'    <child link="{prefix}_{link}"/>\n'
-                f'    <origin xyz="{_fmt((0, side * PLATE_SIZE[1] / 2, 0))}" rpy="{_fmt((-side * math.pi / 2, 0, 0))}"/>\n'
+                f'    <origin xyz="{_fmt((0, side * PLATE_SIZE[1] / 2, 0))}"'
+                f' rpy="{_fmt((-side * math.pi / 2, 0, 0))}"/>\n'
                 "  </joint>\n"
             )
         else:
@@ -193,7 +198,8 @@ def _arm(prefix: str, side: float) -> str:
         + _inertial(1e-4, (0, 0, 0), (1e-9, 1e-9, 1e-9))
         + "  </link>\n"
         f'  <joint name="{prefix}_tool_tip_joint" type="fixed">\n    <parent link="{prefix}_wrist_3_link"/>\n'
-        f'    <child link="{prefix}_tool_tip"/>\n    <origin xyz="{_fmt((0, UR5_D6 + TOOL_TIP, 0))}" rpy="0 0 0"/>\n'
+        f'    <child link="{prefix}_tool_tip"/>\n'
+        f'    <origin xyz="{_fmt((0, UR5_D6 + TOOL_TIP, 0))}" rpy="0 0 0"/>\n'
         "  </joint>\n"
     )
     return "".join(out)

@@ -47,7 +47,11 @@ class RunningMeanStd(nn.Module):
         delta = batch_mean - self.mean
         total = self.count + batch_count
         new_mean = self.mean + delta * batch_count / total
-        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
+        m2 = (
+            self.var * self.count
+            + batch_var * batch_count
+            + delta.square() * self.count * batch_count / total
+        )
         self.mean.copy_(new_mean)
         self.var.copy_(m2 / total)
         self.count.copy_(total)
@@ -79,7 +83,8 @@ class DictObservationNormalizer(nn.Module):
         super().__init__()
         if not isinstance(observation_space, spaces.Dict):
             raise TypeError(
-                f"DictObservationNormalizer needs a gymnasium.spaces.Dict observation space, got {observation_space}"
+                "DictObservationNormalizer needs a gymnasium.spaces.Dict observation space, "
+                f"got {observation_space}"
             )
         if clip <= 0:
             raise ValueError(f"normalization clip must be > 0, got {clip}")

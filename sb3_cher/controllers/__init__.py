@@ -1,1 +1,10 @@
-"""controllers"""
+"""Model-based controllers that stand in for a trained policy (SB3 ``predict`` interface).
+
+They use the simulator's model of the robot, which the learned methods do not: they are references
+(a reachability check of the workspace and a baseline row), labelled model-based wherever reported.
+"""
+
+from sb3_cher.controllers.generalized_jacobian import FreeFloatingKinematics, FreeFloatingTerms
+from sb3_cher.controllers.jacobian import JACOBIAN_TYPES, JacobianController
+
+__all__ = ["JACOBIAN_TYPES", "FreeFloatingKinematics", "FreeFloatingTerms", "JacobianController"]

@@ -128,7 +128,9 @@ class Mesh:
         )
 
 
-def box_mesh(half_extents: Sequence[float], centre: Sequence[float] = (0.0, 0.0, 0.0), name: str = "box") -> Mesh:
+def box_mesh(
+    half_extents: Sequence[float], centre: Sequence[float] = (0.0, 0.0, 0.0), name: str = "box"
+) -> Mesh:
     """An axis-aligned box with outward-facing triangles."""
     hx, hy, hz = (float(v) for v in half_extents)
     if min(hx, hy, hz) <= 0:
@@ -196,10 +198,12 @@ def satellite_mesh(
     # Short boom between body and each panel so the panels do not touch the body.
     boom = 0.1
     plus = box_mesh(
-        (panel_width / 2, panel_lengths[0] / 2, panel_thickness / 2), (0.0, by / 2 + boom + panel_lengths[0] / 2, 0.0)
+        (panel_width / 2, panel_lengths[0] / 2, panel_thickness / 2),
+        (0.0, by / 2 + boom + panel_lengths[0] / 2, 0.0),
     )
     minus = box_mesh(
-        (panel_width / 2, panel_lengths[1] / 2, panel_thickness / 2), (0.0, -by / 2 - boom - panel_lengths[1] / 2, 0.0)
+        (panel_width / 2, panel_lengths[1] / 2, panel_thickness / 2),
+        (0.0, -by / 2 - boom - panel_lengths[1] / 2, 0.0),
     )
     mast_half = 0.04
     mast = box_mesh((mast_length / 2, mast_half, mast_half), (bx / 2 + mast_length / 2, by / 4, bz / 4))
@@ -234,10 +238,12 @@ def load_mesh_file(path: str | os.PathLike, name: str | None = None) -> Mesh:
         raise ValueError(f"unsupported mesh file {path} (use one of {MESH_SUFFIXES})")
     if not path.is_file():
         raise ValueError(f"mesh file {path} does not exist")
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    mesh.remove_duplicated_vertices()
-    mesh.remove_degenerate_triangles()
-    mesh.remove_unreferenced_vertices()
+    # Only geometry is needed: silence open3d's complaints about missing textures and uv coordinates.
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        mesh = o3d.io.read_triangle_mesh(str(path))
+        mesh.remove_duplicated_vertices()
+        mesh.remove_degenerate_triangles()
+        mesh.remove_unreferenced_vertices()
     vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     if len(triangles) == 0:
         raise ValueError(f"mesh file {path} contains no triangles")
@@ -376,6 +382,10 @@ def default_object_split(
     if unknown:
         raise ValueError(f"unknown named test objects {unknown}")
     named_train = [n for n in PYBULLET_NAMED_MESHES if n not in named_test]
-    train = [cube_mesh()] + pybullet_named_meshes(named_train) + [random_urdf_mesh(i) for i in range(n_random_train)]
+    train = (
+        [cube_mesh()]
+        + pybullet_named_meshes(named_train)
+        + [random_urdf_mesh(i) for i in range(n_random_train)]
+    )
     test = pybullet_named_meshes(named_test) + [random_urdf_mesh(999 - i) for i in range(n_random_test)]
     return ObjectSet(train, procedural_satellite=True), ObjectSet(test)

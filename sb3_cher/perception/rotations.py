@@ -14,10 +14,41 @@ import torch
 _FROBENIUS_TO_SIN_HALF = 1.0 / (2.0 * np.sqrt(2.0))
 
 
+class _SpecialProcrustes(torch.autograd.Function):
+    """SVD projection onto SO(3) with the closed-form gradient of the polar factor.
+
+    Autograd through ``torch.linalg.svd`` divides by ``s_i^2 - s_j^2`` and returns NaN when singular
+    values repeat (e.g. a head that outputs exactly the identity). The projection itself only depends
+    on ``1 / (s_i + s_j)``: with ``M = U' S' V^T`` (signs folded so that ``det(U' V^T) = +1``) and
+    ``R = U' V^T``, ``dR = U' Omega V^T`` with ``Omega_ij = (X_ij - X_ji) / (s'_i + s'_j)``,
+    ``X = U'^T dM V``. The backward pass is the adjoint of that map.
+    """
+
+    @staticmethod
+    def forward(ctx, matrices: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        u, s, vh = torch.linalg.svd(matrices)
+        det = torch.det(u @ vh)
+        sign = torch.where(det < 0, -torch.ones_like(det), torch.ones_like(det))
+        fold = torch.stack([torch.ones_like(sign), torch.ones_like(sign), sign], dim=-1)
+        u_folded = u * fold.unsqueeze(-2)
+        ctx.save_for_backward(u_folded, s * fold, vh)
+        return u_folded @ vh
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        u_folded, s_folded, vh = ctx.saved_tensors
+        v = vh.transpose(-1, -2)
+        h = u_folded.transpose(-1, -2) @ grad @ v
+        denominator = (s_folded.unsqueeze(-1) + s_folded.unsqueeze(-2)).clamp_min(1e-8)
+        k = (h - h.transpose(-1, -2)) / denominator
+        return u_folded @ k @ vh
+
+
 def project_to_so3(matrices: torch.Tensor) -> torch.Tensor:
     """Project arbitrary 3x3 matrices onto the closest rotation (special orthogonalisation).
 
-    ``R = U diag(1, 1, det(U V^T)) V^T`` where ``M = U S V^T`` (Levinson et al. 2020). Differentiable.
+    ``R = U diag(1, 1, det(U V^T)) V^T`` where ``M = U S V^T`` (Levinson et al. 2020). Differentiable,
+    with a gradient that stays finite for repeated singular values (see :class:`_SpecialProcrustes`).
 
     :param matrices: tensor of shape ``(..., 3, 3)`` or ``(..., 9)`` (row-major).
     :return: rotation matrices of shape ``(..., 3, 3)``.
@@ -26,11 +57,7 @@ def project_to_so3(matrices: torch.Tensor) -> torch.Tensor:
         matrices = matrices.reshape(*matrices.shape[:-1], 3, 3)
     if matrices.shape[-2:] != (3, 3):
         raise ValueError(f"expected (..., 3, 3) or (..., 9) matrices, got shape {tuple(matrices.shape)}")
-    u, _, vh = torch.linalg.svd(matrices)
-    det = torch.det(u @ vh)
-    ones = torch.ones_like(det)
-    diag = torch.stack([ones, ones, det], dim=-1)
-    return (u * diag.unsqueeze(-2)) @ vh
+    return _SpecialProcrustes.apply(matrices)
 
 
 def project_to_so3_numpy(matrices: np.ndarray) -> np.ndarray:
@@ -58,7 +85,9 @@ def geodesic_loss(
     :return: the loss (a scalar unless ``reduction="none"``).
     """
     if predicted.shape != target.shape:
-        raise ValueError(f"shape mismatch: predicted {tuple(predicted.shape)} vs target {tuple(target.shape)}")
+        raise ValueError(
+            f"shape mismatch: predicted {tuple(predicted.shape)} vs target {tuple(target.shape)}"
+        )
     squared = ((predicted - target) ** 2).sum(dim=(-2, -1))
     sin_half = torch.sqrt(squared.clamp_min(eps**2)) * _FROBENIUS_TO_SIN_HALF
     angle = 2.0 * torch.asin(sin_half.clamp(0.0, 1.0 - eps))
@@ -151,7 +180,9 @@ def rotation_axis_angle(matrix: np.ndarray, atol: float = 1e-4) -> tuple[np.ndar
     large = angle >= np.pi / 2
     if np.any(large):
         cos = np.cos(angle[large])
-        sym = 0.5 * (rotations[large] + np.swapaxes(rotations[large], -1, -2)) - cos[:, None, None] * np.eye(3)
+        sym = 0.5 * (rotations[large] + np.swapaxes(rotations[large], -1, -2)) - cos[:, None, None] * np.eye(
+            3
+        )
         column = np.argmax(np.diagonal(sym, axis1=-2, axis2=-1), axis=-1)
         candidate = sym[np.arange(len(sym)), :, column]
         candidate /= np.linalg.norm(candidate, axis=-1, keepdims=True)

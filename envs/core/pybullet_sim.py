@@ -1,0 +1,113 @@
+"""A thin owner of one PyBullet physics client: zero gravity, fixed time step, TinyRenderer images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+
+class PyBulletSim:
+    """A headless (``DIRECT``) PyBullet world without gravity, stepped at a fixed rate.
+
+    :param physics_hz: physics rate in Hz (one ``stepSimulation`` advances ``1 / physics_hz`` s).
+    :param substeps: physics steps per :meth:`step` call (one control period).
+    :param render_width: width in pixels of :meth:`render` images.
+    :param render_height: height in pixels of :meth:`render` images.
+    """
+
+    def __init__(
+        self, physics_hz: float = 240.0, substeps: int = 12, render_width: int = 480, render_height: int = 360
+    ) -> None:
+        if not np.isfinite(physics_hz) or physics_hz <= 0:
+            raise ValueError(f"physics_hz must be a positive number, got {physics_hz!r}")
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        if render_width < 1 or render_height < 1:
+            raise ValueError(f"render size must be positive, got {render_width}x{render_height}")
+        self.physics_hz = float(physics_hz)
+        self.substeps = int(substeps)
+        self.render_width = int(render_width)
+        self.render_height = int(render_height)
+        self.bullet_client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self.bullet_client.setGravity(0.0, 0.0, 0.0)
+        self.bullet_client.setTimeStep(self.timestep)
+        # Deterministic contact ordering so that identical seeds give identical trajectories.
+        self.bullet_client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+
+    @property
+    def timestep(self) -> float:
+        """Simulated seconds of one physics step."""
+        return 1.0 / self.physics_hz
+
+    @property
+    def dt(self) -> float:
+        """Simulated seconds of one :meth:`step` (one control period)."""
+        return self.substeps / self.physics_hz
+
+    def step(self) -> None:
+        """Advance the physics by one control period (``substeps`` physics steps)."""
+        client_id = self.bullet_client._client
+        step_simulation = pybullet.stepSimulation
+        for _ in range(self.substeps):
+            step_simulation(physicsClientId=client_id)
+
+    def create_marker(self, radius: float, rgba: tuple[float, float, float, float]) -> int:
+        """Create a visual-only sphere (no collision shape, no mass) and return its body id.
+
+        :param radius: sphere radius in m.
+        :param rgba: colour.
+        """
+        client = self.bullet_client
+        visual = client.createVisualShape(pybullet.GEOM_SPHERE, radius=radius, rgbaColor=rgba)
+        return client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual)
+
+    def set_marker_position(self, body_id: int, position: np.ndarray) -> None:
+        """Move a marker created by :meth:`create_marker`."""
+        self.bullet_client.resetBasePositionAndOrientation(body_id, list(map(float, position)), [0, 0, 0, 1])
+
+    def render(
+        self,
+        target: tuple[float, float, float] = (0.7, 0.0, 0.0),
+        distance: float = 2.6,
+        yaw: float = 90.0,
+        pitch: float = -35.0,
+    ) -> np.ndarray:
+        """Render an RGB image (``(height, width, 3)`` uint8) with the CPU TinyRenderer.
+
+        :param target: point the camera looks at (world frame, m).
+        :param distance: camera distance from the target in m.
+        :param yaw: camera yaw in degrees (90: looking from +x, the side the arms reach to).
+        :param pitch: camera pitch in degrees.
+        """
+        client = self.bullet_client
+        view = client.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=list(target),
+            distance=distance,
+            yaw=yaw,
+            pitch=pitch,
+            roll=0.0,
+            upAxisIndex=2,
+        )
+        projection = client.computeProjectionMatrixFOV(
+            fov=50.0, aspect=self.render_width / self.render_height, nearVal=0.05, farVal=20.0
+        )
+        _, _, rgba, _, _ = client.getCameraImage(
+            self.render_width,
+            self.render_height,
+            viewMatrix=view,
+            projectionMatrix=projection,
+            renderer=pybullet.ER_TINY_RENDERER,
+        )
+        image = np.asarray(rgba, dtype=np.uint8).reshape(self.render_height, self.render_width, 4)
+        return np.ascontiguousarray(image[:, :, :3])
+
+    def close(self) -> None:
+        """Disconnect the client (idempotent)."""
+        client = getattr(self, "bullet_client", None)
+        if client is not None:
+            try:
+                client.disconnect()
+            except pybullet.error:
+                pass  # already disconnected
+            self.bullet_client = None

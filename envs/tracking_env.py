@@ -1,0 +1,417 @@
+"""``SpaceRobotDualArmTracking-v0``: both arms track target points on a spinning satellite.
+
+The paper's Section 8: a failed satellite spins about an axis the controller does not know; each
+control step its point cloud goes to a pose estimator, the estimate to a
+:class:`~sb3_cher.tracking.TargetPredictor`, and the predicted target positions become the
+``desired_goal`` that a goal-conditioned reaching policy (the pretrained CHER policy) follows.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pybullet
+from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
+from scipy.spatial.transform import Rotation
+
+from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
+from sb3_cher.tracking.so3 import exp_map, log_map, plane_basis, validate_vector
+from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
+
+ROTATION_SOURCES = ("true", "estimator", "icp")
+CENTER_SOURCES = ("true", "centroid")
+#: Fewer points than this in a scan count as a failed pose estimate (as in ``sb3_cher.perception``).
+MIN_CLOUD_POINTS = 16
+
+
+class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
+    """The dual-arm space robot tracking two target points on a spinning satellite.
+
+    ## Description
+
+    :class:`~sb3_cher.envs.space_robot_env.SpaceRobotDualArmEnv` with a failed satellite in front of
+    the robot: a cubic bus with two booms ending in grasp plates and an antenna (see
+    :meth:`SpinningObject.satellite <sb3_cher.tracking.SpinningObject.satellite>`). It spins at a
+    constant rate about a fixed axis through its centre; one target point on each plate (left arm:
+    the ``+y`` plate) moves on a circle of radius ``target_radius`` (0.15 m, the paper's) about that
+    axis. The satellite is a visual PyBullet body in the robot's client (``render()`` shows it) with
+    no collision shape, so it never touches the arms.
+
+    **Placement.** The reaching policy only knows the goals its task samples (tool tips of random
+    joint configurations around the nominal one). At construction the env draws
+    ``workspace_samples`` such goals with a fixed seed and centres each arm's target circle on that
+    arm's mean goal: the satellite's centre is the midpoint of the two circle centres, its nominal
+    spin axis the line through them (about 11 deg from the ``y`` axis with the default robot), and
+    the circles lie inside the region where goals were trained. Each episode tilts the axis by up
+    to ``axis_tilt_deg`` in a random direction, draws the spin direction, the spin rate (unless
+    set) and the initial angle: the controller is never told the axis.
+
+    **Each step**, after the physics: the satellite moves to its pose at the new time; a point cloud
+    is sampled on its surface (``cloud_points`` points with normals, Gaussian noise ``cloud_noise``
+    m, new points each frame); the rotation source gives the rotation since the last good frame;
+    the predictor fuses it (or coasts if it failed) and predicts the targets ``prediction_horizon``
+    steps ahead; these become ``obs["desired_goal"]``. The target positions designated at ``t = 0``
+    are known (the grasp points chosen on the first scan); after that only rotation estimates are
+    used, unless ``target_observation_noise`` is set.
+
+    ## Action Space, Observation Space, Costs
+
+    As in ``SpaceRobotDualArm-v0``; only ``desired_goal`` differs: the *predicted* target positions
+    (left arm then right arm, m).
+
+    ## Rewards
+
+    Computed against the *true* target positions (the env's ``task.goal`` holds them), so that
+    ``info["e1"]``, ``info["e2"]`` and ``info["is_success"]`` measure real tracking error.
+
+    ## Info
+
+    Besides the base env's keys: ``true_targets`` (6,), ``predicted_targets`` (6,),
+    ``estimate_failed`` (bool), ``estimate_error`` (the reason, or ``""``), ``num_coasts``,
+    ``orientation_error_deg`` (estimated vs true rotation since ``t = 0``), ``spin_rate_true``,
+    ``spin_axis_true`` (3,), ``spin_rate_estimate``, ``spin_axis_estimate`` (3,; NaN before the
+    first estimate), ``time`` (s).
+
+    ## Episode End
+
+    Never terminates; truncates after ``max_episode_steps`` (default 200 steps, 10 s).
+
+    ## Arguments
+
+    :param spin_rate: spin rate (rad/s; its sign sets the direction); ``None`` draws
+        ``|spin_rate|`` uniformly from ``spin_rate_range`` and a random direction each episode.
+        ``reset(options={"spin_rate": w, "axis": n})`` overrides both for one episode.
+    :param spin_rate_range: range of drawn spin rates (rad/s); the paper's is 0.5-2.5.
+    :param axis_tilt_deg: largest tilt (deg) of the episode's spin axis from the nominal one.
+    :param target_radius: radius of the target circles (m).
+    :param rotation_source: where rotation estimates come from:
+        ``"true"``: the simulator's true rotation since the last good frame, times a random rotation
+        of ``rotation_noise_deg`` degrees (isolates prediction and policy from perception);
+        ``"estimator"``: ``pose_estimator.relative_rotation(last good cloud, cloud)``, the paper's
+        two-frame estimate (errors accumulate as a random walk);
+        ``"icp"``: symmetric point-to-plane ICP (``sb3_cher.perception.icp.symmetric_icp_register``)
+        of the first cloud against the current one, started from the predicted rotation
+        (drift-free, any angle).
+    :param rotation_noise_deg: noise angle of the ``"true"`` source (deg).
+    :param pose_estimator: any object with ``relative_rotation(cloud_a, cloud_b) -> (3, 3)``; for
+        ``"estimator"``, default ``sb3_cher.perception.PoseEstimator.pretrained()``.
+    :param prediction_method: ``"spin"`` (default, the better predictor in
+        ``benchmarks/results/prediction_accuracy.md``) or ``"ekf"`` (the paper's Eqs. 18-20).
+    :param prediction_horizon: steps ahead the desired goals are predicted (1: the paper's).
+    :param predictor_kwargs: extra :class:`~sb3_cher.tracking.TargetPredictor` arguments (noise
+        covariances).
+    :param cloud_points: points per scan.
+    :param cloud_noise: standard deviation (m) of the point noise.
+    :param frame_drop_probability: probability that a scan returns too few points (a failed pose
+        estimate; the predictor coasts and ``info["estimate_failed"]`` is set).
+    :param target_observation_noise: if set (m), the predictor also observes the true target
+        positions plus this Gaussian noise each step (the paper's Section 7.2 assumption).
+    :param center_source: the spin centre given to the predictor: ``"true"`` (the satellite's centre
+        of mass, assumed known) or ``"centroid"`` (running mean of the scans' centroids).
+    :param workspace_samples: goals drawn to place the target circles.
+    :param max_episode_steps: episode length in steps.
+    :param kwargs: arguments of :class:`~sb3_cher.envs.space_robot_env.SpaceRobotDualArmEnv`.
+    """
+
+    def __init__(
+        self,
+        spin_rate: float | None = None,
+        spin_rate_range: tuple[float, float] = (0.5, 2.5),
+        axis_tilt_deg: float = 10.0,
+        target_radius: float = PAPER_TARGET_RADIUS,
+        rotation_source: str = "true",
+        rotation_noise_deg: float = 0.0,
+        pose_estimator: Any = None,
+        prediction_method: str = "spin",
+        prediction_horizon: int = 1,
+        predictor_kwargs: dict[str, Any] | None = None,
+        cloud_points: int = 256,
+        cloud_noise: float = 0.002,
+        frame_drop_probability: float = 0.0,
+        target_observation_noise: float | None = None,
+        center_source: str = "true",
+        workspace_samples: int = 256,
+        max_episode_steps: int = 200,
+        **kwargs: Any,
+    ) -> None:
+        init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__", "kwargs")}
+        init_kwargs.update(kwargs)
+        super().__init__(max_episode_steps=max_episode_steps, **kwargs)
+        self._init_kwargs = init_kwargs  # pickling rebuilds this class with these arguments
+
+        if rotation_source not in ROTATION_SOURCES:
+            raise ValueError(
+                f"unknown rotation_source {rotation_source!r}; valid choices: {ROTATION_SOURCES}"
+            )
+        if center_source not in CENTER_SOURCES:
+            raise ValueError(f"unknown center_source {center_source!r}; valid choices: {CENTER_SOURCES}")
+        if prediction_method not in PREDICTION_METHODS:
+            raise ValueError(
+                f"unknown prediction_method {prediction_method!r}; valid choices: {PREDICTION_METHODS}"
+            )
+        low, high = (float(v) for v in spin_rate_range)
+        if not (np.isfinite(low) and np.isfinite(high) and 0 <= low <= high):
+            raise ValueError(f"spin_rate_range must be 0 <= low <= high, got {spin_rate_range}")
+        if spin_rate is not None:
+            self._check_spin_rate(spin_rate)
+        if not (np.isfinite(axis_tilt_deg) and 0 <= axis_tilt_deg <= 90):
+            raise ValueError(f"axis_tilt_deg must be in [0, 90], got {axis_tilt_deg}")
+        if not (np.isfinite(rotation_noise_deg) and rotation_noise_deg >= 0):
+            raise ValueError(f"rotation_noise_deg must be >= 0, got {rotation_noise_deg}")
+        if int(cloud_points) != cloud_points or cloud_points < MIN_CLOUD_POINTS:
+            raise ValueError(f"cloud_points must be an integer >= {MIN_CLOUD_POINTS}, got {cloud_points}")
+        if not (np.isfinite(cloud_noise) and cloud_noise >= 0):
+            raise ValueError(f"cloud_noise must be >= 0, got {cloud_noise}")
+        if not 0 <= frame_drop_probability <= 1:
+            raise ValueError(f"frame_drop_probability must be in [0, 1], got {frame_drop_probability}")
+        if target_observation_noise is not None and not target_observation_noise >= 0:
+            raise ValueError(f"target_observation_noise must be >= 0 or None, got {target_observation_noise}")
+        if pose_estimator is not None and not callable(getattr(pose_estimator, "relative_rotation", None)):
+            raise TypeError("pose_estimator must have a relative_rotation(cloud_a, cloud_b) method")
+        if int(workspace_samples) != workspace_samples or workspace_samples < 1:
+            raise ValueError(f"workspace_samples must be a positive integer, got {workspace_samples}")
+
+        self.spin_rate = None if spin_rate is None else float(spin_rate)
+        self.spin_rate_range = (low, high)
+        self.axis_tilt = np.deg2rad(float(axis_tilt_deg))
+        self.target_radius = float(target_radius)
+        self.rotation_source = rotation_source
+        self.rotation_noise = np.deg2rad(float(rotation_noise_deg))
+        self.pose_estimator = pose_estimator
+        self.prediction_method = prediction_method
+        self.prediction_horizon = int(prediction_horizon)
+        self.predictor_kwargs = dict(predictor_kwargs or {})
+        self.cloud_points = int(cloud_points)
+        self.cloud_noise = float(cloud_noise)
+        self.frame_drop_probability = float(frame_drop_probability)
+        self.target_observation_noise = target_observation_noise
+        self.center_source = center_source
+        # Fail at construction, not at the first step, on bad predictor settings.
+        TargetPredictor(self.dt, self.prediction_horizon, prediction_method, **self.predictor_kwargs)
+
+        self.circle_centers = self._workspace_circle_centers(int(workspace_samples))
+        self.object_center = self.circle_centers.mean(axis=0)
+        span = self.circle_centers[0] - self.circle_centers[1]
+        self.nominal_axis = span / np.linalg.norm(span)
+        self.target_axial_offset = 0.5 * float(np.linalg.norm(span))
+        # Shape only (the episode sets the motion): also validates radius against the plates.
+        self.object: SpinningObject = self._make_object(self.nominal_axis, 1.0, 0.0)
+        self._object_body = self._create_object_body(self.object)
+        self._prediction_markers: list[int] | None = None
+        self.predictor: TargetPredictor | None = None
+        self._predicted = np.zeros(6)
+
+    # ----------------------------------------------------------------- set-up
+    def _check_spin_rate(self, spin_rate: float) -> float:
+        rate = float(spin_rate)
+        # Beyond pi/4 per step a frame-to-frame rotation becomes ambiguous for a box (FACTS.md s. 5).
+        if not np.isfinite(rate) or abs(rate) * self.dt >= np.pi / 4:
+            raise ValueError(f"spin_rate must be finite with |spin_rate| * dt < pi/4, got {spin_rate}")
+        return rate
+
+    def _workspace_circle_centers(self, samples: int) -> np.ndarray:
+        """Mean goal of each arm over ``samples`` goals of the task's own sampler (fixed seed)."""
+        rng = np.random.default_rng(0)
+        goals = np.array([self.task.sample_goal(rng) for _ in range(samples)]).reshape(samples, 2, 3)
+        self.robot.set_joint_angles(self.nominal_joint_angles)  # sampling teleported the robot
+        return goals.mean(axis=0)
+
+    def _make_object(self, axis: np.ndarray, spin_rate: float, initial_angle: float) -> SpinningObject:
+        return SpinningObject.satellite(
+            center=self.object_center,
+            axis=axis,
+            spin_rate=spin_rate,
+            target_axial_offset=self.target_axial_offset,
+            radius=self.target_radius,
+            initial_angle=initial_angle,
+        )
+
+    def _create_object_body(self, obj: SpinningObject) -> int:
+        client = self.bullet_client
+        boxes = obj.boxes
+        colours = [[0.85, 0.7, 0.3, 1.0]] + [[0.3, 0.4, 0.8, 1.0]] * (len(boxes) - 2) + [[0.8, 0.8, 0.8, 1.0]]
+        visual = client.createVisualShapeArray(
+            shapeTypes=[pybullet.GEOM_BOX] * len(boxes),
+            halfExtents=boxes[:, 3:].tolist(),
+            visualFramePositions=boxes[:, :3].tolist(),
+            rgbaColors=colours,
+        )
+        # No collision shape and no mass: the satellite is seen, never touched, and not simulated.
+        return client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual)
+
+    def _place_object(self, t: float) -> None:
+        quat = Rotation.from_matrix(self.object.orientation(t)).as_quat()  # x, y, z, w
+        self.bullet_client.resetBasePositionAndOrientation(
+            self._object_body, self.object.center.tolist(), quat.tolist()
+        )
+
+    def _draw_episode_motion(self, options: dict[str, Any]) -> tuple[np.ndarray, float]:
+        rng = self.np_random
+        if "spin_rate" in options:
+            rate = self._check_spin_rate(options["spin_rate"])
+        elif self.spin_rate is not None:
+            rate = self.spin_rate
+        else:
+            rate = rng.uniform(*self.spin_rate_range) * rng.choice([-1.0, 1.0])
+        if "axis" in options:
+            axis = validate_vector(options["axis"], "options['axis']")
+            if np.linalg.norm(axis) < 1e-9:
+                raise ValueError("options['axis'] must be a non-zero vector")
+            axis = axis / np.linalg.norm(axis)
+        else:
+            # Uniform on the spherical cap of half-angle axis_tilt about the nominal axis.
+            cos_tilt = rng.uniform(np.cos(self.axis_tilt), 1.0)
+            e1, e2 = plane_basis(self.nominal_axis)
+            phi = rng.uniform(0.0, 2 * np.pi)
+            sin_tilt = np.sqrt(max(0.0, 1.0 - cos_tilt**2))
+            axis = cos_tilt * self.nominal_axis + sin_tilt * (np.cos(phi) * e1 + np.sin(phi) * e2)
+        return axis, float(rate)
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset the robot, draw the satellite's spin and start a new predictor.
+
+        :param options: optional ``"spin_rate"`` (rad/s, signed) and ``"axis"`` (3,) for this episode.
+        """
+        obs, info = super().reset(seed=seed, options=options)
+        options = dict(options or {})
+        axis, rate = self._draw_episode_motion(options)
+        self.object = self._make_object(axis, rate, self.np_random.uniform(0.0, 2 * np.pi))
+        self._place_object(0.0)
+        targets = self.object.target_positions(0.0)
+        self.task.goal = targets.reshape(6).copy()
+        self.predictor = TargetPredictor(
+            self.dt, self.prediction_horizon, self.prediction_method, **self.predictor_kwargs
+        )
+        self._reference_cloud = self._scan(0.0, allow_drop=False)
+        self._centroid_sum = self._reference_cloud[:, :3].sum(axis=0)
+        self._centroid_count = len(self._reference_cloud)
+        self.predictor.reset(targets, self._center_estimate())
+        self._last_good_cloud = self._reference_cloud
+        self._last_good_orientation = np.eye(3)
+        self._last_good_time = 0.0
+        self._predicted = targets.reshape(6).copy()
+        obs["desired_goal"] = self._predicted.astype(np.float32)
+        info.update(self._tracking_info(0.0, failed=False, reason=""))
+        return obs, info
+
+    def step(self, action: np.ndarray):
+        """One control step: the arms move, the satellite turns, the targets are re-predicted."""
+        t = (self._step_index + 1) * self.dt
+        # Rewards, e1, e2 and success of the base env are computed against the true targets at t.
+        self.task.goal = self.object.target_positions(t).reshape(6).copy()
+        obs, reward, terminated, truncated, info = super().step(action)
+        self._place_object(t)
+        failed, reason = self._perceive(t)
+        obs["desired_goal"] = self._predicted.astype(np.float32)
+        info.update(self._tracking_info(t, failed, reason))
+        return obs, reward, terminated, truncated, info
+
+    # ------------------------------------------------------------- perception
+    def _scan(self, t: float, allow_drop: bool = True) -> np.ndarray:
+        cloud = self.object.sample_surface(t, self.cloud_points, self.cloud_noise, self.np_random)
+        if allow_drop and self.np_random.random() < self.frame_drop_probability:
+            return cloud[: MIN_CLOUD_POINTS // 4]  # the LiDAR returned almost nothing
+        return cloud
+
+    def _center_estimate(self) -> np.ndarray:
+        if self.center_source == "true":
+            return self.object.center
+        return self._centroid_sum / self._centroid_count
+
+    def _estimate_orientation(self, t: float, cloud: np.ndarray) -> np.ndarray:
+        """Rotation of the satellite from ``t = 0`` to ``t``; raises ``ValueError`` if the estimate fails."""
+        if len(cloud) < MIN_CLOUD_POINTS:
+            raise ValueError(f"scan has {len(cloud)} points; at least {MIN_CLOUD_POINTS} are needed")
+        if self.rotation_source == "true":
+            since_good = self.object.relative_rotation(self._last_good_time, t)
+            noise = self.np_random.normal(size=3)
+            noise *= self.rotation_noise / max(np.linalg.norm(noise), 1e-12)
+            return exp_map(noise) @ since_good @ self._last_good_orientation
+        if self.rotation_source == "estimator":
+            if self.pose_estimator is None:
+                from sb3_cher.perception.estimator import PoseEstimator  # torch only when needed
+
+                self.pose_estimator = PoseEstimator.pretrained()
+            relative = np.asarray(self.pose_estimator.relative_rotation(self._last_good_cloud, cloud))
+            return relative @ self._last_good_orientation
+        from sb3_cher.perception.icp import symmetric_icp_register
+        from sb3_cher.perception.sampling import normalize_pair
+
+        predicted = self.predictor.spin_filter.rotation_over(self.dt) @ self.predictor.orientation
+        a, b, _ = normalize_pair(self._reference_cloud, cloud)
+        result = symmetric_icp_register(a, b, init=predicted)
+        if result.fitness <= 0:
+            raise ValueError("ICP found no correspondences")
+        return result.rotation
+
+    def _perceive(self, t: float) -> tuple[bool, str]:
+        cloud = self._scan(t)
+        predictor = self.predictor
+        try:
+            orientation = self._estimate_orientation(t, cloud)
+            observed = None
+            if self.target_observation_noise is not None:
+                truth = self.object.target_positions(t)
+                observed = truth + self.np_random.normal(
+                    scale=self.target_observation_noise, size=truth.shape
+                )
+            if self.center_source == "centroid":
+                self._centroid_sum += cloud[:, :3].sum(axis=0)
+                self._centroid_count += len(cloud)
+            predictor.update(
+                orientation, observed_points=observed, center=self._center_estimate(), relative_to="reset"
+            )
+        except ValueError as error:  # a failed estimate: coast on the prediction, report it
+            if predictor.ready:
+                predictor.coast()
+            failed, reason = True, str(error)
+        else:
+            self._last_good_cloud = cloud
+            self._last_good_orientation = predictor.orientation
+            self._last_good_time = t
+            failed, reason = False, ""
+        if predictor.ready:
+            self._predicted = predictor.predict().reshape(6)
+        return failed, reason
+
+    def _tracking_info(self, t: float, failed: bool, reason: str) -> dict[str, Any]:
+        predictor = self.predictor
+        true_rotation = self.object.relative_rotation(0.0, t)
+        ready = predictor.ready
+        return {
+            "time": t,
+            "true_targets": self.object.target_positions(t).reshape(6),
+            "predicted_targets": self._predicted.copy(),
+            "estimate_failed": failed,
+            "estimate_error": reason,
+            "num_coasts": predictor.n_coasts,
+            "orientation_error_deg": float(
+                np.degrees(np.linalg.norm(log_map(predictor.orientation @ true_rotation.T)))
+            ),
+            "spin_rate_true": abs(self.object.spin_rate),
+            "spin_axis_true": self.object.axis * np.sign(self.object.spin_rate or 1.0),
+            "spin_rate_estimate": predictor.spin_rate if ready else float("nan"),
+            "spin_axis_estimate": (
+                predictor.axis if ready and predictor.axis is not None else np.full(3, np.nan)
+            ),
+        }
+
+    @property
+    def episode_circle_centers(self) -> np.ndarray:
+        """(2, 3) centres of this episode's target circles (left arm first), e.g. for plots."""
+        offset = self.object.axis * self.target_axial_offset
+        return np.stack([self.object.center + offset, self.object.center - offset])
+
+    # -------------------------------------------------------------- rendering
+    def render(self) -> np.ndarray | None:
+        """RGB image: robot, satellite, true targets (red: left, green: right), predictions (yellow)."""
+        if self.render_mode == "rgb_array":
+            if self._prediction_markers is None:
+                self._prediction_markers = [
+                    self.sim.create_marker(0.02, (1.0, 0.85, 0.0, 1.0)) for _ in range(2)
+                ]
+            for marker, goal in zip(self._prediction_markers, self._predicted.reshape(2, 3)):
+                self.sim.set_marker_position(marker, goal)
+        return super().render()

@@ -1,0 +1,208 @@
+"""Generalized Jacobian of the free-floating dual-arm robot (the paper's Eq. 4), from PyBullet.
+
+For a free-floating robot with no external forces, the total linear and angular momentum is
+conserved. Writing the base twist :math:`\\dot x_b` and the joint speeds :math:`\\dot q`,
+
+.. math::
+
+    \\begin{bmatrix} \\mathcal{L} \\\\ \\mathcal{P} \\end{bmatrix} = H_b \\dot x_b + H_{bm} \\dot q ,
+    \\qquad
+    \\dot x_e = J_b \\dot x_b + J_m \\dot q ,
+
+so with zero momentum (the robot starts at rest) the base reacts as
+:math:`\\dot x_b = -H_b^{-1} H_{bm} \\dot q` and the end effector moves as
+:math:`\\dot x_e = J^* \\dot q` with the generalized Jacobian (Umetani and Yoshida 1989)
+
+.. math::
+
+    J^* = J_m - J_b H_b^{-1} H_{bm} .
+
+How it is computed here: PyBullet's ``calculateMassMatrix`` returns the :math:`(6 + n) \\times (6 + n)`
+joint-space inertia matrix of a floating-base body, whose first six rows are the momentum map
+:math:`[H_b \\; H_{bm}]`, and ``calculateJacobian`` returns :math:`[J_b \\; J_m]` with the same six
+leading base columns. Both evaluate PyBullet's inverse-dynamics tree with the base at the identity
+pose, i.e. **in the base frame**: the six base coordinates are the base angular velocity then its
+linear velocity, both in base coordinates, and the rows of the Jacobian are base-frame velocities.
+The world-frame generalized Jacobian is therefore :math:`R_b J^*`, with :math:`R_b` the base
+orientation. The base-coordinate choice cancels in :math:`J_b H_b^{-1} H_{bm}`; that the two calls
+agree on it, and the frame, were checked numerically (``tests/test_controllers.py``: with the base
+turned by about 80 degrees and random joint speeds, setting the base twist to
+:math:`-H_b^{-1} H_{bm} \\dot q` zeroes the momentum and :math:`R_b J^* \\dot q` equals the tool-tip
+velocity PyBullet reports).
+
+Neither call reads the simulator's current state (only the joint angles passed in), so one model
+(one PyBullet client with the robot loaded) serves any number of simulated robots of the same build.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Number of base degrees of freedom PyBullet puts first in floating-base Jacobians and mass matrices.
+BASE_DOFS = 6
+
+
+def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion (x, y, z, w); normalises it first.
+
+    :param quaternion: (4,) quaternion in PyBullet's (x, y, z, w) order.
+    """
+    x, y, z, w = np.asarray(quaternion, dtype=np.float64) / np.linalg.norm(quaternion)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+class FreeFloatingKinematics:
+    """Momentum-aware (generalized) and fixed-base Jacobians of the tool tips of a floating-base body.
+
+    :param bullet_client: a PyBullet client in which ``robot_id`` is loaded with a floating base.
+    :param robot_id: PyBullet body id.
+    :param joint_indices: PyBullet joint indices of the actuated joints, in action order (n,).
+    :param ee_link_indices: link indices of the end effectors (tool tips), one per arm (k,).
+    """
+
+    def __init__(self, bullet_client, robot_id: int, joint_indices: np.ndarray, ee_link_indices: np.ndarray):
+        self.bullet_client = bullet_client
+        self.robot_id = int(robot_id)
+        self.joint_indices = np.asarray(joint_indices, dtype=int).reshape(-1)
+        self.ee_link_indices = np.asarray(ee_link_indices, dtype=int).reshape(-1)
+        client = bullet_client
+        # PyBullet orders the degrees of freedom by joint index over the movable joints only.
+        movable = [
+            j
+            for j in range(client.getNumJoints(self.robot_id))
+            if client.getJointInfo(self.robot_id, j)[2] != client.JOINT_FIXED
+        ]
+        if not set(self.joint_indices) <= set(movable):
+            raise ValueError(f"joint_indices {self.joint_indices.tolist()} include non-movable joints")
+        if len(movable) != len(self.joint_indices):
+            raise ValueError(
+                f"the body has {len(movable)} movable joints but {len(self.joint_indices)} joint indices "
+                "were given; all must be controlled"
+            )
+        #: column of each actuated joint (in ``joint_indices`` order) among PyBullet's joint columns
+        self._dof_columns = np.array([movable.index(j) for j in self.joint_indices])
+        self._zeros = [0.0] * len(movable)
+
+    @property
+    def num_joints(self) -> int:
+        """Number of actuated joints n."""
+        return len(self.joint_indices)
+
+    def _pybullet_positions(self, joint_angles: np.ndarray) -> list[float]:
+        positions = np.zeros(self.num_joints)
+        positions[self._dof_columns] = joint_angles
+        return positions.tolist()
+
+    def base_frame_terms(
+        self, joint_angles: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Base-frame :math:`H_b` (6, 6), :math:`H_{bm}` (6, n), :math:`J_b` (3k, 6), :math:`J_m` (3k, n).
+
+        Jacobian rows are the tool tips' linear velocities, arm after arm; joint columns follow
+        ``joint_indices``.
+
+        :param joint_angles: (n,) joint angles in rad, in ``joint_indices`` order.
+        """
+        positions = self._pybullet_positions(joint_angles)
+        client = self.bullet_client
+        mass_matrix = np.asarray(client.calculateMassMatrix(self.robot_id, positions), dtype=np.float64)
+        expected = BASE_DOFS + self.num_joints
+        if mass_matrix.shape != (expected, expected):
+            raise RuntimeError(
+                f"calculateMassMatrix returned shape {mass_matrix.shape}, expected {(expected, expected)}: "
+                "is the body loaded with a floating base?"
+            )
+        columns = np.concatenate([np.arange(BASE_DOFS), BASE_DOFS + self._dof_columns])
+        mass_matrix = mass_matrix[np.ix_(columns, columns)]
+        rows = []
+        for link in self.ee_link_indices:
+            # the tool-tip links have their centre of mass at the link origin, so localPosition = 0
+            linear, _ = client.calculateJacobian(
+                self.robot_id, int(link), [0.0, 0.0, 0.0], positions, self._zeros, self._zeros
+            )
+            rows.append(np.asarray(linear, dtype=np.float64)[:, columns])
+        jacobian = np.vstack(rows)
+        return (
+            mass_matrix[:BASE_DOFS, :BASE_DOFS],
+            mass_matrix[:BASE_DOFS, BASE_DOFS:],
+            jacobian[:, :BASE_DOFS],
+            jacobian[:, BASE_DOFS:],
+        )
+
+    def terms(self, joint_angles: np.ndarray, base_quaternion: np.ndarray) -> FreeFloatingTerms:
+        """All momentum and Jacobian terms at one configuration (one mass-matrix and k Jacobian calls).
+
+        :param joint_angles: (n,) joint angles in rad, in ``joint_indices`` order.
+        :param base_quaternion: (4,) base orientation (x, y, z, w).
+        """
+        h_b, h_bm, j_b, j_m = self.base_frame_terms(joint_angles)
+        return FreeFloatingTerms(h_b, h_bm, j_b, j_m, quaternion_to_matrix(base_quaternion))
+
+
+@dataclass(frozen=True)
+class FreeFloatingTerms:
+    """Base-frame momentum and Jacobian blocks at one configuration, and the world-frame maps built on them.
+
+    :param h_b: base inertia :math:`H_b` (6, 6), base coordinates (angular then linear).
+    :param h_bm: coupling inertia :math:`H_{bm}` (6, n).
+    :param j_b: tool-tip Jacobian of the base coordinates :math:`J_b` (3k, 6).
+    :param j_m: tool-tip Jacobian of the joints :math:`J_m` (3k, n), base held still.
+    :param rotation: base orientation :math:`R_b` (3, 3), base to world.
+    """
+
+    h_b: np.ndarray
+    h_bm: np.ndarray
+    j_b: np.ndarray
+    j_m: np.ndarray
+    rotation: np.ndarray
+
+    def _to_world(self, matrix: np.ndarray) -> np.ndarray:
+        arms = matrix.shape[0] // 3
+        return (self.rotation @ matrix.reshape(arms, 3, -1)).reshape(matrix.shape)
+
+    @property
+    def base_reaction(self) -> np.ndarray:
+        """:math:`-H_b^{-1} H_{bm}` (6, n): base twist (base frame) per unit joint speed at zero momentum."""
+        return -np.linalg.solve(self.h_b, self.h_bm)
+
+    def generalized_jacobian(self) -> np.ndarray:
+        """World-frame generalized Jacobian :math:`R_b (J_m - J_b H_b^{-1} H_{bm})` (3k, n)."""
+        return self._to_world(self.j_m + self.j_b @ self.base_reaction)
+
+    def fixed_base_jacobian(self) -> np.ndarray:
+        """World-frame Jacobian :math:`R_b J_m` (3k, n) of the same arms on a base held fixed in space."""
+        return self._to_world(self.j_m)
+
+    def base_momentum(
+        self,
+        joint_velocities: np.ndarray,
+        base_linear_velocity: np.ndarray,
+        base_angular_velocity: np.ndarray,
+    ) -> np.ndarray:
+        """Generalized momentum of the base coordinates, :math:`H_b \\dot x_b + H_{bm} \\dot q` (6,).
+
+        The system's angular (about the base centre of mass) then linear momentum, in base
+        coordinates; zero for a robot that started at rest, and conserved while no external force acts.
+
+        :param joint_velocities: (n,) rad/s.
+        :param base_linear_velocity: (3,) world frame, m/s.
+        :param base_angular_velocity: (3,) world frame, rad/s.
+        """
+        rt = self.rotation.T
+        base_twist = np.concatenate([rt @ base_angular_velocity, rt @ base_linear_velocity])
+        return self.h_b @ base_twist + self.h_bm @ joint_velocities
+
+    def drift_velocity(self, momentum: np.ndarray) -> np.ndarray:
+        """World-frame tool-tip velocities (3k,) that a base momentum causes with the joints at rest.
+
+        :param momentum: (6,) base-frame generalized momentum (see :meth:`base_momentum`).
+        """
+        return self._to_world((self.j_b @ np.linalg.solve(self.h_b, momentum))[:, None])[:, 0]

@@ -1,0 +1,226 @@
+"""Relative-rotation estimators with one interface: the PointNet, ICP, FPFH + RANSAC and a hybrid.
+
+Convention: ``relative_rotation(cloud_a, cloud_b)`` returns the rotation ``R`` that takes frame a to
+frame b about the object's centre, ``p_b - c_b ~ R (p_a - c_a)`` in the clouds' own (common) coordinate
+frame. Clouds may be ``(N, 3)`` (normals are then estimated with open3d) or ``(N, 6)`` (points and unit
+normals), in any frame, position and scale: every method centres each cloud on its centroid and divides
+both by one common scale first (:func:`sb3_cher.perception.sampling.normalize_pair`).
+
+Example::
+
+    from sb3_cher.perception import PoseEstimator, rotation_axis_angle
+
+    estimator = PoseEstimator.pretrained(method="hybrid")
+    rotation = estimator.relative_rotation(cloud_t0, cloud_t1)
+    axis, angle = rotation_axis_angle(rotation)  # Eq. 17
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sb3_cher.perception.icp import (
+    FPFHConfig,
+    ICPConfig,
+    SymmetricICPConfig,
+    fpfh_ransac_register,
+    icp_register,
+    symmetric_icp_register,
+)
+from sb3_cher.perception.pointnet import PointNetConfig, RelativeRotationNet
+from sb3_cher.perception.preprocess import MIN_POINTS, estimate_normals, farthest_point_indices, validate_pair
+from sb3_cher.perception.rotations import rotation_axis_angle
+from sb3_cher.perception.sampling import normalize_pair
+
+METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid")
+WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
+PRETRAINED_FILE = "pose_estimator.pt"
+
+
+def pretrained_weights_path() -> Path:
+    """Path of the weights shipped in ``sb3_cher/pretrained``."""
+    return Path(str(resources.files("sb3_cher.pretrained").joinpath(PRETRAINED_FILE)))
+
+
+def save_weights(
+    path: str | os.PathLike, model: RelativeRotationNet, class_names: Sequence[str], **metadata
+) -> None:
+    """Save a model in the format :meth:`PoseEstimator.from_weights` reads (plain tensors and primitives,
+    so it loads with ``torch.load(weights_only=True)``)."""
+    payload = {
+        "format": WEIGHTS_FORMAT,
+        "model_config": model.config.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "class_names": list(class_names),
+        "metadata": metadata,
+    }
+    torch.save(payload, path)
+
+
+def load_weights(path: str | os.PathLike) -> tuple[RelativeRotationNet, list[str], dict]:
+    """Load ``(model in eval mode, class names, metadata)`` saved by :func:`save_weights`."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"weights file {path} does not exist")
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
+        raise ValueError(f"{path} is not a {WEIGHTS_FORMAT} weights file")
+    model = RelativeRotationNet(PointNetConfig.from_dict(payload["model_config"]))
+    model.load_state_dict(payload["state_dict"])
+    model.eval()
+    return model, list(payload["class_names"]), dict(payload.get("metadata", {}))
+
+
+class PoseEstimator:
+    """Estimate the relative rotation between two point clouds of the same object.
+
+    :param method: ``"network"`` (the PointNet); ``"icp"`` (open3d point-to-plane ICP from the identity,
+        the classical baseline for small rotations); ``"symmetric_icp"`` (this package's symmetric,
+        normal-compatible point-to-plane ICP from the identity, :func:`symmetric_icp_register`);
+        ``"fpfh_ransac"`` (open3d global registration, then open3d ICP); or ``"hybrid"`` (the network's
+        estimate refined by symmetric ICP: the network finds the basin, ICP the last degree).
+    :param model: the network for ``"network"``/``"hybrid"``; the shipped weights when ``None``.
+    :param class_names: class names of the model's classification head.
+    :param num_points: clouds with more points are thinned to this many (farthest-point sampling) before
+        the network; the classical methods use every point.
+    :param icp_config: open3d ICP settings (normalised units).
+    :param symmetric_icp_config: symmetric ICP settings (hybrid refinement and ``"symmetric_icp"``).
+    :param fpfh_config: FPFH + RANSAC settings.
+    """
+
+    def __init__(
+        self,
+        method: str = "network",
+        model: RelativeRotationNet | None = None,
+        class_names: Sequence[str] | None = None,
+        num_points: int = 128,
+        icp_config: ICPConfig | None = None,
+        symmetric_icp_config: SymmetricICPConfig | None = None,
+        fpfh_config: FPFHConfig | None = None,
+    ) -> None:
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
+        if num_points < MIN_POINTS:
+            raise ValueError(f"num_points must be at least {MIN_POINTS}, got {num_points}")
+        self.method = method
+        self.num_points = int(num_points)
+        self.icp_config = icp_config or ICPConfig()
+        self.symmetric_icp_config = symmetric_icp_config or SymmetricICPConfig()
+        self.fpfh_config = fpfh_config or FPFHConfig()
+        self.class_names = list(class_names) if class_names is not None else []
+        self.model: RelativeRotationNet | None = None
+        if method in ("network", "hybrid"):
+            if model is None:
+                model, names, _ = load_weights(pretrained_weights_path())
+                self.class_names = self.class_names or names
+            self.model = model.eval()
+
+    @classmethod
+    def pretrained(
+        cls, method: str = "network", path: str | os.PathLike | None = None, **kwargs
+    ) -> PoseEstimator:
+        """The estimator with the shipped weights (or the weights file at ``path``), on the CPU."""
+        model, names, _ = load_weights(path or pretrained_weights_path())
+        return cls(method=method, model=model, class_names=names, **kwargs)
+
+    # ------------------------------------------------------------------ preparation
+    def _prepare(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, b = validate_pair(cloud_a, cloud_b)
+        a, b = a.astype(np.float64), b.astype(np.float64)
+        if a.shape[1] == 3:
+            a, b = estimate_normals(a), estimate_normals(b)
+        else:  # normals given: make them unit length
+            a[:, 3:] /= np.linalg.norm(a[:, 3:], axis=1, keepdims=True)
+            b[:, 3:] /= np.linalg.norm(b[:, 3:], axis=1, keepdims=True)
+        a, b, _ = normalize_pair(a, b)
+        return a, b
+
+    def _thin(self, cloud: np.ndarray) -> np.ndarray:
+        if len(cloud) <= self.num_points:
+            return cloud
+        return cloud[farthest_point_indices(cloud[:, :3], self.num_points)]
+
+    # ------------------------------------------------------------------ estimation
+    def _network(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        assert self.model is not None
+        thinned = [(self._thin(a), self._thin(b)) for a, b in pairs]
+        out = np.empty((len(pairs), 3, 3))
+        # One forward pass per group of equally sized clouds.
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, (a, b) in enumerate(thinned):
+            groups.setdefault((len(a), len(b)), []).append(i)
+        with torch.inference_mode():
+            for indices in groups.values():
+                a = torch.as_tensor(np.stack([thinned[i][0] for i in indices]), dtype=torch.float32)
+                b = torch.as_tensor(np.stack([thinned[i][1] for i in indices]), dtype=torch.float32)
+                rotation, _, _ = self.model(a, b)
+                out[indices] = rotation.double().numpy()
+        return out
+
+    def _estimate(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        if self.method == "network":
+            return self._network(pairs)
+        if self.method == "hybrid":
+            network = self._network(pairs)
+            refine = self.symmetric_icp_config
+            return np.stack(
+                [symmetric_icp_register(a, b, r, refine).rotation for (a, b), r in zip(pairs, network)]
+            )
+        if self.method == "icp":
+            return np.stack([icp_register(a, b, config=self.icp_config).rotation for a, b in pairs])
+        if self.method == "symmetric_icp":
+            return np.stack(
+                [symmetric_icp_register(a, b, None, self.symmetric_icp_config).rotation for a, b in pairs]
+            )
+        return np.stack(
+            [fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config).rotation for a, b in pairs]
+        )
+
+    def relative_rotation(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> np.ndarray:
+        """Rotation ``(3, 3)`` taking cloud a to cloud b (see the module docstring for the convention).
+
+        :param cloud_a: ``(N, 3)`` or ``(N, 6)`` float array, frame a.
+        :param cloud_b: ``(M, 3)`` or ``(M, 6)`` float array of the same dtype and width, frame b.
+        :raises ValueError: on empty, too small, non-finite, degenerate or mismatched clouds.
+        """
+        return self._estimate([self._prepare(cloud_a, cloud_b)])[0]
+
+    def relative_rotations(
+        self, clouds_a: Sequence[np.ndarray], clouds_b: Sequence[np.ndarray]
+    ) -> np.ndarray:
+        """Batched :meth:`relative_rotation`: ``(B, N, C)`` arrays or sequences of clouds -> ``(B, 3, 3)``.
+
+        The network evaluates the whole batch in one pass, which is much faster per pair than single calls.
+        """
+        if len(clouds_a) != len(clouds_b):
+            raise ValueError(f"got {len(clouds_a)} clouds a but {len(clouds_b)} clouds b")
+        if len(clouds_a) == 0:
+            raise ValueError("empty batch of clouds")
+        pairs = [self._prepare(a, b) for a, b in zip(clouds_a, clouds_b)]
+        return self._estimate(pairs)
+
+    def relative_axis_angle(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[np.ndarray, float]:
+        """Rotation axis and angle (Eq. 17) of :meth:`relative_rotation`."""
+        axis, angle = rotation_axis_angle(self.relative_rotation(cloud_a, cloud_b))
+        return axis, float(angle)
+
+    def classify(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[str, np.ndarray]:
+        """Object class from the latent ``P_c`` of a pair: ``(name, probabilities over class_names)``."""
+        if self.model is None or self.model.classifier is None:
+            raise ValueError("this estimator has no network with a classification head")
+        a, b = self._prepare(cloud_a, cloud_b)
+        with torch.inference_mode():
+            _, logits, _ = self.model(
+                torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
+                torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
+            )
+        probabilities = torch.softmax(logits[0], dim=0).numpy()
+        index = int(np.argmax(probabilities))
+        name = self.class_names[index] if index < len(self.class_names) else str(index)
+        return name, probabilities

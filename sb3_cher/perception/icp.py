@@ -1,0 +1,242 @@
+"""Classical registration baselines (open3d): point-to-plane ICP and FPFH + RANSAC global registration.
+
+Both return the rotation taking cloud a to cloud b (``b ~ R a + t``), on clouds already centred and
+scaled by :func:`sb3_cher.perception.sampling.normalize_pair` (unit RMS radius), which is what makes the
+distance thresholds below scale-free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_cher.perception.preprocess import estimate_normals, to_open3d
+
+
+@dataclass
+class ICPConfig:
+    """Coarse-to-fine point-to-plane ICP in normalised units (clouds of unit RMS radius).
+
+    :param correspondence_distances: maximum correspondence distance of each stage, coarse to fine. With
+        128 points on a unit-radius object, neighbours lie about 0.2-0.3 apart; too small a first stage
+        finds no correspondence and ICP silently returns its initial guess.
+    :param max_iterations: iterations per stage.
+    :param point_to_plane: point-to-plane (needs target normals) rather than point-to-point.
+    """
+
+    correspondence_distances: tuple[float, ...] = (0.6, 0.3, 0.15)
+    max_iterations: int = 30
+    point_to_plane: bool = True
+
+
+@dataclass
+class RegistrationResult:
+    """Outcome of one registration: rotation ``(3, 3)``, translation ``(3,)``, open3d fitness (share of
+    points of a with a correspondence) and inlier RMSE of the last stage."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    fitness: float
+    inlier_rmse: float
+
+
+def _with_normals(cloud: np.ndarray) -> np.ndarray:
+    return cloud if cloud.shape[1] == 6 else estimate_normals(cloud)
+
+
+def icp_register(
+    cloud_a: np.ndarray, cloud_b: np.ndarray, init: np.ndarray | None = None, config: ICPConfig | None = None
+) -> RegistrationResult:
+    """Refine the rigid transform taking ``cloud_a`` onto ``cloud_b`` from ``init`` (rotation ``(3, 3)`` or
+    transform ``(4, 4)``; identity if ``None``).
+
+    :param cloud_a: ``(N, 3|6)`` normalised source cloud.
+    :param cloud_b: ``(M, 3|6)`` normalised target cloud (normals estimated if absent).
+    """
+    import open3d as o3d
+
+    config = config or ICPConfig()
+    registration = o3d.pipelines.registration
+    source = to_open3d(cloud_a)
+    target = to_open3d(_with_normals(cloud_b) if config.point_to_plane else cloud_b)
+    transform = np.eye(4)
+    if init is not None:
+        init = np.asarray(init, dtype=np.float64)
+        if init.shape == (3, 3):
+            transform[:3, :3] = init
+        elif init.shape == (4, 4):
+            transform = init.copy()
+        else:
+            raise ValueError(f"init must be a (3, 3) rotation or a (4, 4) transform, got {init.shape}")
+    estimation = (
+        registration.TransformationEstimationPointToPlane()
+        if config.point_to_plane
+        else registration.TransformationEstimationPointToPoint()
+    )
+    criteria = registration.ICPConvergenceCriteria(max_iteration=config.max_iterations)
+    fitness, rmse = 0.0, float("inf")
+    for distance in config.correspondence_distances:
+        result = registration.registration_icp(source, target, distance, transform, estimation, criteria)
+        if result.fitness > 0:  # a stage without correspondences returns its input: keep the previous one
+            transform, fitness, rmse = np.asarray(result.transformation), result.fitness, result.inlier_rmse
+    return RegistrationResult(transform[:3, :3].copy(), transform[:3, 3].copy(), float(fitness), float(rmse))
+
+
+@dataclass
+class FPFHConfig:
+    """FPFH + RANSAC global registration in normalised units.
+
+    Defaults were picked on 128-point clouds with 1 % noise (radius 0.5 / 0.8 / 1.2, mutual filter on /
+    off, inlier distance 0.15 / 0.3): sparse clouds need a wide feature radius, and the mutual filter
+    leaves too few matches. Even so RANSAC finds the right basin only about half the time at 128 points.
+
+    :param feature_radius: FPFH neighbourhood radius.
+    :param max_neighbors: FPFH neighbour cap.
+    :param mutual_filter: keep only reciprocal nearest features.
+    :param max_correspondence_distance: RANSAC inlier distance.
+    :param edge_length_ratio: RANSAC's edge-length consistency check.
+    :param ransac_iterations: maximum RANSAC iterations.
+    :param confidence: RANSAC stopping confidence.
+    :param seed: open3d's global random seed, set before each call (RANSAC is still non-deterministic when
+        open3d runs it on several threads; set ``OMP_NUM_THREADS=1`` for repeatable results).
+    :param refine_with_icp: finish with :func:`icp_register` from the RANSAC estimate.
+    """
+
+    feature_radius: float = 1.0
+    max_neighbors: int = 100
+    mutual_filter: bool = False
+    max_correspondence_distance: float = 0.3
+    edge_length_ratio: float = 0.9
+    ransac_iterations: int = 100000
+    confidence: float = 0.999
+    seed: int = 0
+    refine_with_icp: bool = True
+
+
+def fpfh_ransac_register(
+    cloud_a: np.ndarray, cloud_b: np.ndarray, config: FPFHConfig | None = None, icp: ICPConfig | None = None
+) -> RegistrationResult:
+    """Global registration (no initial guess) by FPFH feature matching and RANSAC, optionally refined
+    by ICP. Handles large rotations that defeat plain ICP, at a higher cost and with random failures."""
+    import open3d as o3d
+
+    config = config or FPFHConfig()
+    registration = o3d.pipelines.registration
+    o3d.utility.random.seed(config.seed)
+    source, target = to_open3d(_with_normals(cloud_a)), to_open3d(_with_normals(cloud_b))
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=config.feature_radius, max_nn=config.max_neighbors)
+    feature_a = registration.compute_fpfh_feature(source, search)
+    feature_b = registration.compute_fpfh_feature(target, search)
+    result = registration.registration_ransac_based_on_feature_matching(
+        source,
+        target,
+        feature_a,
+        feature_b,
+        config.mutual_filter,
+        config.max_correspondence_distance,
+        registration.TransformationEstimationPointToPoint(False),
+        3,
+        [
+            registration.CorrespondenceCheckerBasedOnEdgeLength(config.edge_length_ratio),
+            registration.CorrespondenceCheckerBasedOnDistance(config.max_correspondence_distance),
+        ],
+        registration.RANSACConvergenceCriteria(config.ransac_iterations, config.confidence),
+    )
+    transform = np.asarray(result.transformation)
+    fitness, rmse = float(result.fitness), float(result.inlier_rmse)
+    if config.refine_with_icp:
+        return icp_register(cloud_a, cloud_b, init=transform, config=icp)
+    return RegistrationResult(transform[:3, :3].copy(), transform[:3, 3].copy(), fitness, rmse)
+
+
+@dataclass
+class SymmetricICPConfig:
+    """Symmetric point-to-plane ICP with normal-compatible correspondences (numpy, for small clouds).
+
+    Each stage is ``(max correspondence distance, minimum cosine between matched normals)``, coarse to
+    fine, in normalised units. Rejecting matches whose normals disagree is what removes the bias of
+    plain nearest-point ICP on sparse clouds: with ~128 points, the nearest point to a sample near an edge
+    often lies on the neighbouring face. Residuals are taken in both directions (a to b and b to a),
+    which halves the bias left by the sampling of either cloud.
+
+    :param stages: ``((distance, normal_cos), ...)``.
+    :param max_iterations: Gauss-Newton iterations per stage.
+    :param tolerance: stop a stage when the update is below this (radians / normalised length).
+    """
+
+    stages: tuple[tuple[float, float], ...] = ((0.3, 0.5), (0.15, 0.5))
+    max_iterations: int = 10
+    tolerance: float = 1e-5
+
+
+def _small_rotation(w: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = w / angle
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * (cross @ cross)
+
+
+def symmetric_icp_register(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    init: np.ndarray | None = None,
+    config: SymmetricICPConfig | None = None,
+) -> RegistrationResult:
+    """Refine the rotation taking ``cloud_a`` to ``cloud_b`` from ``init`` (identity if ``None``) by
+    symmetric, normal-compatible point-to-plane ICP (:class:`SymmetricICPConfig`).
+
+    Both clouds need normals (``(N, 6)``). ``fitness`` is the share of points of a matched at the last
+    stage and ``inlier_rmse`` their point-to-plane RMS residual.
+    """
+    config = config or SymmetricICPConfig()
+    a, b = _with_normals(cloud_a), _with_normals(cloud_b)
+    points_a, normals_a = a[:, :3], a[:, 3:6]
+    points_b, normals_b = b[:, :3], b[:, 3:6]
+    rotation = np.eye(3) if init is None else np.asarray(init, dtype=np.float64)[:3, :3].copy()
+    translation = points_b.mean(axis=0) - rotation @ points_a.mean(axis=0)
+    square_b = (points_b**2).sum(axis=1)
+    points_b_t, normals_b_t = np.ascontiguousarray(points_b.T), np.ascontiguousarray(normals_b.T)
+    fitness, rmse = 0.0, float("inf")
+    rows_a, rows_b = np.arange(len(points_a)), np.arange(len(points_b))
+    jacobian = np.empty((len(points_a) + len(points_b), 6))
+    residual = np.empty(len(points_a) + len(points_b))
+    for distance, normal_cos in config.stages:
+        for _ in range(config.max_iterations):
+            p = points_a @ rotation.T + translation
+            n = normals_a @ rotation.T
+            d2 = (p * p).sum(axis=1)[:, None] + square_b[None, :] - 2.0 * (p @ points_b_t)
+            d2 = np.where((n @ normals_b_t) >= normal_cos, d2, np.inf)
+            # a -> b: residual (p_i - q_j) . n_j ; b -> a: residual (p_i - q_j) . n_i (n_i turns with p_i,
+            # so its derivative in the rotation update w is w . (q_j x n_i)).
+            j = np.argmin(d2, axis=1)
+            keep_a = d2[rows_a, j] < distance**2
+            i = np.argmin(d2, axis=0)
+            keep_b = d2[i, rows_b] < distance**2
+            count_a, count_b = int(keep_a.sum()), int(keep_b.sum())
+            if count_a + count_b < 6:
+                break
+            pa, qa, na = p[keep_a], points_b[j[keep_a]], normals_b[j[keep_a]]
+            pb, qb, nb = p[i[keep_b]], points_b[keep_b], n[i[keep_b]]
+            total = count_a + count_b
+            lever = np.concatenate([pa, qb])
+            normal = np.concatenate([na, nb])
+            jac = jacobian[:total]
+            jac[:, 0] = lever[:, 1] * normal[:, 2] - lever[:, 2] * normal[:, 1]
+            jac[:, 1] = lever[:, 2] * normal[:, 0] - lever[:, 0] * normal[:, 2]
+            jac[:, 2] = lever[:, 0] * normal[:, 1] - lever[:, 1] * normal[:, 0]
+            jac[:, 3:] = normal
+            res = residual[:total]
+            res[:count_a] = ((pa - qa) * na).sum(axis=1)
+            res[count_a:] = ((pb - qb) * nb).sum(axis=1)
+            step = np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(6), -(jac.T @ res))
+            delta = _small_rotation(step[:3])
+            rotation = delta @ rotation
+            translation = delta @ translation + step[3:]
+            fitness = count_a / len(points_a)
+            rmse = float(np.sqrt(np.mean(res**2)))
+            if np.linalg.norm(step) < config.tolerance:
+                break
+    return RegistrationResult(rotation, translation, float(fitness), rmse)

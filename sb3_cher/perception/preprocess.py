@@ -1,0 +1,170 @@
+"""Input checks and open3d preprocessing for clouds that come from a scan rather than a mesh.
+
+:func:`preprocess_scan` removes outliers, down-samples (voxel grid and/or farthest-point sampling to a
+fixed count) and estimates outward normals. :func:`validate_pair` is the gate every estimator applies to
+user input, so bad input fails with a clear ``ValueError`` instead of deep inside open3d or torch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MIN_POINTS = 16  # below this neither PointNet pooling nor FPFH / ICP normals are meaningful
+
+
+def validate_cloud(cloud: np.ndarray, name: str = "cloud", min_points: int = MIN_POINTS) -> np.ndarray:
+    """Check one ``(N, 3)`` or ``(N, 6)`` cloud and return it unchanged (as an ndarray).
+
+    :raises ValueError: if it is not a real floating array, has the wrong shape, is empty, has fewer than
+        ``min_points`` points, contains NaN/inf, has all points equal (degenerate), or has zero normals.
+    """
+    if not isinstance(cloud, np.ndarray):
+        cloud = np.asarray(cloud)
+    if cloud.dtype == object or not np.issubdtype(cloud.dtype, np.floating):
+        raise ValueError(f"{name} must be a float32 or float64 array, got dtype {cloud.dtype}")
+    if cloud.ndim != 2 or cloud.shape[1] not in (3, 6):
+        raise ValueError(f"{name} must have shape (N, 3) or (N, 6), got {cloud.shape}")
+    if cloud.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    if cloud.shape[0] < min_points:
+        raise ValueError(f"{name} has {cloud.shape[0]} points; at least {min_points} are needed")
+    if not np.all(np.isfinite(cloud)):
+        raise ValueError(f"{name} contains NaN or inf coordinates")
+    points = cloud[:, :3]
+    extent = float(np.ptp(points, axis=0).max())
+    if extent <= 1e-9 * max(1.0, float(np.abs(points).max())):
+        raise ValueError(f"{name} is degenerate: all points are (nearly) equal")
+    if cloud.shape[1] == 6 and np.any(np.linalg.norm(cloud[:, 3:], axis=1) < 1e-9):
+        raise ValueError(f"{name} has zero-length normals in columns 3-5")
+    return cloud
+
+
+def validate_pair(
+    cloud_a: np.ndarray, cloud_b: np.ndarray, min_points: int = MIN_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate two clouds and check they agree in dtype and channel count.
+
+    :raises ValueError: see :func:`validate_cloud`; also on mismatched dtypes or channel counts.
+    """
+    a = validate_cloud(cloud_a, "cloud_a", min_points)
+    b = validate_cloud(cloud_b, "cloud_b", min_points)
+    if a.dtype != b.dtype:
+        raise ValueError(f"cloud_a and cloud_b have mismatched dtypes ({a.dtype} vs {b.dtype})")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"cloud_a has {a.shape[1]} columns but cloud_b has {b.shape[1]}; both need 3 or 6")
+    return a, b
+
+
+def to_open3d(cloud: np.ndarray):
+    """An ``open3d.geometry.PointCloud`` from an ``(N, 3|6)`` array (columns 3-5 as normals)."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(cloud[:, :3], dtype=np.float64))
+    if cloud.shape[1] == 6:
+        pcd.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(cloud[:, 3:6], dtype=np.float64))
+    return pcd
+
+
+def from_open3d(pcd) -> np.ndarray:
+    """``(N, 6)`` array from an open3d cloud with normals, ``(N, 3)`` without."""
+    points = np.asarray(pcd.points)
+    if pcd.has_normals():
+        return np.concatenate([points, np.asarray(pcd.normals)], axis=1)
+    return points.copy()
+
+
+def estimate_normals(cloud: np.ndarray, k: int = 16, viewpoint: np.ndarray | None = None) -> np.ndarray:
+    """Estimate normals by local PCA (open3d, ``k`` nearest neighbours) and orient them.
+
+    Orientation: towards ``viewpoint`` if given (a scan's sensor position, normals then face the sensor),
+    otherwise away from the centroid (outward for a closed, roughly star-shaped object).
+
+    :return: ``(N, 6)`` cloud.
+    """
+    import open3d as o3d
+
+    validate_cloud(cloud)
+    pcd = to_open3d(cloud[:, :3])
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(k, len(cloud) - 1)))
+    points, normals = np.asarray(pcd.points), np.asarray(pcd.normals).copy()
+    if viewpoint is not None:
+        reference = np.asarray(viewpoint, dtype=np.float64).reshape(1, 3) - points
+    else:
+        reference = points - points.mean(axis=0)
+    flip = np.einsum("ij,ij->i", normals, reference) < 0
+    normals[flip] *= -1
+    return np.concatenate([points, normals], axis=1)
+
+
+def farthest_point_indices(points: np.ndarray, count: int, start: int = 0) -> np.ndarray:
+    """Indices of ``count`` farthest-point samples of ``(N, 3)`` ``points`` (deterministic from ``start``)."""
+    n = len(points)
+    if count >= n:
+        return np.arange(n)
+    chosen = np.empty(count, dtype=np.int64)
+    chosen[0] = start
+    distance = np.sum((points - points[start]) ** 2, axis=1)
+    for i in range(1, count):
+        chosen[i] = int(np.argmax(distance))
+        distance = np.minimum(distance, np.sum((points - points[chosen[i]]) ** 2, axis=1))
+    return chosen
+
+
+def preprocess_scan(
+    cloud: np.ndarray,
+    num_points: int = 128,
+    voxel_size: float | None = None,
+    remove_outliers: bool = True,
+    outlier_neighbors: int = 16,
+    outlier_std_ratio: float = 2.5,
+    normal_neighbors: int = 16,
+    viewpoint: np.ndarray | None = None,
+    method: str = "fps",
+) -> np.ndarray:
+    """Turn a raw scan into a fixed-size ``(num_points, 6)`` cloud with oriented normals (open3d).
+
+    Steps: drop non-finite rows; statistical outlier removal; optional voxel down-sampling; normal
+    estimation on the remaining points (before thinning, where neighbourhoods are dense); then
+    ``num_points`` points by farthest-point sampling (``method="fps"``, even coverage) or uniformly at
+    random (``method="random"``, seed 0).
+
+    :raises ValueError: if fewer than ``num_points`` points survive, or on bad input.
+    """
+    if method not in ("fps", "random"):
+        raise ValueError(f"method must be 'fps' or 'random', got {method!r}")
+    array = np.asarray(cloud)
+    if array.ndim != 2 or array.shape[1] not in (3, 6):
+        raise ValueError(f"cloud must have shape (N, 3) or (N, 6), got {array.shape}")
+    array = array[np.all(np.isfinite(array), axis=1), :3].astype(np.float64)
+    validate_cloud(array, "cloud (finite rows)", min_points=max(num_points, 4))
+    pcd = to_open3d(array)
+    if remove_outliers:
+        pcd, _ = pcd.remove_statistical_outlier(nb_neighbors=outlier_neighbors, std_ratio=outlier_std_ratio)
+    if voxel_size is not None:
+        if voxel_size <= 0:
+            raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+        pcd = pcd.voxel_down_sample(voxel_size)
+    points = np.asarray(pcd.points)
+    if len(points) < num_points:
+        raise ValueError(
+            f"only {len(points)} points remain after outlier removal / down-sampling; {num_points} are needed"
+        )
+    with_normals = estimate_normals(points, k=normal_neighbors, viewpoint=viewpoint)
+    if method == "fps":
+        # open3d's C++ sampler (>= 0.17) starts at point 0 like farthest_point_indices.
+        return from_open3d(to_open3d(with_normals).farthest_point_down_sample(num_points))
+    indices = np.random.default_rng(0).choice(len(with_normals), size=num_points, replace=False)
+    return with_normals[np.sort(indices)]
+
+
+__all__ = [
+    "MIN_POINTS",
+    "estimate_normals",
+    "farthest_point_indices",
+    "from_open3d",
+    "preprocess_scan",
+    "to_open3d",
+    "validate_cloud",
+    "validate_pair",
+]

@@ -1,0 +1,279 @@
+"""Train the relative-rotation PointNet (``sb3-cher train-pose``, ``python -m sb3_cher.perception.train``).
+
+Pairs are generated on the fly from the train split of
+:func:`~sb3_cher.perception.objects.default_object_split` (split by object). The loss is the
+geodesic loss of Eq. 16 plus a weighted cross-entropy of the classification head on ``P_c``.
+TensorBoard logs, periodic checkpoints (model, optimiser, scheduler, step and generator state) and
+``--resume`` make long runs restartable; the final weights go to ``OUTPUT/pose_estimator.pt`` in the
+format :meth:`PoseEstimator.pretrained` loads.
+
+Example::
+
+    python -m sb3_cher.perception.train --config zoo_configs/pose_estimator.yml --seed 0 --output runs/pose
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from torch.nn import functional as F
+
+from sb3_cher.perception.estimator import save_weights
+from sb3_cher.perception.objects import ObjectSet, default_object_split
+from sb3_cher.perception.pointnet import PointNetConfig, RelativeRotationNet
+from sb3_cher.perception.rotations import geodesic_loss
+from sb3_cher.perception.sampling import PairBatch, PairGenerator, RotationDistribution
+
+
+@dataclass
+class TrainConfig:
+    """Training settings (the keys of ``zoo_configs/pose_estimator.yml``).
+
+    :param steps: gradient steps.
+    :param batch_size: pairs per step.
+    :param learning_rate: Adam learning rate at the start (cosine decay to ``final_learning_rate``).
+    :param classification_weight: weight of the cross-entropy term next to the geodesic loss.
+    :param num_points: points per frame.
+    :param noise_std: point-noise range ``[low, high]`` (drawn per pair), in object RMS radii.
+    :param rotation_weights: mixture weights of the relative-rotation magnitudes.
+    :param rotation_max_deg: upper angle of each mixture component (180 = uniform over SO(3)).
+    :param n_random_train: ``random_urdfs`` objects in the train split.
+    :param n_random_test: ``random_urdfs`` objects held out for evaluation.
+    :param named_test: named pybullet_data objects held out for evaluation.
+    :param eval_pairs: size of each fixed evaluation set.
+    :param eval_every: steps between evaluations (and TensorBoard eval scalars).
+    :param checkpoint_every: steps between checkpoints.
+    :param log_every: steps between training scalars.
+    :param num_threads: torch CPU threads.
+    :param model: :class:`PointNetConfig` fields.
+    """
+
+    steps: int = 3000
+    batch_size: int = 32
+    learning_rate: float = 1e-3
+    final_learning_rate: float = 1e-5
+    weight_decay: float = 0.0
+    classification_weight: float = 0.1
+    num_points: int = 128
+    noise_std: tuple[float, float] = (0.0, 0.02)
+    rotation_weights: tuple[float, ...] = (0.5, 0.25, 0.25)
+    rotation_max_deg: tuple[float, ...] = (12.0, 60.0, 180.0)
+    n_random_train: int = 100
+    n_random_test: int = 40
+    named_test: tuple[str, ...] = ("bunny", "mug", "stone")
+    eval_pairs: int = 256
+    eval_every: int = 500
+    checkpoint_every: int = 500
+    log_every: int = 50
+    num_threads: int = 1
+    model: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        with open(path) as handle:
+            values = yaml.safe_load(handle) or {}
+        unknown = set(values) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown keys in {path}: {sorted(unknown)}")
+        for key in ("noise_std", "rotation_weights", "rotation_max_deg", "named_test"):
+            if key in values:
+                values[key] = tuple(values[key])
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.__dict__.items()}
+
+
+def _evaluation_set(objects: ObjectSet, config: TrainConfig, seed: int) -> PairBatch:
+    generator = PairGenerator(
+        objects,
+        RotationDistribution(config.rotation_weights, config.rotation_max_deg),
+        config.num_points,
+        0.01,
+        seed=seed,
+    )
+    return generator.sample(config.eval_pairs)
+
+
+@torch.no_grad()
+def evaluate(model: RelativeRotationNet, batch: PairBatch, with_classes: bool) -> dict[str, float]:
+    """Median / p90 angular error (deg) and, if ``with_classes``, classification accuracy on ``batch``."""
+    was_training = model.training
+    model.eval()
+    rotation, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
+    errors = torch.rad2deg(
+        geodesic_loss(rotation, torch.from_numpy(batch.rotation), reduction="none")
+    ).numpy()
+    metrics = {
+        "median_error_deg": float(np.median(errors)),
+        "p90_error_deg": float(np.percentile(errors, 90)),
+    }
+    if with_classes and logits is not None:
+        predicted = logits.argmax(dim=1).numpy()
+        metrics["accuracy"] = float(np.mean(predicted == batch.class_id))
+    model.train(was_training)
+    return metrics
+
+
+def train(
+    config: TrainConfig, seed: int, output: Path, tensorboard_log: Path | None, resume: Path | None
+) -> Path:
+    """Run training; return the path of the final weights."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    torch.set_num_threads(config.num_threads)
+    torch.manual_seed(seed)
+    output.mkdir(parents=True, exist_ok=True)
+    train_objects, test_objects = default_object_split(
+        config.n_random_train, config.n_random_test, config.named_test
+    )
+    model_config = PointNetConfig.from_dict({**config.model, "num_classes": train_objects.num_classes})
+    model = RelativeRotationNet(model_config)
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
+    )
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+        optimizer, config.steps, eta_min=config.final_learning_rate
+    )
+    generator = PairGenerator(
+        train_objects,
+        RotationDistribution(config.rotation_weights, config.rotation_max_deg),
+        config.num_points,
+        config.noise_std,
+        seed=seed,
+    )
+    # Fixed evaluation sets: unseen objects for rotation, fresh samples of the train objects for classes.
+    eval_unseen = _evaluation_set(test_objects, config, seed=10_000 + seed)
+    eval_classes = _evaluation_set(train_objects, config, seed=20_000 + seed)
+
+    step = 0
+    if resume is not None:
+        checkpoint = torch.load(resume, map_location="cpu", weights_only=False)
+        model.load_state_dict(checkpoint["model"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        scheduler.load_state_dict(checkpoint["scheduler"])
+        generator.rng = pickle.loads(checkpoint["generator"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+        step = int(checkpoint["step"])
+        print(f"resumed from {resume} at step {step}")
+    writer = SummaryWriter(str(tensorboard_log)) if tensorboard_log is not None else None
+
+    def save_checkpoint() -> Path:
+        path = output / "checkpoint.pt"
+        torch.save(
+            {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "generator": pickle.dumps(generator.rng),
+                "torch_rng": torch.get_rng_state(),
+                "step": step,
+                "config": config.to_dict(),
+                "seed": seed,
+            },
+            path,
+        )
+        return path
+
+    model.train()
+    start = time.time()
+    history: list[dict] = []
+    while step < config.steps:
+        batch = generator.sample(config.batch_size)
+        rotation, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
+        rotation_loss = geodesic_loss(rotation, torch.from_numpy(batch.rotation))
+        loss = rotation_loss
+        class_loss = torch.zeros(())
+        if logits is not None and config.classification_weight > 0:
+            class_loss = F.cross_entropy(logits, torch.from_numpy(batch.class_id))
+            loss = loss + config.classification_weight * class_loss
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        if writer is not None and step % config.log_every == 0:
+            writer.add_scalar("train/geodesic_loss_deg", float(np.rad2deg(rotation_loss.item())), step)
+            writer.add_scalar("train/classification_loss", class_loss.item(), step)
+            writer.add_scalar("train/learning_rate", scheduler.get_last_lr()[0], step)
+        if step % config.eval_every == 0 or step == config.steps:
+            unseen = evaluate(model, eval_unseen, with_classes=False)
+            classes = evaluate(model, eval_classes, with_classes=True)
+            record = {
+                "step": step,
+                "elapsed_s": round(time.time() - start, 1),
+                "unseen_median_deg": round(unseen["median_error_deg"], 3),
+                "unseen_p90_deg": round(unseen["p90_error_deg"], 3),
+                "train_objects_median_deg": round(classes["median_error_deg"], 3),
+                "heldout_sample_accuracy": round(classes.get("accuracy", float("nan")), 4),
+            }
+            history.append(record)
+            print(json.dumps(record), flush=True)
+            if writer is not None:
+                writer.add_scalar("eval/unseen_median_error_deg", unseen["median_error_deg"], step)
+                writer.add_scalar("eval/unseen_p90_error_deg", unseen["p90_error_deg"], step)
+                writer.add_scalar("eval/train_objects_median_error_deg", classes["median_error_deg"], step)
+                if "accuracy" in classes:
+                    writer.add_scalar("eval/heldout_sample_accuracy", classes["accuracy"], step)
+        if step % config.checkpoint_every == 0 or step == config.steps:
+            save_checkpoint()
+    if writer is not None:
+        writer.close()
+    model.eval()
+    weights = output / "pose_estimator.pt"
+    save_weights(
+        weights,
+        model,
+        train_objects.class_names,
+        config=config.to_dict(),
+        seed=seed,
+        steps=step,
+        wall_time_s=round(time.time() - start, 1),
+        machine=f"{platform.machine()} {platform.processor() or ''} torch {torch.__version__}".strip(),
+        train_objects=train_objects.class_names,
+        test_objects=test_objects.class_names,
+    )
+    (output / "history.json").write_text(json.dumps(history, indent=1))
+    print(f"saved {weights}")
+    return weights
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sb3-cher train-pose", description="Train the PointNet relative-rotation estimator (Module II)."
+    )
+    parser.add_argument("--config", type=Path, default=None, help="YAML with TrainConfig keys")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=Path("runs/pose_estimator"), help="output folder")
+    parser.add_argument("--tensorboard-log", type=Path, default=None, help="TensorBoard log folder")
+    parser.add_argument("--resume", type=Path, default=None, help="checkpoint.pt to resume from")
+    parser.add_argument("--steps", type=int, default=None, help="override the config's number of steps")
+    return parser
+
+
+def train_pose_main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    config = TrainConfig.from_yaml(args.config) if args.config is not None else TrainConfig()
+    if args.steps is not None:
+        if args.steps <= 0:
+            raise ValueError(f"--steps must be positive, got {args.steps}")
+        config.steps = args.steps
+    if args.resume is not None and not args.resume.is_file():
+        raise ValueError(f"--resume checkpoint {args.resume} does not exist")
+    train(config, args.seed, args.output, args.tensorboard_log, args.resume)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(train_pose_main())

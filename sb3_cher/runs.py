@@ -1,0 +1,89 @@
+"""Reading the learning curves of an rl-zoo training run.
+
+A run folder made by ``sb3-cher train`` (rl_zoo3) holds ``0.monitor.csv`` (one row per training
+episode: return, length, wall time since start, and the ``info_keywords`` of the config, e.g.
+``is_success``, ``cost``, ``e1``, ``e2``) and, with ``--eval-freq``, ``evaluations.npz``
+(``timesteps``, ``results``, ``successes`` of each evaluation).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class RunCurves:
+    """Learning curves of one run.
+
+    :ivar episode_steps: cumulative env steps at the end of each training episode.
+    :ivar episode_wall_s: wall time (s since the start) at the end of each training episode.
+    :ivar episode_values: per-episode monitor columns (``r``, ``is_success``, ``e1``, ...).
+    :ivar eval_steps: env steps of each evaluation.
+    :ivar eval_success: success rate of each evaluation.
+    """
+
+    episode_steps: np.ndarray
+    episode_wall_s: np.ndarray
+    episode_values: dict[str, np.ndarray]
+    eval_steps: np.ndarray
+    eval_success: np.ndarray
+
+    def wall_time_at(self, steps: np.ndarray | float) -> np.ndarray:
+        """Wall time (s) at which training had done ``steps`` env steps (interpolated on episodes)."""
+        if len(self.episode_steps) == 0:
+            return np.full(np.shape(steps), np.nan)
+        return np.interp(steps, np.r_[0, self.episode_steps], np.r_[0, self.episode_wall_s])
+
+    def first_reaching(self, success_rate: float) -> tuple[float, float] | None:
+        """``(env steps, wall s)`` of the first evaluation with success >= ``success_rate``, else None."""
+        hits = np.flatnonzero(self.eval_success >= success_rate)
+        if len(hits) == 0:
+            return None
+        steps = float(self.eval_steps[hits[0]])
+        return steps, float(self.wall_time_at(steps))
+
+
+def read_monitor(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Read an SB3 ``monitor.csv``: cumulative steps, wall times and all numeric columns."""
+    with open(path) as f:
+        header = json.loads(f.readline().lstrip("#"))  # first line: {"t_start": ..., "env_id": ...}
+        del header
+        rows = list(csv.DictReader(f))
+    columns: dict[str, np.ndarray] = {}
+    for key in rows[0] if rows else []:
+        try:
+            columns[key] = np.array([float(row[key]) for row in rows])
+        except ValueError:
+            continue  # non-numeric column
+    if not rows:
+        return np.zeros(0), np.zeros(0), {}
+    return np.cumsum(columns["l"]), columns["t"], columns
+
+
+def read_run(run_dir: str | Path) -> RunCurves:
+    """Read the curves of a run folder (see the module docstring)."""
+    run_dir = Path(run_dir)
+    monitors = sorted(run_dir.glob("*monitor.csv"))
+    if not monitors:
+        raise FileNotFoundError(f"no monitor.csv in {run_dir}")
+    steps, wall, values = read_monitor(monitors[0])
+    if len(monitors) > 1:  # several training envs: their episodes interleave in time
+        parts = [read_monitor(m) for m in monitors]
+        wall = np.concatenate([p[1] for p in parts])
+        order = np.argsort(wall)
+        lengths = np.concatenate([p[2]["l"] for p in parts])[order]
+        steps, wall = np.cumsum(lengths), wall[order]
+        values = {k: np.concatenate([p[2][k] for p in parts])[order] for k in parts[0][2]}
+    eval_steps, eval_success = np.zeros(0), np.zeros(0)
+    eval_file = run_dir / "evaluations.npz"
+    if eval_file.is_file():
+        data = np.load(eval_file)
+        eval_steps = data["timesteps"].astype(float)
+        if "successes" in data:
+            eval_success = data["successes"].astype(float).mean(axis=1)
+    return RunCurves(steps, wall, values, eval_steps, eval_success)

@@ -1,0 +1,84 @@
+"""Training utilities usable from rl-zoo YAML files (``callback:`` entries)."""
+
+from __future__ import annotations
+
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import safe_mean
+
+
+class ThresholdCurriculumCallback(BaseCallback):
+    """Tighten the reward's distance threshold as the policy gets good at the current one.
+
+    A sparse reward at 0.05 m gives a policy no reason to end closer than about 0.03 m; a threshold
+    of 0.015 m from the start is a much sparser signal to learn from. This curriculum starts at
+    ``initial`` and multiplies the threshold by ``factor`` whenever the success rate of the last
+    ``window`` training episodes reaches ``success_rate``, down to ``final``. It calls the env's
+    ``set_distance_threshold`` on every sub-env, so hindsight relabelling (which recomputes rewards
+    with the env's ``compute_reward``) uses the new threshold from then on.
+
+    Use from a zoo YAML file::
+
+        callback:
+          - sb3_cher.training.ThresholdCurriculumCallback:
+              initial: 0.05
+              final: 0.015
+
+    :param initial: first threshold (m).
+    :param final: tightest threshold (m).
+    :param factor: multiplicative step in (0, 1).
+    :param success_rate: training success rate (over ``window`` episodes) that triggers a step.
+    :param window: number of recent episodes the success rate is measured on; after a step the
+        window is emptied so the rate is measured at the new threshold.
+    :param verbose: 1 prints each step.
+    """
+
+    def __init__(
+        self,
+        initial: float = 0.05,
+        final: float = 0.015,
+        factor: float = 0.8,
+        success_rate: float = 0.8,
+        window: int = 50,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        if not 0 < final <= initial:
+            raise ValueError(f"need 0 < final <= initial, got final={final!r}, initial={initial!r}")
+        if not 0 < factor < 1:
+            raise ValueError(f"factor must be in (0, 1), got {factor!r}")
+        if not 0 < success_rate <= 1:
+            raise ValueError(f"success_rate must be in (0, 1], got {success_rate!r}")
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window!r}")
+        self.initial, self.final, self.factor = float(initial), float(final), float(factor)
+        self.success_rate, self.window = float(success_rate), int(window)
+        self.threshold = self.initial
+        self._successes: list[float] = []
+
+    def _on_training_start(self) -> None:
+        # A resumed run continues from the threshold the env was left at, if the env keeps one.
+        current = self.training_env.get_attr("distance_threshold", indices=[0])[0]
+        if current is not None and self.final <= current <= self.initial:
+            self.threshold = float(current)
+        self._apply()
+
+    def _apply(self) -> None:
+        self.training_env.env_method("set_distance_threshold", self.threshold)
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if done and "is_success" in info:
+                self._successes.append(float(info["is_success"]))
+        self._successes = self._successes[-self.window :]
+        if (
+            self.threshold > self.final
+            and len(self._successes) >= self.window
+            and safe_mean(self._successes) >= self.success_rate
+        ):
+            self.threshold = max(self.final, self.threshold * self.factor)
+            self._successes = []
+            self._apply()
+            if self.verbose:
+                print(f"[curriculum] step {self.num_timesteps}: distance threshold -> {self.threshold:.4f} m")
+        self.logger.record("train/distance_threshold", self.threshold)
+        return True

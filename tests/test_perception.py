@@ -1,0 +1,373 @@
+"""Tests of Module II perception: SO(3) helpers, meshes and sampling, open3d preprocessing, ICP,
+the PointNet estimator, bad input and a tiny training run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_cher.perception import (
+    ObjectSet,
+    PoseEstimator,
+    angular_distance,
+    axis_angle_to_matrix,
+    cube_mesh,
+    geodesic_loss,
+    icp_register,
+    load_mesh_folder,
+    preprocess_scan,
+    project_to_so3,
+    random_rotations,
+    random_satellite_mesh,
+    render_partial_view,
+    rotation_axis_angle,
+    sample_pair,
+    sample_surface,
+    symmetric_icp_register,
+)
+from sb3_cher.perception.objects import box_mesh
+from sb3_cher.perception.pointnet import PointNetConfig, RelativeRotationNet
+from sb3_cher.perception.rotations import random_rotations_with_angle
+from sb3_cher.perception.sampling import normalize_pair, transform_cloud
+
+torch.set_num_threads(1)
+
+
+def _is_rotation(matrices: np.ndarray, atol: float = 1e-5) -> bool:
+    gram = np.swapaxes(matrices, -1, -2) @ matrices
+    return bool(np.allclose(gram, np.eye(3), atol=atol) and np.all(np.linalg.det(matrices) > 0))
+
+
+# ---------------------------------------------------------------------------- SO(3)
+def test_svd_projection_gives_rotations_and_finite_gradient_at_identity():
+    generator = torch.Generator().manual_seed(0)
+    matrices = torch.randn(64, 9, generator=generator, dtype=torch.float64)
+    rotations = project_to_so3(matrices)
+    assert _is_rotation(rotations.numpy(), atol=1e-10)
+    # Projecting a rotation is the identity map.
+    assert torch.allclose(project_to_so3(rotations), rotations, atol=1e-10)
+    # The closed-form gradient agrees with finite differences, including for det(M) < 0 inputs.
+    sample = torch.randn(6, 3, 3, generator=generator, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(project_to_so3, (sample,))
+    # Repeated singular values (exact identity) would give NaN through autograd of torch.linalg.svd.
+    identity = torch.eye(3, dtype=torch.float64).repeat(2, 1, 1).requires_grad_(True)
+    (
+        project_to_so3(identity) * torch.randn(2, 3, 3, generator=generator, dtype=torch.float64)
+    ).sum().backward()
+    assert torch.all(torch.isfinite(identity.grad))
+
+
+def test_geodesic_loss_equals_angle_and_stays_finite_near_180_degrees():
+    rng = np.random.default_rng(0)
+    angles = np.array([0.0, 1e-3, 0.1, 1.0, 2.0, 3.0, np.pi - 1e-3])
+    base = random_rotations(len(angles), rng)
+    relative = random_rotations_with_angle(angles, rng)
+    predicted = torch.from_numpy(relative @ base)
+    loss = geodesic_loss(predicted, torch.from_numpy(base), reduction="none")
+    assert np.allclose(loss.numpy(), angles, atol=2e-3)  # the clamps move only the ends, by < 2e-3 rad
+    assert np.allclose(loss.numpy()[1:-1], angles[1:-1], atol=1e-6)
+    # Exactly opposite (180 deg) and exactly equal: gradients stay finite.
+    flip = torch.from_numpy(axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), np.pi) @ base[0])
+    for target in (flip, torch.from_numpy(base[0])):
+        prediction = torch.from_numpy(base[0]).clone().requires_grad_(True)
+        geodesic_loss(prediction[None], target[None]).backward()
+        assert torch.all(torch.isfinite(prediction.grad))
+    with pytest.raises(ValueError, match="shape mismatch"):
+        geodesic_loss(predicted[:2], torch.from_numpy(base))
+
+
+@pytest.mark.parametrize("angle", [1e-9, 1e-6, 1e-3, 0.5, 1.5, 2.5, np.pi - 1e-4, np.pi - 1e-8, np.pi])
+def test_rotation_axis_angle_round_trip(angle):
+    rng = np.random.default_rng(1)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    rotation = axis_angle_to_matrix(axis, angle)
+    estimated_axis, estimated_angle = rotation_axis_angle(rotation)
+    assert abs(estimated_angle - angle) < 1e-7
+    assert np.allclose(rotation @ estimated_axis, estimated_axis, atol=1e-7)  # R n = n (Eq. 17)
+    if angle >= np.pi - 1e-6:
+        assert abs(abs(estimated_axis @ axis) - 1.0) < 1e-6  # n and -n are the same rotation at pi
+    else:
+        assert np.allclose(estimated_axis, axis, atol=1e-6)
+        assert np.allclose(axis_angle_to_matrix(estimated_axis, estimated_angle), rotation, atol=1e-9)
+
+
+def test_rotation_axis_angle_batched_identity_and_bad_input():
+    rng = np.random.default_rng(2)
+    rotations = random_rotations(50, rng)
+    axes, angles = rotation_axis_angle(rotations)
+    assert axes.shape == (50, 3) and angles.shape == (50,)
+    assert np.allclose(axis_angle_to_matrix(axes, angles), rotations, atol=1e-8)
+    axis, angle = rotation_axis_angle(np.eye(3))
+    assert angle == 0.0 and np.allclose(axis, [0, 0, 1])
+    with pytest.raises(ValueError, match="not a rotation"):
+        rotation_axis_angle(2 * np.eye(3))
+    with pytest.raises(ValueError, match="not a rotation"):
+        rotation_axis_angle(np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(ValueError, match="shape"):
+        rotation_axis_angle(np.eye(4))
+    with pytest.raises(ValueError, match="NaN"):
+        rotation_axis_angle(np.full((3, 3), np.nan))
+
+
+# ---------------------------------------------------------------------------- meshes and sampling
+def test_box_faces_point_outwards_and_normalisation_gives_unit_rms_radius():
+    box = box_mesh((0.5, 1.0, 2.0), centre=(3.0, -1.0, 0.5))
+    outward = np.einsum("ij,ij->i", box.face_normals, box.corners.mean(axis=1) - np.array([3.0, -1.0, 0.5]))
+    assert np.all(outward > 0)
+    rng = np.random.default_rng(0)
+    for mesh in (box, random_satellite_mesh(rng), cube_mesh(3.0)):
+        points = sample_surface(mesh.normalized(), 20000, rng)[:, :3]
+        assert np.allclose(points.mean(axis=0), 0.0, atol=0.03)
+        assert abs(np.sqrt((points**2).sum(1).mean()) - 1.0) < 0.02
+
+
+def test_sample_surface_shapes_and_points_lie_on_the_surface():
+    rng = np.random.default_rng(0)
+    cube = cube_mesh(2.0)
+    cloud = sample_surface(cube, 128, rng)
+    assert cloud.shape == (128, 6)
+    assert np.allclose(np.linalg.norm(cloud[:, 3:], axis=1), 1.0)
+    # Every point lies on a face: its largest coordinate is the half side, along its normal.
+    assert np.allclose(np.abs(cloud[:, :3]).max(axis=1), 1.0)
+    assert np.allclose(np.einsum("ij,ij->i", cloud[:, :3], cloud[:, 3:]), 1.0)
+
+
+def test_sample_pair_follows_the_rotation_convention():
+    """Frame b is frame a rotated by R (b ~ R a): rotating b back by R^T puts it on the same cube."""
+    rng = np.random.default_rng(3)
+    cube = cube_mesh(2.0)
+    rotation = random_rotations(1, rng)[0]
+    base = random_rotations(1, rng)[0]
+    a, b = sample_pair(cube, rotation, rng, num_points=256, noise_std=0.0, base_rotation=base)
+    assert a.shape == b.shape == (256, 6)
+    assert not np.allclose(a, b)  # each frame samples its own points
+    back_a = transform_cloud(a, base.T)
+    back_b = transform_cloud(b, (rotation @ base).T)
+    half_a, half_b = np.abs(back_a[:, :3]).max(axis=1), np.abs(back_b[:, :3]).max(axis=1)
+    # Both clouds are normalised by the same scale, so both put the faces at the same distance.
+    assert np.std(half_a) < 0.05 and np.std(half_b) < 0.05
+    assert abs(half_a.mean() - half_b.mean()) < 0.05
+
+
+def test_normalize_pair_and_degenerate_clouds():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(100, 3)) * 5 + 10
+    b = rng.normal(size=(100, 3)) * 5 - 3
+    na, nb, scale = normalize_pair(a, b)
+    assert np.allclose(na.mean(0), 0) and np.allclose(nb.mean(0), 0)
+    assert abs(0.5 * ((na**2).sum(1).mean() + (nb**2).sum(1).mean()) - 1.0) < 1e-9
+    assert scale > 1
+    with pytest.raises(ValueError, match="degenerate"):
+        normalize_pair(np.ones((20, 3)), np.ones((20, 3)))
+
+
+def test_object_set_split_is_by_object_and_folder_loader(tmp_path):
+    import open3d as o3d
+
+    # YCB-like: <object>/google_16k/textured.obj preferred over <object>/poisson/textured.ply.
+    box = o3d.geometry.TriangleMesh.create_box(1.0, 2.0, 3.0)
+    sphere = o3d.geometry.TriangleMesh.create_sphere(1.0)
+    (tmp_path / "ycb" / "003_cracker_box" / "google_16k").mkdir(parents=True)
+    (tmp_path / "ycb" / "003_cracker_box" / "poisson").mkdir(parents=True)
+    o3d.io.write_triangle_mesh(str(tmp_path / "ycb" / "003_cracker_box" / "google_16k" / "textured.obj"), box)
+    o3d.io.write_triangle_mesh(str(tmp_path / "ycb" / "003_cracker_box" / "poisson" / "textured.ply"), sphere)
+    # ContactDB-like: flat folder of PLY files.
+    (tmp_path / "contactdb").mkdir()
+    o3d.io.write_triangle_mesh(str(tmp_path / "contactdb" / "mug.ply"), box)
+    o3d.io.write_triangle_mesh(str(tmp_path / "contactdb" / "apple.stl"), sphere.compute_triangle_normals())
+    ycb = load_mesh_folder(tmp_path / "ycb")
+    assert [m.name for m in ycb] == ["003_cracker_box"]
+    assert len(ycb[0].vertices) == 8  # the box (google_16k), not the sphere (poisson)
+    contactdb = load_mesh_folder(tmp_path / "contactdb")
+    assert [m.name for m in contactdb] == ["apple", "mug"]
+    with pytest.raises(ValueError, match="no"):
+        load_mesh_folder(tmp_path / "ycb" / "003_cracker_box" / "missing")
+
+    objects = ObjectSet([*ycb, *contactdb, cube_mesh()], procedural_satellite=True)
+    train, test = objects.split(test_fraction=0.34, seed=0)
+    assert set(train.class_names).isdisjoint(test.class_names)
+    assert "satellite" in train.class_names and "satellite" not in test.class_names
+    assert len(train.class_names) + len(test.class_names) == objects.num_classes
+
+
+def test_partial_view_sees_only_the_side_facing_the_sensor():
+    rng = np.random.default_rng(0)
+    cube = cube_mesh(1.0)
+    sensor = np.array([3.0, 0.0, 0.0])
+    view = render_partial_view(cube, np.eye(3), sensor, num_rays=400, rng=rng)
+    assert 100 < len(view) <= 400
+    # Axis-aligned cube seen from +x: every hit lies on the +x face, normals towards the sensor.
+    assert np.allclose(view[:, 0], 0.5, atol=1e-3)
+    assert np.allclose(view[:, 3:], [1.0, 0.0, 0.0], atol=1e-3)
+    with pytest.raises(ValueError, match="inside"):
+        render_partial_view(cube, np.eye(3), np.array([0.1, 0.0, 0.0]))
+
+
+# ---------------------------------------------------------------------------- preprocessing
+def test_preprocess_scan_returns_fixed_count_with_oriented_normals():
+    rng = np.random.default_rng(0)
+    dense = sample_surface(cube_mesh(1.0), 3000, rng)[:, :3]
+    outliers = rng.uniform(5.0, 6.0, size=(5, 3))
+    scan = np.concatenate([dense, outliers, [[np.nan, 0.0, 0.0]]])
+    cloud = preprocess_scan(scan, num_points=128, voxel_size=0.02)
+    assert cloud.shape == (128, 6)
+    assert np.abs(cloud[:, :3]).max() < 0.6  # outliers and the NaN row are gone
+    assert np.allclose(np.linalg.norm(cloud[:, 3:], axis=1), 1.0, atol=1e-6)
+    # Outward orientation on a cube: normal . point > 0.
+    assert np.mean(np.einsum("ij,ij->i", cloud[:, :3], cloud[:, 3:]) > 0) > 0.95
+    with pytest.raises(ValueError, match="points remain"):
+        preprocess_scan(dense[:200], num_points=128, voxel_size=0.5)
+
+
+# ---------------------------------------------------------------------------- ICP
+def test_icp_variants_recover_a_small_rotation():
+    rng = np.random.default_rng(4)
+    satellite = random_satellite_mesh(rng).normalized()
+    errors_open3d, errors_symmetric = [], []
+    for _ in range(8):
+        rotation = random_rotations_with_angle(np.array([np.deg2rad(6.0)]), rng)[0]
+        a, b = sample_pair(satellite, rotation, rng, num_points=128, noise_std=0.01)
+        errors_open3d.append(np.rad2deg(angular_distance(icp_register(a, b).rotation, rotation)))
+        errors_symmetric.append(np.rad2deg(angular_distance(symmetric_icp_register(a, b).rotation, rotation)))
+    # The identity is 6 deg off: both must do much better; the symmetric variant is the more accurate.
+    assert np.median(errors_open3d) < 4.0
+    assert np.median(errors_symmetric) < 1.5
+    assert np.median(errors_symmetric) < np.median(errors_open3d)
+
+
+# ---------------------------------------------------------------------------- estimator and bad input
+@pytest.fixture(scope="module")
+def small_network_estimator() -> PoseEstimator:
+    torch.manual_seed(0)
+    model = RelativeRotationNet(
+        PointNetConfig(encoder_channels=(16, 32, 64), latent_dims=(64, 32), head_hidden=16)
+    )
+    return PoseEstimator(method="network", model=model.eval())
+
+
+def test_estimator_output_is_a_rotation_for_any_input_layout(small_network_estimator):
+    rng = np.random.default_rng(0)
+    a, b = sample_pair(cube_mesh(), np.eye(3), rng, num_points=200)
+    rotation = small_network_estimator.relative_rotation(a, b)
+    assert rotation.shape == (3, 3) and _is_rotation(rotation)
+    # (N, 3) input: normals estimated; float32 accepted; batched equals single.
+    assert _is_rotation(
+        small_network_estimator.relative_rotation(a[:, :3].astype(np.float32), b[:, :3].astype(np.float32))
+    )
+    batched = small_network_estimator.relative_rotations(np.stack([a, a]), np.stack([b, b]))
+    assert batched.shape == (2, 3, 3) and np.allclose(batched[0], rotation, atol=1e-5)
+    # Translation and a common scale do not change the estimate (the estimator normalises).
+    shifted = small_network_estimator.relative_rotation(
+        a * [7, 7, 7, 1, 1, 1] + [1, 2, 3, 0, 0, 0], b * [7, 7, 7, 1, 1, 1]
+    )
+    assert np.allclose(shifted, rotation, atol=1e-4)
+
+
+@pytest.mark.parametrize("method", ["network", "icp"])
+def test_bad_input_raises_value_error(method, small_network_estimator):
+    estimator = small_network_estimator if method == "network" else PoseEstimator(method="icp")
+    rng = np.random.default_rng(0)
+    good, _ = sample_pair(cube_mesh(), np.eye(3), rng, num_points=64)
+    nan_cloud = good.copy()
+    nan_cloud[3, 1] = np.nan
+    inf_cloud = good.copy()
+    inf_cloud[0, 0] = np.inf
+    cases = {
+        "empty": (np.zeros((0, 6)), good),
+        "at least": (good[:5], good),
+        "NaN or inf": (nan_cloud, good),
+        "NaN or inf ": (good, inf_cloud),
+        "shape": (good[:, :4], good[:, :4]),
+        "shape ": (good[None], good[None]),
+        "mismatched dtypes": (good.astype(np.float32), good),
+        "columns": (good[:, :3], good),
+        "degenerate": (np.ones((64, 3)), np.ones((64, 3))),
+        "float32 or float64": (good.astype(np.int64), good.astype(np.int64)),
+        "zero-length normals": (np.concatenate([good[:, :3], np.zeros((64, 3))], axis=1), good),
+    }
+    for message, (a, b) in cases.items():
+        with pytest.raises(ValueError, match=message.strip()):
+            estimator.relative_rotation(a, b)
+    with pytest.raises(ValueError, match="unknown method"):
+        PoseEstimator(method="magic")
+    with pytest.raises(ValueError, match="clouds a"):
+        estimator.relative_rotations([good], [good, good])
+
+
+# ---------------------------------------------------------------------------- shipped weights
+def test_shipped_weights_load_and_beat_the_identity():
+    from sb3_cher.perception import pretrained_weights_path, random_urdf_mesh
+
+    assert pretrained_weights_path().is_file(), "sb3_cher/pretrained/pose_estimator.pt is missing"
+    network = PoseEstimator.pretrained()
+    hybrid = PoseEstimator.pretrained(method="hybrid")
+    rng = np.random.default_rng(7)
+    unseen = [random_urdf_mesh(999 - i).normalized() for i in range(4)]  # held out from training
+    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(30.0, 90.0, size=12)), rng)
+    pairs = [sample_pair(unseen[i % 4], rotations[i], rng, 128, 0.01) for i in range(12)]
+    estimates = network.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
+    errors = np.rad2deg(angular_distance(estimates, rotations))
+    identity_errors = np.rad2deg(angular_distance(np.eye(3), rotations))
+    assert np.median(errors) < 0.5 * np.median(identity_errors)
+    # Tracking regime (1.4-7.2 deg per frame): the hybrid reaches about half a degree.
+    small = random_rotations_with_angle(np.deg2rad(np.full(6, 5.0)), rng)
+    satellite_pairs = [sample_pair(random_satellite_mesh(rng).normalized(), r, rng, 128, 0.01) for r in small]
+    small_errors = np.rad2deg(
+        angular_distance(
+            hybrid.relative_rotations([a for a, _ in satellite_pairs], [b for _, b in satellite_pairs]), small
+        )
+    )
+    assert np.median(small_errors) < 1.5
+    name, probabilities = network.classify(*satellite_pairs[0])
+    assert name in network.class_names and abs(probabilities.sum() - 1.0) < 1e-5
+
+
+# ---------------------------------------------------------------------------- training entry point
+def test_tiny_training_run_checkpoints_and_resumes(tmp_path):
+    import yaml
+
+    from sb3_cher.perception.estimator import load_weights
+    from sb3_cher.perception.train import train_pose_main
+
+    config = {
+        "steps": 4,
+        "batch_size": 4,
+        "n_random_train": 3,
+        "n_random_test": 2,
+        "named_test": ["bunny"],
+        "eval_pairs": 8,
+        "eval_every": 2,
+        "checkpoint_every": 2,
+        "log_every": 1,
+        "model": {"encoder_channels": [16, 32, 64], "latent_dims": [64, 32], "head_hidden": 16},
+    }
+    path = tmp_path / "tiny.yml"
+    path.write_text(yaml.safe_dump(config))
+    output = tmp_path / "run"
+    args = [
+        "--config",
+        str(path),
+        "--seed",
+        "1",
+        "--output",
+        str(output),
+        "--tensorboard-log",
+        str(output / "tb"),
+    ]
+    assert train_pose_main(args) == 0
+    checkpoint = torch.load(output / "checkpoint.pt", weights_only=False)
+    assert checkpoint["step"] == 4
+    model, class_names, metadata = load_weights(output / "pose_estimator.pt")
+    assert metadata["steps"] == 4 and "cube" in class_names and "satellite" in class_names
+    assert "bunny" not in class_names  # split by object
+    assert any((output / "tb").iterdir())
+    before = {k: v.clone() for k, v in checkpoint["model"].items()}
+    assert train_pose_main([*args, "--resume", str(output / "checkpoint.pt"), "--steps", "6"]) == 0
+    resumed = torch.load(output / "checkpoint.pt", weights_only=False)
+    assert resumed["step"] == 6
+    assert any(not torch.equal(before[k], resumed["model"][k]) for k in before)  # it kept training
+    with pytest.raises(ValueError, match="unknown keys"):
+        (tmp_path / "bad.yml").write_text("stepz: 3\n")
+        train_pose_main(["--config", str(tmp_path / "bad.yml"), "--output", str(output)])

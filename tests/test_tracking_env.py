@@ -1,0 +1,218 @@
+"""Tests of SpaceRobotDualArmTracking-v0 (envs/tracking_env.py)."""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
+
+ENV_ID = "SpaceRobotDualArmTracking-v0"
+ZERO = np.zeros(12)
+
+
+@pytest.fixture(scope="module")
+def env():
+    environment = SpaceRobotDualArmTrackingEnv(spin_rate=2.0, rotation_source="true")
+    yield environment
+    environment.close()
+
+
+def _run(environment, steps, seed=0, options=None):
+    obs, info = environment.reset(seed=seed, options=options)
+    history = []
+    for _ in range(steps):
+        obs, _, terminated, _, info = environment.step(ZERO)
+        assert not terminated
+        history.append((obs, info))
+    return history
+
+
+def test_reset_designates_the_true_targets_and_reports_tracking_info(env):
+    obs, info = env.reset(seed=3)
+    np.testing.assert_allclose(obs["desired_goal"], info["true_targets"], atol=1e-6)
+    assert env.observation_space.contains(obs)
+    for key in (
+        "true_targets",
+        "predicted_targets",
+        "estimate_failed",
+        "num_coasts",
+        "spin_rate_true",
+        "spin_axis_true",
+        "spin_rate_estimate",
+        "spin_axis_estimate",
+        "orientation_error_deg",
+    ):
+        assert key in info
+    assert np.isnan(info["spin_rate_estimate"])  # nothing measured yet
+    assert info["spin_rate_true"] == pytest.approx(2.0)
+
+
+def test_targets_move_on_circles_inside_the_trained_workspace(env):
+    history = _run(env, 60, seed=1)
+    targets = np.stack([info["true_targets"].reshape(2, 3) for _, info in history])
+    rel = targets - env.object.center
+    axial = rel @ env.object.axis
+    radial = np.linalg.norm(rel - axial[..., None] * env.object.axis, axis=-1)
+    np.testing.assert_allclose(radial, 0.15, atol=1e-9)  # the paper's radius
+    # Speed |omega| r on each circle.
+    speeds = np.linalg.norm(np.diff(targets, axis=0), axis=-1) / env.dt
+    np.testing.assert_allclose(speeds, 2 * 0.15 * np.sin(0.05) / 0.05, rtol=1e-6)
+    # Both nominal circles lie where the task samples its goals (5th-95th percentile box per arm).
+    rng = np.random.default_rng(7)
+    goals = np.array([env.task.sample_goal(rng) for _ in range(300)]).reshape(-1, 2, 3)
+    low, high = np.percentile(goals, 5, axis=0), np.percentile(goals, 95, axis=0)
+    angles = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    e1 = np.cross(env.nominal_axis, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(env.nominal_axis, e1)
+    circle = 0.15 * (np.cos(angles)[:, None] * e1 + np.sin(angles)[:, None] * e2)
+    for arm in range(2):
+        points = env.circle_centers[arm] + circle
+        assert np.all(points >= low[arm]) and np.all(points <= high[arm]), arm
+
+
+def test_desired_goal_is_the_prediction_and_rewards_use_the_truth(env):
+    history = _run(env, 40, seed=2)
+    for k, (obs, info) in enumerate(history[10:], start=10):
+        # Exact rotations: the one-step prediction matches the true next target position.
+        nxt = (
+            history[k + 1][1]["true_targets"]
+            if k + 1 < len(history)
+            else env.object.target_positions(info["time"] + env.dt).reshape(6)
+        )
+        np.testing.assert_allclose(obs["desired_goal"], nxt, atol=2e-3)
+        np.testing.assert_allclose(obs["desired_goal"], info["predicted_targets"], atol=1e-6)
+        e1 = np.linalg.norm(obs["achieved_goal"][:3] - info["true_targets"][:3])
+        assert info["e1"] == pytest.approx(e1, abs=1e-5)  # against the TRUE target, not the prediction
+    last = history[-1][1]
+    assert last["spin_rate_estimate"] == pytest.approx(2.0, rel=1e-3)
+    np.testing.assert_allclose(last["spin_axis_estimate"], last["spin_axis_true"], atol=1e-3)
+
+
+def test_failed_estimates_coast_and_are_reported():
+    environment = SpaceRobotDualArmTrackingEnv(
+        spin_rate=1.5, rotation_source="true", frame_drop_probability=0.4, max_episode_steps=60
+    )
+    history = _run(environment, 60, seed=4)
+    failed = [info["estimate_failed"] for _, info in history]
+    assert 10 < sum(failed) < 50
+    # The predictor coasts on every failure after its first measurement (before it, it cannot).
+    first_good = failed.index(False)
+    assert history[-1][1]["num_coasts"] == sum(failed[first_good:])
+    assert "points" in next(info["estimate_error"] for _, info in history if info["estimate_failed"])
+    # Coasting on a good spin estimate keeps the prediction on the target.
+    obs, info = history[-1]
+    truth = environment.object.target_positions(info["time"] + environment.dt).reshape(6)
+    assert np.linalg.norm(obs["desired_goal"] - truth) < 0.01
+    environment.close()
+
+
+class _BrokenEstimator:
+    """Always fails (as an estimator does on too few points), or returns a non-rotation."""
+
+    def __init__(self, mode: str) -> None:
+        self.mode = mode
+
+    def relative_rotation(self, cloud_a, cloud_b):
+        if self.mode == "raise":
+            raise ValueError("too few points")
+        return np.full((3, 3), np.nan)
+
+
+@pytest.mark.parametrize("mode", ["raise", "nan"])
+def test_broken_estimator_never_crashes_the_episode(mode):
+    environment = SpaceRobotDualArmTrackingEnv(
+        spin_rate=1.0,
+        rotation_source="estimator",
+        pose_estimator=_BrokenEstimator(mode),
+        max_episode_steps=10,
+    )
+    obs0, _ = environment.reset(seed=0)
+    history = _run(environment, 10, seed=0)
+    assert all(info["estimate_failed"] for _, info in history)
+    # No estimate ever: the desired goals stay at the designated targets.
+    np.testing.assert_allclose(history[-1][0]["desired_goal"], obs0["desired_goal"])
+    environment.close()
+
+
+def test_perception_estimator_and_icp_sources_follow_the_spin():
+    from sb3_cher.perception.estimator import PoseEstimator
+
+    results = {}
+    estimator = PoseEstimator(method="symmetric_icp")  # the perception module's interface, no weights
+    for source, kwargs in (("icp", {}), ("estimator", {"pose_estimator": estimator})):
+        environment = SpaceRobotDualArmTrackingEnv(
+            spin_rate=-2.0, rotation_source=source, max_episode_steps=40, **kwargs
+        )
+        history = _run(environment, 40, seed=5)
+        errors = [
+            np.linalg.norm(history[k][0]["desired_goal"] - history[k + 1][1]["true_targets"])
+            for k in range(20, 39)
+        ]
+        last = history[-1][1]
+        results[source] = (float(np.mean(errors)), last["spin_rate_estimate"])
+        assert not any(info["estimate_failed"] for _, info in history)
+        np.testing.assert_allclose(last["spin_axis_estimate"], last["spin_axis_true"], atol=0.05)
+        environment.close()
+    # Measured: about 1 mm (icp, drift-free registration against the first scan) and 10 mm (two-frame
+    # estimates, whose errors accumulate); the bounds leave room for other seeds and platforms.
+    assert results["icp"][0] < 0.005, results
+    assert results["estimator"][0] < 0.04, results
+    assert results["icp"][0] < results["estimator"][0]
+    assert results["icp"][1] == pytest.approx(2.0, rel=0.05)
+
+
+def test_reset_options_and_bad_arguments():
+    environment = SpaceRobotDualArmTrackingEnv(max_episode_steps=5)
+    _, info = environment.reset(seed=0, options={"spin_rate": 0.7, "axis": [0.0, 1.0, 0.0]})
+    assert info["spin_rate_true"] == pytest.approx(0.7)
+    np.testing.assert_allclose(info["spin_axis_true"], [0.0, 1.0, 0.0])
+    rates = [environment.reset(seed=s)[1]["spin_rate_true"] for s in range(8)]
+    assert all(0.5 <= r <= 2.5 for r in rates) and len(set(rates)) == 8
+    with pytest.raises(ValueError, match="spin_rate"):
+        environment.reset(options={"spin_rate": 100.0})
+    with pytest.raises(ValueError, match="axis"):
+        environment.reset(options={"axis": [0.0, 0.0, 0.0]})
+    environment.close()
+    with pytest.raises(ValueError, match="rotation_source"):
+        SpaceRobotDualArmTrackingEnv(rotation_source="magic")
+    with pytest.raises(ValueError, match="prediction_method"):
+        SpaceRobotDualArmTrackingEnv(prediction_method="ukf")
+    with pytest.raises(TypeError, match="relative_rotation"):
+        SpaceRobotDualArmTrackingEnv(rotation_source="estimator", pose_estimator=object())
+    with pytest.raises(ValueError, match="horizon_steps"):
+        SpaceRobotDualArmTrackingEnv(prediction_horizon=-1)
+
+
+def test_render_shows_the_satellite_and_pickle_round_trip():
+    environment = SpaceRobotDualArmTrackingEnv(
+        spin_rate=1.0, render_mode="rgb_array", render_width=96, render_height=72, max_episode_steps=5
+    )
+    environment.reset(seed=0)
+    with_object = environment.render()
+    client = environment.bullet_client
+    client.resetBasePositionAndOrientation(environment._object_body, [50.0, 0.0, 0.0], [0, 0, 0, 1])
+    without_object = environment.render()
+    assert with_object.shape == (72, 96, 3)
+    assert np.mean(np.any(with_object != without_object, axis=-1)) > 0.02  # the satellite is drawn
+    clone = pickle.loads(pickle.dumps(environment))
+    assert clone.spin_rate == 1.0 and clone.render_mode == "rgb_array"
+    clone.close()
+    environment.close()
+
+
+def test_gym_make_with_the_registered_id():
+    if ENV_ID not in gym.registry:  # the ID the lead registers in envs/__init__.py
+        gym.register(
+            id=ENV_ID,
+            entry_point="sb3_cher.envs.tracking_env:SpaceRobotDualArmTrackingEnv",
+            max_episode_steps=200,
+        )
+    environment = gym.make(ENV_ID, spin_rate=1.0)
+    obs, _ = environment.reset(seed=0)
+    obs, *_ = environment.step(environment.action_space.sample())
+    assert obs["desired_goal"].shape == (6,)
+    environment.close()

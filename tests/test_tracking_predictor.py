@@ -1,0 +1,297 @@
+"""Tests of the target predictors (EKF of Eqs. 18-21 and the spin filter), the spinning-object
+ground truth and the Theorem 1 helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_cher.tracking import (
+    SpinFilter,
+    SpinningObject,
+    TargetPredictor,
+    axis_angle,
+    convergence_time_bound,
+    measured_convergence_time,
+    prediction_error_bound,
+    tracking_error_bound,
+)
+from sb3_cher.tracking.so3 import exp_map, random_rotation, validate_rotation
+
+DT = 0.05
+
+
+def _object(spin_rate: float = 1.5, axis=(0.3, 1.0, -0.2)) -> SpinningObject:
+    return SpinningObject.with_two_targets(center=(0.9, 0.0, 0.4), axis=axis, spin_rate=spin_rate)
+
+
+def _run(predictor: TargetPredictor, obj: SpinningObject, steps: int, noise_deg: float = 0.0, seed: int = 0):
+    """Feed ``steps`` relative rotations (with noise of ``noise_deg`` degrees) and return the errors of
+    the one-step prediction against the true future positions, per step."""
+    rng = np.random.default_rng(seed)
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    errors = []
+    for k in range(1, steps + 1):
+        rot = obj.relative_rotation((k - 1) * DT, k * DT)
+        if noise_deg > 0:
+            rot = rot @ exp_map(_unit(rng) * np.deg2rad(noise_deg))
+        predictor.update(rot)
+        future = obj.target_positions((k + predictor.horizon_steps) * DT)
+        errors.append(np.linalg.norm(predictor.predict() - future, axis=1).max())
+    return np.array(errors)
+
+
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+# ------------------------------------------------------------------------ ground truth
+def test_spinning_object_targets_move_on_circles_of_the_paper_radius():
+    obj = _object(spin_rate=2.0)
+    times = np.linspace(0.0, 3.0, 61)
+    positions = np.stack([obj.target_positions(t) for t in times])  # (T, 2, 3)
+    rel = positions - obj.center
+    axial = rel @ obj.axis
+    radial = np.linalg.norm(rel - axial[..., None] * obj.axis, axis=-1)
+    np.testing.assert_allclose(radial, 0.15, atol=1e-12)
+    np.testing.assert_allclose(
+        axial, np.broadcast_to(axial[0], axial.shape), atol=1e-12
+    )  # constant along the axis
+    assert axial[0, 0] > 0 > axial[0, 1]  # one circle on each side of the object
+    np.testing.assert_allclose(obj.target_speeds, 2.0 * 0.15)
+    # Velocity is the derivative of position.
+    numeric = (obj.target_positions(1.0 + 1e-6) - obj.target_positions(1.0 - 1e-6)) / 2e-6
+    np.testing.assert_allclose(obj.target_velocities(1.0), numeric, atol=1e-6)
+
+
+def test_spinning_object_point_cloud_lies_on_the_rotated_box():
+    obj = _object()
+    cloud = obj.sample_surface(0.7, num_points=200, rng=np.random.default_rng(1))
+    assert cloud.shape == (200, 6)
+    body = (cloud[:, :3] - obj.center) @ obj.orientation(0.7)  # back to the body frame
+    # Every point is on a face: one coordinate at +-half extent, the others inside.
+    half = obj.boxes[0, 3:]
+    on_face = np.isclose(np.abs(body), half, atol=1e-9)
+    assert np.all(on_face.sum(axis=1) >= 1)
+    assert np.all(np.abs(body) <= half + 1e-9)
+    np.testing.assert_allclose(np.linalg.norm(cloud[:, 3:], axis=1), 1.0)
+    sat = SpinningObject.satellite((1.0, 0.0, 0.1), (0.0, 1.0, -0.2), 1.0, target_axial_offset=0.55)
+    sat_cloud = sat.sample_surface(0.0, num_points=500, rng=np.random.default_rng(2))
+    body = (sat_cloud[:, :3] - sat.center) @ sat.orientation(0.0)
+    assert np.abs(body[:, 1]).max() == pytest.approx(0.55, abs=1e-9)  # the plates' outer faces
+    np.testing.assert_allclose(np.abs(sat.target_offsets[:, 1]), 0.55)
+    np.testing.assert_allclose(sat.target_radii, 0.15, atol=1e-12)
+    noisy = obj.sample_surface(0.7, num_points=200, noise_std=0.01, rng=np.random.default_rng(1))
+    assert np.std(noisy[:, :3] - cloud[:, :3]) == pytest.approx(0.01, rel=0.2)
+
+
+def test_axis_angle_matches_eq17():
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    for angle in (1e-6, 0.3, np.pi - 1e-4):
+        n, kappa = axis_angle(exp_map(axis * angle))
+        assert kappa == pytest.approx(angle, abs=1e-9)
+        np.testing.assert_allclose(n, axis, atol=1e-6)
+        assert np.arccos((np.trace(exp_map(axis * angle)) - 1) / 2) == pytest.approx(kappa, abs=1e-4)
+
+
+# ---------------------------------------------------------------------- spin filter
+def test_spin_filter_recovers_axis_and_rate_from_noisy_rotations():
+    rng = np.random.default_rng(3)
+    omega = np.array([0.2, 1.8, -0.4])
+    filt = SpinFilter(DT, rotation_noise=np.deg2rad(1.0), spin_drift=0.0)
+    for _ in range(200):
+        filt.update(exp_map(omega * DT) @ exp_map(_unit(rng) * np.deg2rad(1.0)))
+    assert filt.spin_rate == pytest.approx(np.linalg.norm(omega), rel=0.02)
+    angle = np.degrees(np.arccos(np.clip(filt.axis @ omega / np.linalg.norm(omega), -1, 1)))
+    assert angle < 2.0
+    # With spin_drift = 0 the estimate is the running mean of log(R) / dt.
+    assert np.all(np.diag(filt.covariance) < (np.deg2rad(1.0) / DT) ** 2 / 100)
+
+
+def test_spin_filter_rejects_bad_input():
+    with pytest.raises(ValueError, match="dt"):
+        SpinFilter(0.0)
+    filt = SpinFilter(DT)
+    with pytest.raises(RuntimeError, match="before any rotation"):
+        filt.coast()
+    with pytest.raises(ValueError, match="orthonormal"):
+        filt.update(2.0 * np.eye(3))
+
+
+# ------------------------------------------------------------------------ predictor
+@pytest.mark.parametrize("method", ["ekf", "spin"])
+@pytest.mark.parametrize("spin_rate", [0.5, 2.5])
+def test_predictor_tracks_noise_free_spin(method, spin_rate):
+    errors = _run(TargetPredictor(DT, method=method), _object(spin_rate), steps=80)
+    # After a short transient the one-step prediction is within a few millimetres.
+    assert errors[20:].max() < 0.005, errors[20:].max()
+
+
+@pytest.mark.parametrize("method", ["ekf", "spin"])
+def test_predictor_beats_holding_the_current_position(method):
+    """Predicting ahead must be much better than using the current target position as the goal."""
+    obj = _object(2.0)
+    predictor = TargetPredictor(DT, horizon_steps=5, method=method)
+    errors = _run(predictor, obj, steps=100, noise_deg=0.5, seed=4)
+    hold = [
+        np.linalg.norm(obj.target_positions(k * DT) - obj.target_positions((k + 5) * DT), axis=1).max()
+        for k in range(1, 101)
+    ]
+    assert np.mean(errors[20:]) < 0.3 * np.mean(hold[20:])
+
+
+def test_spin_method_predicts_long_horizons_better_than_eq18():
+    """Eq. 18 integrates the turn with a first-order step: its error grows with the horizon, the
+    rotation model's does not (noise-free, 2.5 rad/s, half a second ahead)."""
+    obj = _object(2.5)
+    ekf = _run(TargetPredictor(DT, horizon_steps=10, method="ekf"), obj, steps=60)
+    spin = _run(TargetPredictor(DT, horizon_steps=10, method="spin"), obj, steps=60)
+    assert spin[20:].mean() < 1e-3
+    assert ekf[20:].mean() > 5 * spin[20:].mean()
+
+
+@pytest.mark.parametrize("method", ["ekf", "spin"])
+def test_predictor_estimates_axis_and_rate(method):
+    obj = _object(1.0, axis=(0.0, 0.0, 1.0))
+    predictor = TargetPredictor(DT, method=method)
+    _run(predictor, obj, steps=100, noise_deg=1.0, seed=5)
+    assert predictor.spin_rate == pytest.approx(1.0, rel=0.05)
+    assert predictor.axis @ obj.axis > np.cos(np.deg2rad(3.0))
+    covs = predictor.covariances
+    assert len(covs) == 2 and covs[0].shape == ((4, 4) if method == "ekf" else (3, 3))
+
+
+def test_predictor_uses_observed_points_when_given():
+    """The paper's set-up: noisy target positions are observed; the filter must smooth them."""
+    obj = _object(1.5)
+    rng = np.random.default_rng(6)
+    predictor = TargetPredictor(DT, method="ekf")
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    raw, filtered = [], []
+    for k in range(1, 151):
+        truth = obj.target_positions(k * DT)
+        noisy = truth + rng.normal(scale=0.005, size=truth.shape)
+        predictor.update(obj.relative_rotation((k - 1) * DT, k * DT), observed_points=noisy)
+        raw.append(np.linalg.norm(noisy - truth, axis=1).mean())
+        filtered.append(np.linalg.norm(predictor.predict(0) - truth, axis=1).mean())
+    assert np.mean(filtered[30:]) < 0.8 * np.mean(raw[30:])
+
+
+def test_predictor_accepts_axis_and_angle():
+    obj = _object(1.0)
+    a, b = TargetPredictor(DT), TargetPredictor(DT)
+    for p in (a, b):
+        p.reset(obj.target_positions(0.0), obj.center)
+    rot = obj.relative_rotation(0.0, DT)
+    a.update(rot)
+    n, kappa = axis_angle(rot)
+    b.update(axis=n, angle=kappa)
+    np.testing.assert_allclose(a.predict(), b.predict(), atol=1e-9)
+
+
+@pytest.mark.parametrize("method", ["ekf", "spin"])
+def test_coasting_keeps_following_the_spin(method):
+    obj = _object(2.0)
+    predictor = TargetPredictor(DT, method=method)
+    _run(predictor, obj, steps=40)
+    for _ in range(10):  # ten failed estimates in a row
+        predictor.coast()
+    assert predictor.n_coasts == 10 and predictor.consecutive_coasts == 10
+    truth = obj.target_positions((40 + 10 + 1) * DT)
+    assert np.linalg.norm(predictor.predict() - truth, axis=1).max() < 0.01
+    predictor.update(obj.relative_rotation(50 * DT, 51 * DT))
+    assert predictor.consecutive_coasts == 0
+
+
+def test_horizon_option_and_duration():
+    obj = _object(1.0)
+    predictor = TargetPredictor(DT, horizon_steps=3, method="spin")
+    _run(predictor, obj, steps=30)
+    np.testing.assert_allclose(predictor.predict(), predictor.predict(3))
+    np.testing.assert_allclose(predictor.predict_duration(0.15), predictor.predict(3))
+    np.testing.assert_allclose(predictor.predict(0), obj.target_positions(30 * DT), atol=1e-6)
+
+
+# ------------------------------------------------------------------------ bad input
+def test_predictor_refuses_to_predict_before_a_measurement():
+    predictor = TargetPredictor(DT)
+    with pytest.raises(RuntimeError, match="reset"):
+        predictor.predict()
+    with pytest.raises(RuntimeError, match="reset"):
+        predictor.update(np.eye(3))
+    predictor.reset(np.zeros((2, 3)) + [0.15, 0, 0], np.zeros(3))
+    with pytest.raises(RuntimeError, match="at least one rotation"):
+        predictor.predict()
+    with pytest.raises(RuntimeError, match="at least one rotation"):
+        predictor.coast()
+
+
+@pytest.mark.parametrize(
+    ("matrix", "message"),
+    [
+        (np.full((3, 3), np.nan), "NaN"),
+        (np.diag([1.0, 1.0, -1.0]), "det"),
+        (np.eye(3) * 1.1, "orthonormal"),
+        (np.ones((3, 3)), "orthonormal"),
+        (np.eye(4), "shape"),
+        ("rotation", "numeric"),
+    ],
+)
+def test_predictor_rejects_non_rotations(matrix, message):
+    predictor = TargetPredictor(DT)
+    predictor.reset(np.array([[0.15, 0.0, 0.0]]), np.zeros(3))
+    with pytest.raises((ValueError, TypeError), match=message):
+        predictor.update(matrix)
+    assert predictor.n_updates == 0  # a refused input changes nothing
+
+
+def test_predictor_rejects_bad_construction_and_shapes():
+    with pytest.raises(ValueError, match="unknown method"):
+        TargetPredictor(DT, method="ukf")
+    with pytest.raises(ValueError, match="horizon_steps"):
+        TargetPredictor(DT, horizon_steps=-1)
+    with pytest.raises(TypeError, match="horizon_steps"):
+        TargetPredictor(DT, horizon_steps=1.5)
+    with pytest.raises(ValueError, match="process_noise"):
+        TargetPredictor(DT, process_noise=np.eye(3))  # EKF state is 4-D
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        TargetPredictor(DT, process_noise=-1.0)
+    with pytest.raises(ValueError, match="positive definite"):
+        TargetPredictor(DT, measurement_noise=0.0)
+    predictor = TargetPredictor(DT)
+    with pytest.raises(ValueError, match="points"):
+        predictor.reset(np.zeros((2, 2)), np.zeros(3))
+    with pytest.raises(ValueError, match="center"):
+        predictor.reset(np.zeros((2, 3)), np.array([0.0, np.nan, 0.0]))
+    predictor.reset(np.ones((2, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="observed_points"):
+        predictor.update(np.eye(3), observed_points=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="not both"):
+        predictor.update(np.eye(3), axis=np.array([0, 0, 1.0]), angle=0.1)
+    with pytest.raises(ValueError, match="axis"):
+        predictor.update(axis=np.zeros(3), angle=0.1)
+
+
+def test_validate_rotation_accepts_slightly_perturbed_rotations():
+    rot = random_rotation(np.random.default_rng(0), np.pi)
+    validate_rotation(rot + 1e-6)  # inside the tolerance
+    with pytest.raises(ValueError):
+        validate_rotation(rot + 1e-2)
+
+
+# --------------------------------------------------------------------------- bounds
+def test_theorem1_bound_and_convergence_time():
+    assert tracking_error_bound(0.05, 0.01) == pytest.approx(0.06)
+    # Constant speeds: T_B = d / (v_e - v).
+    assert convergence_time_bound(0.3, 0.5, 0.2) == pytest.approx(1.0)
+    assert convergence_time_bound(0.3, 0.2, 0.375) == float("inf")  # end-effector slower: no bound
+    # Series: surplus 0.1 m/s for 10 steps of 0.1 s covers 0.05 m after 5 steps.
+    assert convergence_time_bound(0.05, np.full(10, 0.3), 0.2, dt=0.1) == pytest.approx(0.5)
+    assert convergence_time_bound(1.0, np.full(10, 0.3), 0.2, dt=0.1) == float("inf")
+    with pytest.raises(ValueError, match="dt"):
+        convergence_time_bound(0.05, np.full(10, 0.3), 0.2)
+    errors = np.array([0.3, 0.2, 0.04, 0.06, 0.03, 0.02, 0.01])
+    assert measured_convergence_time(errors, 0.05, 0.1) == pytest.approx(0.4)
+    assert measured_convergence_time(np.array([0.01, 0.2]), 0.05, 0.1) == float("inf")
+    assert prediction_error_bound(np.zeros((4, 3)), np.array([[0.0, 0, 0.1]] * 4)) == pytest.approx(0.1)
