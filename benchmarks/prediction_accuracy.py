@@ -21,7 +21,8 @@ Methods: ``ekf`` (the paper's Eqs. 18-20), ``spin`` (rotation-model Kalman filte
 
 A second part (``--env-seeds N``, 0 to skip) measures the same error inside
 ``SpaceRobotDualArmTracking-v0`` (satellite targets 0.7 m from the spin centre, point clouds of 256
-points with 2 mm noise, robot at rest) for each rotation source of the env, with both methods.
+points with 2 mm noise, spin centre estimated from the scans, robot at rest) for each rotation
+source of the env, with both methods.
 
 Run::
 
@@ -268,7 +269,8 @@ def write_report(
             f"next step, steps {WARMUP}-{STEPS}, {env_seeds} episodes per cell "
             "(random axis tilt up to 10 deg, "
             "random phase), robot at rest. The satellite's targets are about 0.70 m from its spin centre, so "
-            "1 deg of orientation error moves a target by about 12 mm. Point clouds: 256 points, 2 mm noise.",
+            "1 deg of orientation error moves a target by about 12 mm. Point clouds: 256 points, 2 mm noise; "
+            "spin centre estimated from the scans (the env's default `center_source='centroid'`).",
             "",
             "| rotation source | method | "
             + " | ".join(f"{s:.1f} rad/s" for s in PAPER_SPIN_SPEEDS)

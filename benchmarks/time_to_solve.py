@@ -156,7 +156,8 @@ def main() -> int:
         "",
         f"Command: `python benchmarks/time_to_solve.py {' '.join(sys.argv[1:])}`  ",
         f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
-        f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), both runs at the same time, one torch thread each.",
+        f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), "
+        "both runs at the same time, one torch thread each.",
         "",
         "| run | env steps to target | wall-clock to target | last eval success |",
         "|---|---|---|---|",

@@ -104,8 +104,8 @@ class SpaceRobotDualArmEnv(GoalEnv):
     :param physics_freq: physics rate in Hz; must be an integer multiple of ``control_freq``.
     :param goal_joint_range: half-width (rad) of the goal configuration offsets, scalar or (12,).
     :param start_joint_range: half-width (rad) of the random start offsets (``random_start``).
-    :param self_collision: physical contact between arms and base (collisions are reported either way
-        only when enabled).
+    :param self_collision: simulate contact of the arms with the base and with each other and report it
+        in ``info["collision"]``; with False the links pass through each other and it is always False.
     :param render_mode: ``None`` or ``"rgb_array"``.
     :param render_width: image width in pixels.
     :param render_height: image height in pixels.
@@ -138,8 +138,12 @@ class SpaceRobotDualArmEnv(GoalEnv):
             )
         if not (np.isfinite(action_scale) and 0 < action_scale <= 1):
             raise ValueError(f"action_scale must be in (0, 1], got {action_scale!r}")
-        if max_episode_steps is not None and (int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        if max_episode_steps is not None and (
+            int(max_episode_steps) != max_episode_steps or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}"
+            )
         if not (
             np.isfinite(control_freq) and control_freq > 0 and np.isfinite(physics_freq) and physics_freq > 0
         ):

@@ -15,6 +15,7 @@ import pybullet
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from scipy.spatial.transform import Rotation
 
+from sb3_cher.tracking.center import SpinCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
 from sb3_cher.tracking.so3 import exp_map, log_map, plane_basis, validate_vector
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
@@ -108,7 +109,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     :param target_observation_noise: if set (m), the predictor also observes the true target
         positions plus this Gaussian noise each step (the paper's Section 7.2 assumption).
     :param center_source: the spin centre given to the predictor: ``"true"`` (the satellite's centre
-        of mass, assumed known) or ``"centroid"`` (running mean of the scans' centroids).
+        of mass, assumed known) or ``"centroid"`` (estimated from the scans' centroids and the
+        estimated orientations by :class:`~sb3_cher.tracking.center.SpinCenterEstimator`).
     :param workspace_samples: goals drawn to place the target circles.
     :param max_episode_steps: episode length in steps.
     :param kwargs: arguments of :class:`~sb3_cher.envs.space_robot_env.SpaceRobotDualArmEnv`.
@@ -130,7 +132,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         cloud_noise: float = 0.002,
         frame_drop_probability: float = 0.0,
         target_observation_noise: float | None = None,
-        center_source: str = "true",
+        center_source: str = "centroid",
         workspace_samples: int = 256,
         max_episode_steps: int = 200,
         **kwargs: Any,
@@ -285,8 +287,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             self.dt, self.prediction_horizon, self.prediction_method, **self.predictor_kwargs
         )
         self._reference_cloud = self._scan(0.0, allow_drop=False)
-        self._centroid_sum = self._reference_cloud[:, :3].sum(axis=0)
-        self._centroid_count = len(self._reference_cloud)
+        self._center_estimator = SpinCenterEstimator()
+        self._center_estimator.add(self._reference_cloud[:, :3].mean(axis=0), np.eye(3))
         self.predictor.reset(targets, self._center_estimate())
         self._last_good_cloud = self._reference_cloud
         self._last_good_orientation = np.eye(3)
@@ -318,7 +320,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     def _center_estimate(self) -> np.ndarray:
         if self.center_source == "true":
             return self.object.center
-        return self._centroid_sum / self._centroid_count
+        return self._center_estimator.center
 
     def _estimate_orientation(self, t: float, cloud: np.ndarray) -> np.ndarray:
         """Rotation of the satellite from ``t = 0`` to ``t``; raises ``ValueError`` if the estimate fails."""
@@ -358,8 +360,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
                     scale=self.target_observation_noise, size=truth.shape
                 )
             if self.center_source == "centroid":
-                self._centroid_sum += cloud[:, :3].sum(axis=0)
-                self._centroid_count += len(cloud)
+                self._center_estimator.add(cloud[:, :3].mean(axis=0), orientation)
             predictor.update(
                 orientation, observed_points=observed, center=self._center_estimate(), relative_to="reset"
             )

@@ -11,7 +11,6 @@ import argparse
 from typing import Any
 
 import numpy as np
-
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 
 
@@ -34,7 +33,11 @@ def sample_goals(n_goals: int, seed: int = 0, **env_kwargs: Any) -> np.ndarray:
 def bounding_boxes(goals: np.ndarray) -> list[dict[str, np.ndarray]]:
     """Per-arm min, max and extent (m) of (n, 2, 3) goals."""
     return [
-        {"min": goals[:, arm].min(axis=0), "max": goals[:, arm].max(axis=0), "extent": np.ptp(goals[:, arm], axis=0)}
+        {
+            "min": goals[:, arm].min(axis=0),
+            "max": goals[:, arm].max(axis=0),
+            "extent": np.ptp(goals[:, arm], axis=0),
+        }
         for arm in range(2)
     ]
 

@@ -6,6 +6,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import safe_mean
 
 
+#: Model attribute holding the curriculum's current threshold (saved with the model).
+CURRICULUM_ATTRIBUTE = "curriculum_distance_threshold"
+
+
 class ThresholdCurriculumCallback(BaseCallback):
     """Tighten the reward's distance threshold as the policy gets good at the current one.
 
@@ -56,14 +60,16 @@ class ThresholdCurriculumCallback(BaseCallback):
         self._successes: list[float] = []
 
     def _on_training_start(self) -> None:
-        # A resumed run continues from the threshold the env was left at, if the env keeps one.
-        current = self.training_env.get_attr("distance_threshold", indices=[0])[0]
-        if current is not None and self.final <= current <= self.initial:
-            self.threshold = float(current)
+        # A run resumed from a checkpoint continues at the threshold it had reached: the threshold
+        # is kept as a model attribute, which SB3 saves in the model file.
+        saved = getattr(self.model, CURRICULUM_ATTRIBUTE, None)
+        if saved is not None and self.final <= saved <= self.initial:
+            self.threshold = float(saved)
         self._apply()
 
     def _apply(self) -> None:
         self.training_env.env_method("set_distance_threshold", self.threshold)
+        setattr(self.model, CURRICULUM_ATTRIBUTE, self.threshold)
 
     def _on_step(self) -> bool:
         for info, done in zip(self.locals["infos"], self.locals["dones"]):

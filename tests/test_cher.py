@@ -332,3 +332,21 @@ def test_discounted_cost_limit_conversion():
     horizon = 50
     expected = 5.0 * (1 - 0.98**horizon) / ((1 - 0.98) * horizon)
     assert model.discounted_cost_limit == pytest.approx(expected)
+
+
+def test_shared_cost_trunk_layout_and_learning():
+    critic = EnsembleQNetwork(4, 2, n_reward_critics=2, n_cost_critics=2, net_arch=[8], share_cost_trunk=True)
+    assert critic.n_members == 2 and critic.layers[-1].out_features == 2
+    features, actions = th.randn(5, 4), th.randn(5, 2)
+    q = critic(features, actions)
+    assert q.shape == (4, 5, 1)
+    x = th.relu(critic.layers[0](th.cat([features, actions], 1)))
+    raw = critic.layers[1](x)  # (members, batch, [reward, cost])
+    th.testing.assert_close(q[:, :, 0], th.cat([raw[..., 0], raw[..., 1]], 0))
+    th.testing.assert_close(critic(features, actions, heads=critic.actor_heads), q[1:])
+    with pytest.raises(ValueError, match="n_cost_critics must equal"):
+        EnsembleQNetwork(4, 2, n_reward_critics=2, n_cost_critics=1, net_arch=[8], share_cost_trunk=True)
+    model = _small_model(policy_kwargs=dict(net_arch=[16], share_cost_trunk=True))
+    assert model.critic.n_cost_critics == 2
+    model.learn(250)
+    assert np.isfinite(model.logger.name_to_value["train/cost_critic_loss"])

@@ -171,3 +171,46 @@ def test_goals_are_reachable_tip_positions_on_the_nominal_base():
     goals = obs["desired_goal"].reshape(2, 3)
     assert goals[0, 1] > 0.3 and goals[1, 1] < -0.3, "left goals on the +y side, right goals on -y"
     env.close()
+
+
+def test_model_matches_the_reference_data():
+    env = SpaceRobotDualArmEnv()
+    client, robot = env.bullet_client, env.robot
+    mass, _, inertia = client.getDynamicsInfo(robot.robot_id, -1)[:3]
+    assert mass == pytest.approx(400.0)
+    np.testing.assert_allclose(inertia, 400.0 * 0.9452**2 / 6, rtol=1e-6)
+    link_masses = {
+        client.getJointInfo(robot.robot_id, j)[12].decode(): client.getDynamicsInfo(robot.robot_id, j)[0]
+        for j in range(robot.num_links)
+    }
+    expected = {
+        "mounting_plate": 10.0,
+        "base_link": 4.0,
+        "shoulder_link": 3.7,
+        "upper_arm_link": 8.393,
+        "forearm_link": 2.275,
+        "wrist_1_link": 1.219,
+        "wrist_2_link": 1.219,
+        "wrist_3_link": 0.1879,
+    }
+    for arm in ("left", "right"):
+        for link, value in expected.items():
+            assert link_masses[f"{arm}_{link}"] == pytest.approx(value)
+    np.testing.assert_allclose(robot.joint_lower_limits, -np.pi, atol=1e-6)
+    np.testing.assert_allclose(robot.joint_upper_limits, np.pi, atol=1e-6)
+    # UR5 forward kinematics at the zero configuration, in the left arm's base frame
+    # (x = world +x, y = world -z, z = world +y, origin on the plate's outer face at (0.3, 0.6326, 0.08)):
+    # reach a2 + a3 along x, the lateral offsets plus d6 and the tool along y, d1 - d5 along z.
+    tips, _ = robot.tip_positions_at(np.zeros(12))
+    relative = tips[0] - np.array([0.3, 0.5526 + 0.08, 0.08])
+    in_arm_frame = np.array([relative[0], -relative[2], relative[1]])
+    expected_tip = [0.425 + 0.39225, 0.13585 - 0.1197 + 0.093 + 0.0823 + 0.06, 0.089159 - 0.09465]
+    np.testing.assert_allclose(in_arm_frame, expected_tip, atol=1e-6)
+    env.close()
+
+
+def test_committed_urdf_is_the_generator_output():
+    from sb3_cher.urdf import generate_dual_ur5, urdf_path
+
+    with open(urdf_path("dual_ur5_space_robot.urdf")) as handle:
+        assert handle.read() == generate_dual_ur5.generate(), "run python urdf/generate_dual_ur5.py"

@@ -15,7 +15,7 @@ ZERO = np.zeros(12)
 
 @pytest.fixture(scope="module")
 def env():
-    environment = SpaceRobotDualArmTrackingEnv(spin_rate=2.0, rotation_source="true")
+    environment = SpaceRobotDualArmTrackingEnv(spin_rate=2.0, rotation_source="true", center_source="true")
     yield environment
     environment.close()
 
@@ -90,6 +90,24 @@ def test_desired_goal_is_the_prediction_and_rewards_use_the_truth(env):
     last = history[-1][1]
     assert last["spin_rate_estimate"] == pytest.approx(2.0, rel=1e-3)
     np.testing.assert_allclose(last["spin_axis_estimate"], last["spin_axis_true"], atol=1e-3)
+
+
+def test_spin_centre_is_estimated_from_the_scans():
+    """The default centre_source estimates the centre from scan centroids (biased by the antenna)."""
+    environment = SpaceRobotDualArmTrackingEnv(spin_rate=2.0, rotation_source="true", max_episode_steps=80)
+    history = _run(environment, 80, seed=6)
+    centroid = environment.object.sample_surface(0.0, 4000, rng=np.random.default_rng(0))[:, :3].mean(axis=0)
+    offset = centroid - environment.object.center
+    estimate = environment.predictor.center - environment.object.center
+    radial = estimate - np.dot(estimate, environment.object.axis) * environment.object.axis
+    assert np.linalg.norm(offset) > 0.005  # the surface centroid alone would be off by this much
+    assert np.linalg.norm(radial) < 0.003  # the estimate, off the spin axis, is much closer
+    errors = [
+        np.linalg.norm(history[k][0]["desired_goal"] - history[k + 1][1]["true_targets"])
+        for k in range(60, 79)
+    ]
+    assert np.mean(errors) < 0.005
+    environment.close()
 
 
 def test_failed_estimates_coast_and_are_reported():

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from sb3_cher.tracking import (
+    SpinCenterEstimator,
     SpinFilter,
     SpinningObject,
     TargetPredictor,
@@ -211,6 +212,40 @@ def test_horizon_option_and_duration():
     np.testing.assert_allclose(predictor.predict(), predictor.predict(3))
     np.testing.assert_allclose(predictor.predict_duration(0.15), predictor.predict(3))
     np.testing.assert_allclose(predictor.predict(0), obj.target_positions(30 * DT), atol=1e-6)
+
+
+def test_spin_center_estimator_separates_centre_from_surface_offset():
+    rng = np.random.default_rng(8)
+    centre, offset = np.array([0.9, 0.0, 0.1]), np.array([0.012, -0.004, 0.006])
+    axis = np.array([0.1, 1.0, -0.2]) / np.linalg.norm([0.1, 1.0, -0.2])
+    estimator = SpinCenterEstimator()
+    with pytest.raises(RuntimeError, match="at least one scan"):
+        _ = estimator.center
+    estimator.add(centre + offset, np.eye(3))
+    np.testing.assert_allclose(estimator.center, centre + offset)  # one scan: the centroid itself
+    for k in range(1, 120):
+        rot = exp_map(axis * 0.05 * k)
+        estimator.add(centre + rot @ offset + rng.normal(scale=0.005, size=3), rot)
+    error = estimator.center - centre
+    radial = error - np.dot(error, axis) * axis  # the axial part is unobservable and irrelevant
+    assert np.linalg.norm(radial) < 0.2 * np.linalg.norm(offset)
+    with pytest.raises(ValueError, match="centroid"):
+        estimator.add(np.array([np.nan, 0.0, 0.0]), np.eye(3))
+    with pytest.raises(ValueError, match="orientation"):
+        estimator.add(np.zeros(3), 2 * np.eye(3))
+
+
+def test_moving_the_centre_keeps_predictions_consistent():
+    """Passing a better centre estimate later moves the rotation centre, not the targets."""
+    obj = _object(1.5)
+    predictor = TargetPredictor(DT, method="spin")
+    wrong = obj.center + np.array([0.02, -0.01, 0.0])
+    predictor.reset(obj.target_positions(0.0), wrong)
+    for k in range(1, 31):
+        predictor.update(obj.relative_rotation((k - 1) * DT, k * DT), center=obj.center if k > 10 else wrong)
+    np.testing.assert_allclose(predictor.center, obj.center)
+    truth = obj.target_positions(31 * DT)
+    assert np.linalg.norm(predictor.predict() - truth, axis=1).max() < 0.003
 
 
 # ------------------------------------------------------------------------ bad input

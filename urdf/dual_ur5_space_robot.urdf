@@ -61,7 +61,7 @@
   <joint name="left_base_joint" type="fixed">
     <parent link="left_mounting_plate"/>
     <child link="left_base_link"/>
-    <origin xyz="0 0.08 0" rpy="-1.5708 0 0"/>
+    <origin xyz="0 0.08 0" rpy="-1.570796327 0 0"/>
   </joint>
   <link name="left_shoulder_link">
     <inertial>
@@ -70,12 +70,12 @@
       <inertia ixx="0.00777" ixy="0" ixz="0" iyy="0.00666" iyz="0" izz="0.00777"/>
     </inertial>
     <visual>
-      <origin xyz="0 0.06 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.06" length="0.12"/></geometry>
       <material name="blue"/>
     </visual>
     <collision>
-      <origin xyz="0 0.06 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.06" length="0.12"/></geometry>
     </collision>
   </link>
@@ -106,7 +106,7 @@
   <joint name="left_shoulder_lift_joint" type="revolute">
     <parent link="left_shoulder_link"/>
     <child link="left_upper_arm_link"/>
-    <origin xyz="0 0.13585 0" rpy="0 1.5708 0"/>
+    <origin xyz="0 0.13585 0" rpy="0 1.570796327 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="-3.141593" upper="3.141593" effort="150" velocity="2.0942"/>
     <dynamics damping="0" friction="0"/>
@@ -142,19 +142,19 @@
       <inertia ixx="0.00143994" ixy="0" ixz="0" iyy="0.00123424" iyz="0" izz="0.00143994"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.045" length="0.09"/></geometry>
       <material name="blue"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.045" length="0.09"/></geometry>
     </collision>
   </link>
   <joint name="left_wrist_1_joint" type="revolute">
     <parent link="left_forearm_link"/>
     <child link="left_wrist_1_link"/>
-    <origin xyz="0 0 0.39225" rpy="0 1.5708 0"/>
+    <origin xyz="0 0 0.39225" rpy="0 1.570796327 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="-3.141593" upper="3.141593" effort="28" velocity="3.14"/>
     <dynamics damping="0" friction="0"/>
@@ -190,12 +190,12 @@
       <inertia ixx="0.000291751" ixy="0" ixz="0" iyy="0.000115089" iyz="0" izz="0.000291751"/>
     </inertial>
     <visual>
-      <origin xyz="0 0.08115 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.08115 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.035" length="0.1223"/></geometry>
       <material name="blue"/>
     </visual>
     <collision>
-      <origin xyz="0 0.08115 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.08115 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.035" length="0.1223"/></geometry>
     </collision>
   </link>
@@ -259,7 +259,7 @@
   <joint name="right_base_joint" type="fixed">
     <parent link="right_mounting_plate"/>
     <child link="right_base_link"/>
-    <origin xyz="0 -0.08 0" rpy="1.5708 0 0"/>
+    <origin xyz="0 -0.08 0" rpy="1.570796327 0 0"/>
   </joint>
   <link name="right_shoulder_link">
     <inertial>
@@ -268,12 +268,12 @@
       <inertia ixx="0.00777" ixy="0" ixz="0" iyy="0.00666" iyz="0" izz="0.00777"/>
     </inertial>
     <visual>
-      <origin xyz="0 0.06 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.06" length="0.12"/></geometry>
       <material name="blue"/>
     </visual>
     <collision>
-      <origin xyz="0 0.06 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.06" length="0.12"/></geometry>
     </collision>
   </link>
@@ -304,7 +304,7 @@
   <joint name="right_shoulder_lift_joint" type="revolute">
     <parent link="right_shoulder_link"/>
     <child link="right_upper_arm_link"/>
-    <origin xyz="0 0.13585 0" rpy="0 1.5708 0"/>
+    <origin xyz="0 0.13585 0" rpy="0 1.570796327 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="-3.141593" upper="3.141593" effort="150" velocity="2.0942"/>
     <dynamics damping="0" friction="0"/>
@@ -340,19 +340,19 @@
       <inertia ixx="0.00143994" ixy="0" ixz="0" iyy="0.00123424" iyz="0" izz="0.00143994"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.045" length="0.09"/></geometry>
       <material name="blue"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.045" length="0.09"/></geometry>
     </collision>
   </link>
   <joint name="right_wrist_1_joint" type="revolute">
     <parent link="right_forearm_link"/>
     <child link="right_wrist_1_link"/>
-    <origin xyz="0 0 0.39225" rpy="0 1.5708 0"/>
+    <origin xyz="0 0 0.39225" rpy="0 1.570796327 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="-3.141593" upper="3.141593" effort="28" velocity="3.14"/>
     <dynamics damping="0" friction="0"/>
@@ -388,12 +388,12 @@
       <inertia ixx="0.000291751" ixy="0" ixz="0" iyy="0.000115089" iyz="0" izz="0.000291751"/>
     </inertial>
     <visual>
-      <origin xyz="0 0.08115 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.08115 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.035" length="0.1223"/></geometry>
       <material name="blue"/>
     </visual>
     <collision>
-      <origin xyz="0 0.08115 0" rpy="1.5708 0 0"/>
+      <origin xyz="0 0.08115 0" rpy="1.570796327 0 0"/>
       <geometry><cylinder radius="0.035" length="0.1223"/></geometry>
     </collision>
   </link>

@@ -75,7 +75,7 @@ class Cylinder:
 
 
 def _fmt(values) -> str:
-    return " ".join(f"{v:.6g}" for v in values)
+    return " ".join(f"{v:.10g}" for v in values)
 
 
 def _axis_rpy(axis: str) -> tuple[float, float, float]:

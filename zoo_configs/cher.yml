@@ -5,14 +5,14 @@
 # Choices and why (measurements in docs/guides/training.md):
 # - 2 episodes then 40 gradient steps (0.2 updates per env step), batch 256: training time is bound by
 #   gradient steps on this CPU, and OpenAI HER's ratio learns reaching with few updates.
-# - distance_threshold 0.02 m for training (the reward's U_e of Eq. 7): a sparse reward at 0.05 m gives
-#   no reason to get closer than ~0.03 m (FACTS.md section 7); success is still reported at 0.05 m by
-#   evaluating with --eval-env-kwargs distance_threshold:0.05 and by `sb3-cher eval`.
+# - A threshold curriculum (sb3_cher.training.ThresholdCurriculumCallback): the reward's U_e of Eq. 7
+#   starts at the paper's 0.05 m and tightens by x0.8 each time 80 % of the last 50 training episodes
+#   succeed, down to 0.015 m. A sparse reward at 0.05 m gives no reason to get closer than ~0.03 m
+#   (FACTS.md section 7); starting tight is a sparser signal. Evaluation (EvalCallback, `sb3-cher eval`)
+#   uses the env's default 0.05 m success test, as the paper reports.
 SpaceRobotDualArm-v0:
   n_timesteps: !!float 3e5
   policy: 'MultiInputPolicy'
-  env_kwargs:
-    distance_threshold: 0.02
   monitor_kwargs: "dict(info_keywords=('is_success', 'cost', 'e1', 'e2'))"
   buffer_size: 1000000
   learning_starts: 2000
@@ -26,6 +26,13 @@ SpaceRobotDualArm-v0:
   cost_method: 'penalty'
   penalty_coef: 0.5
   policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  callback:
+    - sb3_cher.training.ThresholdCurriculumCallback:
+        initial: 0.05
+        final: 0.015
+        factor: 0.8
+        success_rate: 0.8
+        window: 50
 
 # The fast constrained goal env shipped for tests and quick experiments.
 ConstrainedPointGoal-v0:

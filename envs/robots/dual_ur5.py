@@ -22,7 +22,7 @@ UR5_JOINTS = (
 UR5_VELOCITY_LIMITS = np.array([2.0942, 2.0942, 2.0942, 3.14, 3.14, 3.14])
 UR5_TORQUE_LIMITS = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
 #: Nominal ("ready") configuration of each arm (rad): shoulder lifted away from the satellite,
-#: elbow bent, wrist turned so the tool points forward (+x). Tool tips at about (0.87, +-0.65, 0.08) m.
+#: elbow bent, wrist turned so the tool points forward (+x). Tool tips at (1.012, +-0.651, -0.029 / 0.189) m.
 NOMINAL_ARM_CONFIGURATION = np.array([0.0, -0.8, 1.6, -0.8, np.pi / 2, 0.0])
 
 

@@ -73,6 +73,11 @@ class EnsembleQNetwork(nn.Module):
     Head layout: reward heads ``0 .. n_reward-1``, then cost heads ``n_reward .. n_reward+n_cost-1``.
     :meth:`forward` returns a tensor of shape ``(n_heads, batch, 1)``.
 
+    By default every head is a separate network (the paper's separate parameters :math:`\phi` and
+    :math:`\eta`), evaluated together. With ``share_cost_trunk=True`` each reward network gets a
+    second output, its cost head: the cost critic then shares the hidden layers of the reward
+    critic and costs almost nothing extra (as many cost heads as reward heads).
+
     :param input_dim: size of the (normalised, flattened) observation
     :param action_dim: size of the action
     :param n_reward_critics: number of reward heads (2 for TD3's clipped double Q, 1 for DDPG)
@@ -81,6 +86,7 @@ class EnsembleQNetwork(nn.Module):
     :param activation_fn: activation between layers
     :param ortho_init: orthogonal initialisation (as in the paper's Algorithm 1) instead of
         PyTorch's default uniform initialisation
+    :param share_cost_trunk: cost heads as second outputs of the reward networks
     """
 
     def __init__(
@@ -92,6 +98,7 @@ class EnsembleQNetwork(nn.Module):
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
         ortho_init: bool = False,
+        share_cost_trunk: bool = False,
     ) -> None:
         super().__init__()
         if n_reward_critics < 1:
@@ -100,17 +107,27 @@ class EnsembleQNetwork(nn.Module):
             raise ValueError(f"n_cost_critics must be >= 0, got {n_cost_critics}")
         if len(net_arch) == 0:
             raise ValueError("the critic net_arch must have at least one hidden layer")
+        self.share_cost_trunk = share_cost_trunk and n_cost_critics > 0
+        if self.share_cost_trunk and n_cost_critics != n_reward_critics:
+            raise ValueError(
+                "share_cost_trunk=True gives every reward critic one cost head: n_cost_critics must equal "
+                f"n_critics ({n_reward_critics}), got {n_cost_critics}"
+            )
         self.n_reward_critics = n_reward_critics
         self.n_cost_critics = n_cost_critics
         self.n_heads = n_reward_critics + n_cost_critics
-        sizes = [input_dim + action_dim, *net_arch, 1]
-        self.layers = nn.ModuleList(EnsembleLinear(self.n_heads, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+        # separate networks: one member per head; shared trunk: one member per reward critic, 2 outputs
+        self.n_members = n_reward_critics if self.share_cost_trunk else self.n_heads
+        sizes = [input_dim + action_dim, *net_arch, 2 if self.share_cost_trunk else 1]
+        self.layers = nn.ModuleList(
+            EnsembleLinear(self.n_members, i, o) for i, o in zip(sizes[:-1], sizes[1:])
+        )
         self.activation = activation_fn()
         if ortho_init:
             for index, layer in enumerate(self.layers):
                 gain = 1.0 if index == len(self.layers) - 1 else math.sqrt(2.0)
                 with th.no_grad():
-                    for member in range(self.n_heads):
+                    for member in range(self.n_members):
                         # the stored weight is (in, out): initialise an (out, in) matrix as nn.Linear has
                         matrix = th.empty(layer.out_features, layer.in_features)
                         nn.init.orthogonal_(matrix, gain=gain)
@@ -127,10 +144,17 @@ class EnsembleQNetwork(nn.Module):
         """Evaluate the selected heads (all by default) in one pass: shape ``(n_selected, batch, 1)``."""
         x = th.cat([features, actions], dim=1)
         last = len(self.layers) - 1
+        # a contiguous range of heads is a contiguous range of members, unless the trunk is shared
+        members = None if self.share_cost_trunk else heads
         for index, layer in enumerate(self.layers):
-            x = layer(x, heads, detach_params)
+            x = layer(x, members, detach_params)
             if index != last:
                 x = self.activation(x)
+        if self.share_cost_trunk:
+            # (members, batch, [reward, cost]) -> (reward heads then cost heads, batch, 1)
+            x = th.cat([x[..., :1], x[..., 1:]], dim=0)
+            if heads is not None:
+                x = x[heads]
         return x
 
     @property
@@ -195,6 +219,9 @@ class CHERPolicy(BasePolicy):
     :param normalize_observations: normalise observations and goals with running statistics
     :param normalization_clip: clip range of the normalised values (OpenAI HER: 5)
     :param ortho_init: orthogonal initialisation (the paper's Algorithm 1)
+    :param share_cost_trunk: give each reward critic a second output as its cost head instead of
+        separate cost networks (then ``n_cost_critics`` follows ``n_critics``); cheaper, but the
+        cost and reward estimates share their hidden features
     :param optimizer_class: optimiser of actor and critics
     :param optimizer_kwargs: extra optimiser arguments (besides the learning rate); Adam and AdamW
         default to ``fused=True``
@@ -217,6 +244,7 @@ class CHERPolicy(BasePolicy):
         normalize_observations: bool = True,
         normalization_clip: float = 5.0,
         ortho_init: bool = False,
+        share_cost_trunk: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
@@ -249,6 +277,9 @@ class CHERPolicy(BasePolicy):
         self.normalize_observations = normalize_observations
         self.normalization_clip = normalization_clip
         self.ortho_init = ortho_init
+        self.share_cost_trunk = share_cost_trunk
+        if share_cost_trunk and n_cost_critics > 0:
+            self.n_cost_critics = n_critics
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -274,6 +305,7 @@ class CHERPolicy(BasePolicy):
             net_arch=self.critic_arch,
             activation_fn=self.activation_fn,
             ortho_init=self.ortho_init,
+            share_cost_trunk=self.share_cost_trunk,
         )
         self.actor = DeterministicActor(**actor_kwargs)  # type: ignore[arg-type]
         self.actor_target = DeterministicActor(**actor_kwargs)  # type: ignore[arg-type]
@@ -306,6 +338,7 @@ class CHERPolicy(BasePolicy):
                 normalize_observations=self.normalize_observations,
                 normalization_clip=self.normalization_clip,
                 ortho_init=self.ortho_init,
+                share_cost_trunk=self.share_cost_trunk,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,

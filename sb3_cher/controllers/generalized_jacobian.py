@@ -206,3 +206,77 @@ class FreeFloatingTerms:
         :param momentum: (6,) base-frame generalized momentum (see :meth:`base_momentum`).
         """
         return self._to_world((self.j_b @ np.linalg.solve(self.h_b, momentum))[:, None])[:, 0]
+
+
+def skew(vector: np.ndarray) -> np.ndarray:
+    """Cross-product matrix :math:`[v]_\\times` (3, 3) of a 3-vector."""
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+class ClearanceModel:
+    """Distances from arm links to the satellite, and their rates, on a private copy of the robot.
+
+    The copy lives in its own PyBullet client (it is teleported to each queried configuration, so it
+    must not be the simulated robot). It is posed with the base at the identity, so that positions,
+    normals and Jacobians are in the base frame, like :class:`FreeFloatingTerms`.
+
+    :param kinematics: the Jacobians of the private copy (its client and body).
+    :param arm_links: PyBullet link indices of the arm links to keep clear (e.g. forearm to tool tip).
+    :param obstacle_links: link indices rigidly attached to the base (the base is -1).
+    """
+
+    def __init__(self, kinematics: FreeFloatingKinematics, arm_links: list[int], obstacle_links: list[int]):
+        self.kinematics = kinematics
+        self.arm_links = [int(link) for link in arm_links]
+        self.obstacle_links = {int(link) for link in obstacle_links}
+
+    def _pose(self, joint_angles: np.ndarray) -> None:
+        client, body = self.kinematics.bullet_client, self.kinematics.robot_id
+        client.resetBasePositionAndOrientation(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+        for joint, angle in zip(self.kinematics.joint_indices, joint_angles):
+            client.resetJointState(body, int(joint), float(angle), 0.0)
+
+    def constraints(
+        self, joint_angles: np.ndarray, base_reaction: np.ndarray, margin: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Rows :math:`n^T J^*_p` (m, n) and distances (m,) of arm points closer than ``margin`` to the base.
+
+        For each arm link within ``margin`` of a base link, the closest point :math:`p` on the arm link
+        and the unit normal :math:`n` from the base towards it: :math:`n^T J^*_p \\dot q` is the rate at
+        which that distance grows, with :math:`J^*_p` the point's generalized Jacobian (base frame).
+
+        :param joint_angles: (n,) rad.
+        :param base_reaction: :math:`-H_b^{-1} H_{bm}` (6, n) at the same configuration.
+        :param margin: distance (m) below which a pair is returned.
+        """
+        self._pose(joint_angles)
+        kin = self.kinematics
+        client, body = kin.bullet_client, kin.robot_id
+        positions = kin._pybullet_positions(joint_angles)
+        columns = np.concatenate([np.arange(BASE_DOFS), BASE_DOFS + kin._dof_columns])
+        rows, distances = [], []
+        for link in self.arm_links:
+            closest = [
+                c
+                for c in client.getClosestPoints(body, body, margin, linkIndexA=link)
+                if c[4] in self.obstacle_links
+            ]
+            if not closest:
+                continue
+            nearest = min(closest, key=lambda c: c[8])
+            point, normal = np.asarray(nearest[5]), np.asarray(nearest[7])  # on A; normal from B to A
+            centre = np.asarray(client.getLinkState(body, link, computeForwardKinematics=1)[0])
+            linear, angular = client.calculateJacobian(
+                body, link, [0.0, 0.0, 0.0], positions, kin._zeros, kin._zeros
+            )
+            linear = np.asarray(linear, dtype=np.float64)[:, columns]
+            angular = np.asarray(angular, dtype=np.float64)[:, columns]
+            # velocity of a point off the centre of mass: v_p = v_c + w x (p - c)
+            point_jacobian = linear - skew(point - centre) @ angular
+            generalized = point_jacobian[:, BASE_DOFS:] + point_jacobian[:, :BASE_DOFS] @ base_reaction
+            rows.append(normal @ generalized)
+            distances.append(nearest[8])
+        if not rows:
+            return np.zeros((0, kin.num_joints)), np.zeros(0)
+        return np.vstack(rows), np.asarray(distances, dtype=np.float64)

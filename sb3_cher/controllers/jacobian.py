@@ -7,7 +7,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_cher.controllers.generalized_jacobian import FreeFloatingKinematics, FreeFloatingTerms
+from sb3_cher.controllers.generalized_jacobian import (
+    ClearanceModel,
+    FreeFloatingKinematics,
+    FreeFloatingTerms,
+)
+from sb3_cher.envs.core.pybullet_sim import PyBulletSim
+from sb3_cher.envs.robots.dual_ur5 import DualUR5SpaceRobot
 from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, OBSERVATION_SIZE
 
 JACOBIAN_TYPES = ("generalized", "fixed_base")
@@ -75,7 +81,7 @@ class JacobianController:
         damping: float = 0.05,
         jacobian: str = "generalized",
         compensate_drift: bool = True,
-        posture_gain: float = 0.0,
+        clearance: float = 0.05,
     ) -> None:
         unwrapped = getattr(env, "unwrapped", env)
         required = ("bullet_client", "robot_id", "robot", "dt", "action_scale")
@@ -94,25 +100,38 @@ class JacobianController:
             raise ValueError(f"gain must be a positive number of 1/s, got {gain!r}")
         if not (np.isfinite(damping) and damping > 0):
             raise ValueError(f"damping must be a positive number of m, got {damping!r}")
+        if not (np.isfinite(clearance) and clearance >= 0):
+            raise ValueError(f"clearance must be a non-negative distance in m, got {clearance!r}")
         robot = unwrapped.robot
         self.gain = float(gain)
         self.damping = float(damping)
         self.jacobian = jacobian
         self.compensate_drift = bool(compensate_drift)
-        if not (np.isfinite(posture_gain) and posture_gain >= 0):
-            raise ValueError(f"posture_gain must be a non-negative number of 1/s, got {posture_gain!r}")
-        self.posture_gain = float(posture_gain)
-        self.posture = np.asarray(getattr(unwrapped, "nominal_joint_angles", np.zeros(12)), dtype=float).copy()
         self.dt = dt
         #: joint speed (rad/s) that action 1.0 commands, per joint: the env's (and the policy's) bound
         self.max_joint_speeds = float(unwrapped.action_scale) * np.asarray(
             robot.joint_velocity_limits, dtype=float
         )
+        self.clearance = float(clearance)
+        # A private copy of the robot model: the clearance queries teleport it, and the controller
+        # then never touches (or depends on) the state of the env it was built from.
+        self._model = DualUR5SpaceRobot(PyBulletSim(), base_mass=robot.base_mass, self_collision=True)
         self.kinematics = FreeFloatingKinematics(
-            unwrapped.bullet_client,
-            unwrapped.robot_id,
-            robot.arm_joint_indices.reshape(-1),
-            robot.ee_link_indices,
+            self._model.bullet_client,
+            self._model.robot_id,
+            self._model.arm_joint_indices.reshape(-1),
+            self._model.ee_link_indices,
+        )
+        # forearm to wrist 3 of each arm (the tool-tip link has no collision shape; the shoulder and
+        # upper arm sit next to the arm's own base link by construction)
+        moving_links = [
+            link
+            for arm, joints in zip(self._model.arm_link_indices, self._model.arm_joint_indices)
+            for link in sorted(arm)
+            if link >= joints[2] and link not in self._model.ee_link_indices
+        ]
+        self.clearance_model = ClearanceModel(
+            self.kinematics, moving_links, sorted(self._model.base_link_indices)
         )
         self.observation_space = env.observation_space
         self.action_space = env.action_space
@@ -140,6 +159,10 @@ class JacobianController:
             return self._act(state_vector, achieved, desired), None
         actions = np.stack([self._act(*row) for row in zip(state_vector, achieved, desired)])
         return actions, None
+
+    def close(self) -> None:
+        """Disconnect the private PyBullet client of the robot model (idempotent)."""
+        self._model.sim.close()
 
     def __call__(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """Shorthand for ``predict(observation)[0]``."""
@@ -170,11 +193,18 @@ class JacobianController:
                 state_vector[OBSERVATION_LAYOUT["base_angular_velocity"]],
             )
             desired_tip_velocity = desired_tip_velocity - terms.drift_velocity(momentum)
+        if self.clearance > 0:
+            # arm points closer than `clearance` to the satellite: add rows asking their distance
+            # to grow back to the clearance, solved together with the tips' motion
+            rows, distances = self.clearance_model.constraints(
+                state_vector[OBSERVATION_LAYOUT["joint_angles"]], terms.base_reaction, self.clearance
+            )
+            if len(distances):
+                jacobian = np.vstack([jacobian, rows])
+                desired_tip_velocity = np.concatenate(
+                    [desired_tip_velocity, self.gain * (self.clearance - distances)]
+                )
         speeds = damped_least_squares(jacobian, desired_tip_velocity, self.damping)
-        if self.posture_gain > 0:
-            # secondary task in the null space of the tips' motion: drift back towards the posture
-            posture_speeds = self.posture_gain * (self.posture - state_vector[OBSERVATION_LAYOUT["joint_angles"]])
-            speeds = speeds + posture_speeds - damped_least_squares(jacobian, jacobian @ posture_speeds, self.damping)
         # one common scale for all joints: the tips keep their directions and arrive together
         overshoot = np.max(np.abs(speeds) / self.max_joint_speeds)
         if overshoot > 1.0:

@@ -84,7 +84,8 @@ class PoseEstimator:
         the classical baseline for small rotations); ``"symmetric_icp"`` (this package's symmetric,
         normal-compatible point-to-plane ICP from the identity, :func:`symmetric_icp_register`);
         ``"fpfh_ransac"`` (open3d global registration, then open3d ICP); or ``"hybrid"`` (the network's
-        estimate refined by symmetric ICP: the network finds the basin, ICP the last degree).
+        candidates, :meth:`RelativeRotationNet.hypotheses`, refined by symmetric ICP: the network finds
+        the basin, ICP the last degree).
     :param model: the network for ``"network"``/``"hybrid"``; the shipped weights when ``None``.
     :param class_names: class names of the model's classification head.
     :param num_points: clouds with more points are thinned to this many (farthest-point sampling) before
@@ -92,6 +93,10 @@ class PoseEstimator:
     :param icp_config: open3d ICP settings (normalised units).
     :param symmetric_icp_config: symmetric ICP settings (hybrid refinement and ``"symmetric_icp"``).
     :param fpfh_config: FPFH + RANSAC settings.
+    :param accept_fitness: the hybrid keeps the refined network output without trying the other
+        candidates when symmetric ICP matches at least this share of the points (a converged fit
+        measured 0.65-0.86 on test objects, a diverged one about 0.45).
+    :param switch_margin: how much better another candidate's fit must be to replace it.
     """
 
     def __init__(
@@ -103,6 +108,8 @@ class PoseEstimator:
         icp_config: ICPConfig | None = None,
         symmetric_icp_config: SymmetricICPConfig | None = None,
         fpfh_config: FPFHConfig | None = None,
+        accept_fitness: float = 0.8,
+        switch_margin: float = 0.1,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -112,6 +119,8 @@ class PoseEstimator:
         self.num_points = int(num_points)
         self.icp_config = icp_config or ICPConfig()
         self.symmetric_icp_config = symmetric_icp_config or SymmetricICPConfig()
+        self.accept_fitness = float(accept_fitness)
+        self.switch_margin = float(switch_margin)
         self.fpfh_config = fpfh_config or FPFHConfig()
         self.class_names = list(class_names) if class_names is not None else []
         self.model: RelativeRotationNet | None = None
@@ -147,10 +156,11 @@ class PoseEstimator:
         return cloud[farthest_point_indices(cloud[:, :3], self.num_points)]
 
     # ------------------------------------------------------------------ estimation
-    def _network(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    def _network(self, pairs: list[tuple[np.ndarray, np.ndarray]], hypotheses: bool = False) -> np.ndarray:
+        """Network rotations ``(B, 3, 3)``, or all candidates ``(B, H, 3, 3)`` with ``hypotheses=True``."""
         assert self.model is not None
         thinned = [(self._thin(a), self._thin(b)) for a, b in pairs]
-        out = np.empty((len(pairs), 3, 3))
+        out: np.ndarray | None = None
         # One forward pass per group of equally sized clouds.
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (a, b) in enumerate(thinned):
@@ -159,9 +169,28 @@ class PoseEstimator:
             for indices in groups.values():
                 a = torch.as_tensor(np.stack([thinned[i][0] for i in indices]), dtype=torch.float32)
                 b = torch.as_tensor(np.stack([thinned[i][1] for i in indices]), dtype=torch.float32)
-                rotation, _, _ = self.model(a, b)
-                out[indices] = rotation.double().numpy()
+                result = self.model.hypotheses(a, b) if hypotheses else self.model(a, b)[0]
+                if out is None:
+                    out = np.empty((len(pairs), *result.shape[1:]))
+                out[indices] = result.double().numpy()
         return out
+
+    def _refine(self, a: np.ndarray, b: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Symmetric ICP from the network's candidates (:meth:`RelativeRotationNet.hypotheses`).
+
+        The refined first candidate (the network's output) is kept unless it matches fewer than
+        ``accept_fitness`` of the points and a later candidate's refinement matches ``switch_margin``
+        more. The margin matters on symmetric objects: a symmetric copy of the truth fits a cube about
+        as well as the truth (measured fitness 0.88 vs 0.86), so only a clearly better fit may replace
+        the network's own estimate."""
+        best = symmetric_icp_register(a, b, candidates[0], self.symmetric_icp_config)
+        for candidate in candidates[1:]:
+            if best.fitness >= self.accept_fitness:
+                break
+            result = symmetric_icp_register(a, b, candidate, self.symmetric_icp_config)
+            if result.fitness > best.fitness + self.switch_margin:
+                best = result
+        return best.rotation
 
     def _estimate(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         if self.method == "network":

@@ -188,8 +188,8 @@ def symmetric_icp_register(
     """Refine the rotation taking ``cloud_a`` to ``cloud_b`` from ``init`` (identity if ``None``) by
     symmetric, normal-compatible point-to-plane ICP (:class:`SymmetricICPConfig`).
 
-    Both clouds need normals (``(N, 6)``). ``fitness`` is the share of points of a matched at the last
-    stage and ``inlier_rmse`` their point-to-plane RMS residual.
+    Both clouds need normals (``(N, 6)``; estimated if absent). ``fitness`` and ``inlier_rmse`` score
+    the final alignment (see :func:`_symmetric_fit`).
     """
     config = config or SymmetricICPConfig()
     a, b = _with_normals(cloud_a), _with_normals(cloud_b)
@@ -199,7 +199,6 @@ def symmetric_icp_register(
     translation = points_b.mean(axis=0) - rotation @ points_a.mean(axis=0)
     square_b = (points_b**2).sum(axis=1)
     points_b_t, normals_b_t = np.ascontiguousarray(points_b.T), np.ascontiguousarray(normals_b.T)
-    fitness, rmse = 0.0, float("inf")
     rows_a, rows_b = np.arange(len(points_a)), np.arange(len(points_b))
     jacobian = np.empty((len(points_a) + len(points_b), 6))
     residual = np.empty(len(points_a) + len(points_b))
@@ -235,8 +234,24 @@ def symmetric_icp_register(
             delta = _small_rotation(step[:3])
             rotation = delta @ rotation
             translation = delta @ translation + step[3:]
-            fitness = count_a / len(points_a)
-            rmse = float(np.sqrt(np.mean(res**2)))
             if np.linalg.norm(step) < config.tolerance:
                 break
-    return RegistrationResult(rotation, translation, float(fitness), rmse)
+    fitness, rmse = _symmetric_fit(points_a @ rotation.T + translation, normals_a @ rotation.T, b, config)
+    return RegistrationResult(rotation, translation, fitness, rmse)
+
+
+def _symmetric_fit(
+    points: np.ndarray, normals: np.ndarray, target: np.ndarray, config: SymmetricICPConfig
+) -> tuple[float, float]:
+    """Score an alignment at the *coarsest* stage's distance: the share of source points with a
+    normal-compatible target point that near, and their RMS point-to-plane residual. (At the finest
+    distance most points of a sparse cloud have no neighbour at all, which makes a poor score.)"""
+    distance, normal_cos = max(config.stages, key=lambda stage: stage[0])
+    d2 = ((points[:, None, :] - target[None, :, :3]) ** 2).sum(-1)
+    d2 = np.where(normals @ target[:, 3:6].T >= normal_cos, d2, np.inf)
+    j = np.argmin(d2, axis=1)
+    keep = d2[np.arange(len(points)), j] < distance**2
+    if not np.any(keep):
+        return 0.0, float("inf")
+    residual = ((points[keep] - target[j[keep], :3]) * target[j[keep], 3:6]).sum(1)
+    return float(keep.mean()), float(np.sqrt(np.mean(residual**2)))

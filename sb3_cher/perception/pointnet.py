@@ -273,6 +273,25 @@ class RelativeRotationNet(nn.Module):
             return tuple(zip(out_a, out_b))
         return out_a, out_b
 
+    def _matrices(
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """``(M_head (B, 3, 3), M_corr (B, 3, 3) or None, P_c (B, latent))``."""
+        self._check(cloud_a, cloud_b)
+        feature_a, feature_b = self._shared(self.encoder, cloud_a, cloud_b)
+        parts = [feature_a, feature_b]
+        covariance = None
+        if self.descriptor is not None:
+            descriptors, contexts = self._shared(self.descriptor, cloud_a, cloud_b)
+            (descriptor_a, descriptor_b), (context_a, context_b) = descriptors, contexts
+            parts += [context_a, context_b]
+            weight_logits = self.match_weight(descriptor_a).squeeze(-1)
+            covariance = soft_correspondence_covariance(
+                cloud_a, cloud_b, descriptor_a, descriptor_b, self.match_log_scale, weight_logits
+            )
+        latent = self.latent(torch.cat(parts, dim=1))
+        return self.rotation_head(latent).reshape(-1, 3, 3), covariance, latent
+
     def forward(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
@@ -280,26 +299,24 @@ class RelativeRotationNet(nn.Module):
         :param cloud_b: ``(B, M, C)`` clouds of frame b.
         :return: ``(rotation (B, 3, 3) taking a to b, class logits (B, K) or None, P_c (B, latent))``.
         """
-        self._check(cloud_a, cloud_b)
-        feature_a, feature_b = self._shared(self.encoder, cloud_a, cloud_b)
-        parts = [feature_a, feature_b]
-        covariance = None
-        if self.descriptor is not None:
-            (descriptor_a, descriptor_b), (context_a, context_b) = self._shared(
-                self.descriptor, cloud_a, cloud_b
-            )
-            parts += [context_a, context_b]
-            weight_logits = self.match_weight(descriptor_a).squeeze(-1)
-            covariance = soft_correspondence_covariance(
-                cloud_a, cloud_b, descriptor_a, descriptor_b, self.match_log_scale, weight_logits
-            )
-        latent = self.latent(torch.cat(parts, dim=1))
-        matrix = self.rotation_head(latent).reshape(-1, 3, 3)
-        if covariance is not None:
-            matrix = matrix + covariance
-        rotation = project_to_so3(matrix)
+        head, covariance, latent = self._matrices(cloud_a, cloud_b)
+        rotation = project_to_so3(head if covariance is None else head + covariance)
         logits = self.classifier(latent) if self.classifier is not None else None
         return rotation, logits, latent
+
+    def hypotheses(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
+        """Candidate rotations ``(B, H, 3, 3)`` for a refinement stage: the network's output first, then
+        (with the correspondence branch) the correspondence branch's Procrustes rotation on its own.
+
+        Measured on an intermediate checkpoint (750 steps, unseen objects, uniform SO(3) rotations): the
+        combined output erred by 64 deg (median), the correspondence branch alone by 21 deg; on the cube
+        the combined output erred by 5.7 deg, the branch alone by 132 deg. Neither is best everywhere, so
+        the hybrid refines both and keeps the better fit.
+        """
+        head, covariance, _ = self._matrices(cloud_a, cloud_b)
+        if covariance is None:
+            return project_to_so3(head).unsqueeze(1)
+        return torch.stack([project_to_so3(head + covariance), project_to_so3(covariance)], dim=1)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())

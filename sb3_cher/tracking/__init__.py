@@ -3,6 +3,7 @@
 - :class:`TargetPredictor`: spin axis/rate estimation and per-point filtering, with the paper's
   EKF (Eqs. 18-21) or a rotation-model Kalman filter, predicting any number of steps ahead.
 - :class:`SpinFilter`: Kalman filter on the angular velocity (linear in ``log R``).
+- :class:`SpinCenterEstimator`: the spin centre from scan centroids and orientations.
 - :class:`SpinningObject`: ground-truth kinematics of a spinning box and its point clouds.
 - :mod:`sb3_cher.tracking.bounds`: Theorem 1 (Eq. 22).
 """
@@ -13,6 +14,7 @@ from sb3_cher.tracking.bounds import (
     prediction_error_bound,
     tracking_error_bound,
 )
+from sb3_cher.tracking.center import SpinCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
 from sb3_cher.tracking.so3 import axis_angle, validate_rotation
 from sb3_cher.tracking.spin_filter import SpinFilter
@@ -22,6 +24,7 @@ __all__ = [
     "PAPER_SPIN_SPEEDS",
     "PAPER_TARGET_RADIUS",
     "PREDICTION_METHODS",
+    "SpinCenterEstimator",
     "SpinFilter",
     "SpinningObject",
     "TargetPredictor",

@@ -199,7 +199,7 @@ class TargetPredictor:
             raise ValueError("measurement_noise must be positive definite")
         self.rotation_atol = float(rotation_atol)
         self._center: np.ndarray | None = None
-        self._offsets0: np.ndarray | None = None
+        self._points0: np.ndarray | None = None
         self.n_updates = 0
         self.n_coasts = 0
         self.consecutive_coasts = 0
@@ -221,21 +221,21 @@ class TargetPredictor:
         :param center: (3,) centre of rotation (the object's centre of mass, e.g. the cloud centroid).
         """
         self._center = validate_vector(center, "center").copy()
-        self._offsets0 = validate_points(points, "points") - self._center
+        self._points0 = validate_points(points, "points").copy()
         self._orientation = np.eye(3)
-        self._observed = self._offsets0.copy()  # latest observed offsets from the centre
+        self._observed = self._points0 - self._center  # latest observed offsets from the centre
         self.spin_filter.reset()
         self.n_updates = 0
         self.n_coasts = 0
         self.consecutive_coasts = 0
         self._filters: list[_TurnEKF | KalmanFilter] = []
         self._basis: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._axial = np.zeros(len(self._offsets0))
+        self._axial = np.zeros(len(self._points0))
 
     @property
     def num_points(self) -> int:
         """Number of target points followed (0 before :meth:`reset`)."""
-        return 0 if self._offsets0 is None else len(self._offsets0)
+        return 0 if self._points0 is None else len(self._points0)
 
     @property
     def ready(self) -> bool:
@@ -279,14 +279,14 @@ class TargetPredictor:
         rot = validate_rotation(rotation, "rotation", atol=self.rotation_atol)
         if observed_points is not None:
             observed_points = validate_points(observed_points, "observed_points")
-            if observed_points.shape != self._offsets0.shape:
+            if observed_points.shape != self._points0.shape:
                 raise ValueError(
-                    f"observed_points must have shape {self._offsets0.shape}, got {observed_points.shape}"
+                    f"observed_points must have shape {self._points0.shape}, got {observed_points.shape}"
                 )
         if relative_to not in ("previous", "reset"):
             raise ValueError(f"relative_to must be 'previous' or 'reset', got {relative_to!r}")
         if center is not None:
-            self._center = validate_vector(center, "center").copy()
+            self._move_center(validate_vector(center, "center"))
 
         if relative_to == "reset":
             # The step rotation between two absolute estimates: consecutive errors cancel when summed,
@@ -298,7 +298,8 @@ class TargetPredictor:
         if observed_points is not None:
             self._observed = observed_points - self._center
         else:
-            self._observed = self._offsets0 @ self._orientation.T
+            # Dead reckoning: the designated points turned about the (current estimate of the) centre.
+            self._observed = (self._points0 - self._center) @ self._orientation.T
 
         if self.method == "ekf":
             self._update_ekf(self._observed)
@@ -375,6 +376,23 @@ class TargetPredictor:
             filt.x[2, 0] = np.arctan2(np.dot(direction, new_e2), np.dot(direction, new_e1))
             self._axial[i] = float(np.dot(position, new_normal))
         self._basis = (new_e1, new_e2, new_normal)
+
+    def _move_center(self, new_center: np.ndarray) -> None:
+        """Use a new estimate of the rotation centre; filter states are offsets from it, so shift them."""
+        shift = new_center - self._center
+        self._center = new_center.copy()
+        self._observed = self._observed - shift
+        if not self._filters:
+            return
+        if self.method == "ekf":
+            e1, e2, normal = self._basis
+            for i, filt in enumerate(self._filters):
+                filt.x[0, 0] -= np.dot(shift, e1)
+                filt.x[1, 0] -= np.dot(shift, e2)
+                self._axial[i] -= float(np.dot(shift, normal))
+        else:
+            for filt in self._filters:
+                filt.x[:, 0] -= shift
 
     def _update_spin(self, observed: np.ndarray) -> None:
         if not self._filters:
@@ -468,7 +486,7 @@ class TargetPredictor:
         return [filt.P.copy() for filt in self._filters]
 
     def _require_reset(self) -> None:
-        if self._offsets0 is None:
+        if self._points0 is None:
             raise RuntimeError("TargetPredictor.reset(points, center) must be called first")
 
     def _require_ready(self, what: str) -> None:

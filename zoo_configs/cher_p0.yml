@@ -1,0 +1,36 @@
+# CHER-P with lambda_p = 0 (Table 1): the cost critic is learned but does not act on the actor.
+# Train:  sb3-cher train --algo cher --env SpaceRobotDualArm-v0 --conf-file zoo_configs/cher_p0.yml --seed 0
+#
+# Every other setting is CHER-P's (zoo_configs/cher.yml, lambda_p = 0.5), so the constrained rows of
+# Table 1 differ only in how the cost enters (tests/test_experiments.py checks that they stay in step).
+SpaceRobotDualArm-v0:
+  n_timesteps: !!float 3e5
+  policy: 'MultiInputPolicy'
+  env_kwargs:
+    distance_threshold: 0.02
+  monitor_kwargs: "dict(info_keywords=('is_success', 'cost', 'e1', 'e2'))"
+  buffer_size: 1000000
+  learning_starts: 2000
+  batch_size: 256
+  learning_rate: !!float 1e-3
+  gamma: 0.98
+  tau: 0.05
+  train_freq: [2, 'episode']
+  gradient_steps: 40
+  mode: 'td3'
+  cost_method: 'penalty'
+  penalty_coef: 0.0
+  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+
+# The fast constrained goal env shipped for tests and quick experiments.
+ConstrainedPointGoal-v0:
+  n_timesteps: !!float 2e4
+  policy: 'MultiInputPolicy'
+  monitor_kwargs: "dict(info_keywords=('is_success', 'cost'))"
+  learning_starts: 500
+  batch_size: 256
+  train_freq: [1, 'episode']
+  gradient_steps: 10
+  cost_method: 'penalty'
+  penalty_coef: 0.0
+  policy_kwargs: "dict(net_arch=[64, 64])"
