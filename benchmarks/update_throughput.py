@@ -50,11 +50,11 @@ def build_models(env_id: str, warmup_steps: int, seed: int) -> dict[str, object]
         "CHER-P td3 (2 reward + 1 cost critic)": lambda: CHER(
             "MultiInputPolicy", gym.make(env_id), mode="td3", policy_kwargs=dict(net_arch=NET_ARCH), **common
         ),
-        "CHER-P td3 (2 reward + 2 cost critics)": lambda: CHER(
+        "CHER-P td3 (2 reward critics, cost heads on shared trunks)": lambda: CHER(
             "MultiInputPolicy",
             gym.make(env_id),
             mode="td3",
-            policy_kwargs=dict(net_arch=NET_ARCH, n_cost_critics=2),
+            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=True),
             **common,
         ),
         "SB3 DDPG (1 critic)": lambda: DDPG(
@@ -81,7 +81,9 @@ def time_updates(model, n_updates: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--env", default="SpaceRobotDualArm-v0", help="goal environment ID with info['cost']")
     parser.add_argument("--warmup-steps", type=int, default=1_000, help="random steps in each replay buffer")
     parser.add_argument("--updates", type=int, default=100, help="gradient updates per timed round")
@@ -114,11 +116,13 @@ def main() -> None:
     table = "\n".join(lines)
     command = (
         f"python benchmarks/update_throughput.py --env {args.env} --warmup-steps {args.warmup_steps} "
-        f"--updates {args.updates} --rounds {args.rounds}" + (f" --threads {args.threads}" if args.threads else "")
+        f"--updates {args.updates} --rounds {args.rounds}"
+        + (f" --threads {args.threads}" if args.threads else "")
     )
     header = (
         f"env {args.env}, batch 256, networks {NET_ARCH} (actor and critics), HER future k=4, "
-        f"torch {th.__version__} with {th.get_num_threads()} threads, {os.cpu_count()} CPUs ({platform.processor()})"
+        f"torch {th.__version__} with {th.get_num_threads()} threads, "
+        f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
     )
     print(header)
     print(table)
@@ -127,7 +131,9 @@ def main() -> None:
         with open(args.output, "w") as report:
             report.write("# Update throughput: CHER vs Stable-Baselines3 TD3 / DDPG\n\n")
             report.write(f"Command: `{command}`\n\n")
-            report.write(f"Date: {now}. Machine: {os.cpu_count()}-core CPU, shared with other jobs, no GPU.\n\n")
+            report.write(
+                f"Date: {now}. Machine: {os.cpu_count()}-core CPU, shared with other jobs, no GPU.\n\n"
+            )
             report.write(f"Setting: {header}.\n\n")
             report.write(
                 "Each round times `model.train(gradient_steps=N)` (sampling, targets, critic and actor "

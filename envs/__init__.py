@@ -5,6 +5,13 @@ The IDs are registered when ``sb3_cher`` is imported.
 
 from gymnasium.envs.registration import register, registry
 
+try:  # gymnasium-robotics prints a notice about its Adroit envs on import; it does not concern these envs
+    from farama_notifications import notifications as _notifications
+
+    _notifications.pop("gymnasium_robotics", None)
+except ImportError:  # pragma: no cover
+    pass
+
 
 def _register(env_id: str, entry_point: str, **kwargs) -> None:
     if env_id not in registry:

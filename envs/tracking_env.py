@@ -232,7 +232,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     def _create_object_body(self, obj: SpinningObject) -> int:
         client = self.bullet_client
         boxes = obj.boxes
-        colours = [[0.85, 0.7, 0.3, 1.0]] + [[0.3, 0.4, 0.8, 1.0]] * (len(boxes) - 2) + [[0.8, 0.8, 0.8, 1.0]]
+        # Silver bus, blue booms and plates, orange antenna: distinct from the robot's golden base.
+        colours = (
+            [[0.6, 0.6, 0.65, 1.0]] + [[0.25, 0.35, 0.85, 1.0]] * (len(boxes) - 2) + [[0.95, 0.5, 0.1, 1.0]]
+        )
         visual = client.createVisualShapeArray(
             shapeTypes=[pybullet.GEOM_BOX] * len(boxes),
             halfExtents=boxes[:, 3:].tolist(),

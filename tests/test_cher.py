@@ -4,13 +4,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_cher
 from sb3_cher import CHER, CostHerReplayBuffer
 from sb3_cher.cher.policies import CHERPolicy, EnsembleLinear, EnsembleQNetwork
+from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 
 ENV_ID = "ConstrainedPointGoal-v0"
 SMALL = dict(net_arch=[16, 16])

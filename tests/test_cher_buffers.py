@@ -4,12 +4,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_cher  # noqa: F401
 from sb3_cher.cher.buffers import CostDictReplayBufferSamples, CostHerReplayBuffer
+from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 
 
 class GoalCostFromInfoEnv(ConstrainedPointGoalEnv):

@@ -3,10 +3,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 from stable_baselines3.common.env_checker import check_env
 
 import sb3_cher  # noqa: F401  (registers the environments)
+from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 
 
 def test_env_checker_passes():

@@ -73,8 +73,8 @@ class EnsembleQNetwork(nn.Module):
     Head layout: reward heads ``0 .. n_reward-1``, then cost heads ``n_reward .. n_reward+n_cost-1``.
     :meth:`forward` returns a tensor of shape ``(n_heads, batch, 1)``.
 
-    By default every head is a separate network (the paper's separate parameters :math:`\phi` and
-    :math:`\eta`), evaluated together. With ``share_cost_trunk=True`` each reward network gets a
+    By default every head is a separate network (the paper's separate parameters :math:`\\phi` and
+    :math:`\\eta`), evaluated together. With ``share_cost_trunk=True`` each reward network gets a
     second output, its cost head: the cost critic then shares the hidden layers of the reward
     critic and costs almost nothing extra (as many cost heads as reward heads).
 
