@@ -72,7 +72,13 @@ def partial_view_pair(
 
 
 def error_stats(errors: np.ndarray) -> dict[str, float]:
-    return {"median_deg": float(np.median(errors)), "p90_deg": float(np.percentile(errors, 90))}
+    return {
+        "median_deg": float(np.median(errors)),
+        "p90_deg": float(np.percentile(errors, 90)),
+        # Errors on large rotations are bimodal (right basin or a near-symmetric flip), so the share of
+        # pairs solved says more than a median there.
+        "within_5deg": float(np.mean(errors < 5.0)),
+    }
 
 
 def run_methods(estimators: dict[str, PoseEstimator], pairs: list, rotations: np.ndarray) -> dict[str, dict]:
@@ -264,6 +270,10 @@ def main() -> None:
     write_report(results, args.output)
 
 
+def _cell(stats: dict) -> str:
+    return f"{stats['median_deg']:.2f} / {stats['p90_deg']:.2f} ({100 * stats['within_5deg']:.0f} %)"
+
+
 def write_report(results: dict, output: Path) -> None:
     output.parent.mkdir(parents=True, exist_ok=True)
     output.with_suffix(".json").write_text(json.dumps(results, indent=1))
@@ -278,7 +288,8 @@ def write_report(results: dict, output: Path) -> None:
         "",
         f"Clouds: {meta['points_per_frame']} points per frame, each frame its own surface samples, "
         f"Gaussian point noise {meta['noise_std']} (object RMS radius = 1). Angular error = geodesic angle "
-        "between estimate and truth, degrees: median / 90th percentile. Every method sees the same clouds.",
+        "between estimate and truth, degrees: median / 90th percentile (share of pairs within 5 deg). "
+        "Every method sees the same clouds.",
         "",
         "## By relative-rotation magnitude (objects never seen in training)",
         "",
@@ -286,11 +297,7 @@ def write_report(results: dict, output: Path) -> None:
         "|---|" + "---|" * len(methods),
     ]
     for key, row in results["magnitude"].items():
-        lines.append(
-            f"| {key} | "
-            + " | ".join(f"{row[m]['median_deg']:.2f} / {row[m]['p90_deg']:.2f}" for m in methods)
-            + " |"
-        )
+        lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
     lines += [
         "",
         "## By spin speed, frame interval dt = 0.05 s (the tracking task)",
@@ -302,11 +309,20 @@ def write_report(results: dict, output: Path) -> None:
         "|---|" + "---|" * len(methods),
     ]
     for key, row in results["spin"].items():
-        lines.append(
-            f"| {key} | "
-            + " | ".join(f"{row[m]['median_deg']:.2f} / {row[m]['p90_deg']:.2f}" for m in methods)
-            + " |"
-        )
+        lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
+    lines += [
+        "",
+        "## Partial LiDAR-like views (ray-cast, self-occluded)",
+        "",
+        "Sensor fixed 4 object radii away, 2048 rays per frame (PyBullet `rayTestBatch`), point noise as "
+        "above, then open3d preprocessing (outlier removal, normals estimated and oriented to the sensor, "
+        "farthest-point sampling to 128). The network was trained on full-surface samples only.",
+        "",
+        "| case | " + " | ".join(methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    for key, row in results["partial"].items():
+        lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
     lines += [
         "",
         "## Latency per pair (ms, this CPU, 1 thread)",

@@ -113,7 +113,6 @@ ENV_SOURCES = (
 def run_env_episodes(seeds: int) -> list[dict]:
     """Mean one-step prediction error (m, sum over both targets' distances / 2) in the tracking env."""
     from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
-
     from sb3_cher.perception.estimator import PoseEstimator
 
     rows = []

@@ -32,16 +32,17 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT
 from tqdm.auto import tqdm
 
 import sb3_cher  # noqa: F401  (registers the envs)
-from sb3_cher.controllers import JacobianController
+from sb3_cher.controllers import JACOBIAN_TYPES, JacobianController
+from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT
 from sb3_cher.evaluation import EvaluationSummary, run_episode
 
 ENV_ID = "SpaceRobotDualArm-v0"
 THRESHOLD = 0.05
 JACOBIAN_SAMPLE_EVERY = 5  # steps between Jacobian comparisons (they double the model calls)
+MOVING = 1e-3  # m: tip displacement in one step above which a prediction error is computed
 
 
 class RecordingController:
@@ -95,22 +96,28 @@ def episode_details(recorder: RecordingController, env: gym.Env, compare_jacobia
             relative.append(np.linalg.norm(generalized - fixed) / np.linalg.norm(fixed))
             speeds = recorder.actions[k] * controller.max_joint_speeds
             actual = following["achieved_goal"] - obs["achieved_goal"]
-            if np.linalg.norm(actual) < 1e-4:  # at the goal: nothing to predict, relative error meaningless
+            if np.linalg.norm(actual) < MOVING:  # settled at the goal: a relative error is meaningless
                 continue
             for name, jacobian in (("generalized", generalized), ("fixed_base", fixed)):
                 predicted = jacobian @ speeds * controller.dt
-                prediction[name].append(np.linalg.norm(predicted - actual) / np.linalg.norm(actual))
+                prediction[name].append((np.linalg.norm(predicted - actual), np.linalg.norm(actual)))
         details["jacobian_relative_difference"] = relative
         details["prediction_error"] = prediction
     return details
 
 
 def run(
-    episodes: int, env_kwargs: dict[str, Any], jacobian: str, compare_jacobians: bool, desc: str
+    episodes: int,
+    env_kwargs: dict[str, Any],
+    jacobian: str,
+    clearance: float,
+    compare_jacobians: bool,
+    desc: str,
 ) -> tuple[EvaluationSummary, list[dict[str, Any]], float]:
     """Episodes with seeds 0..episodes-1; returns the summary, per-episode details and wall time."""
     env = gym.make(ENV_ID, **env_kwargs)
-    recorder = RecordingController(JacobianController(env, jacobian=jacobian))
+    controller = JacobianController(env, jacobian=jacobian, clearance=clearance)
+    recorder = RecordingController(controller)
     summary = EvaluationSummary(env_id=ENV_ID)
     details = []
     start = time.perf_counter()
@@ -120,6 +127,7 @@ def run(
             summary.episodes.append(run_episode(recorder, env, seed))
             details.append(episode_details(recorder, env, compare_jacobians))
     finally:
+        controller.close()
         env.close()
     return summary, details, time.perf_counter() - start
 
@@ -157,6 +165,18 @@ def fmt(value: float | None, digits: int = 4) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+def prediction_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
+    """Aggregate (sum of errors / sum of displacements) and per-step relative prediction errors."""
+    errors, displacements = np.array(pairs, dtype=float).T
+    relative = errors / displacements
+    return {
+        "aggregate": float(errors.sum() / displacements.sum()),
+        "median": float(np.median(relative)),
+        "p95": float(np.percentile(relative, 95)),
+        "n": int(relative.size),
+    }
+
+
 def quartet(values: dict[str, float]) -> str:
     return " | ".join(f"{values[key]:.4f}" for key in ("mean", "median", "p95", "max"))
 
@@ -176,6 +196,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1000, help="reachability episodes (seeds 0..N-1)")
     parser.add_argument("--ablation-episodes", type=int, default=200, help="fixed-base ablation episodes")
     parser.add_argument("--light-episodes", type=int, default=100, help="episodes on a 40 kg base (0: skip)")
+    parser.add_argument(
+        "--clearance", type=float, default=0.05, help="controller clearance (m) of the main run"
+    )
     parser.add_argument("--output", default="benchmarks/results/reachability.md")
     args = parser.parse_args()
     if args.episodes < 1 or args.ablation_episodes < 0 or args.light_episodes < 0:
@@ -183,7 +206,8 @@ def main() -> None:
     ablation = min(args.ablation_episodes, args.episodes)
 
     results: dict[str, Any] = {}
-    summary, details, wall = run(args.episodes, {}, "generalized", True, "generalized, 400 kg")
+    main_label = f"generalized, clearance {args.clearance} m, 400 kg"
+    summary, details, wall = run(args.episodes, {}, "generalized", args.clearance, True, main_label)
     main_stats = reach_stats(summary, details)
     results["reachability"] = {"stats": main_stats, "wall_s": wall}
     relative = [v for d in details for v in d["jacobian_relative_difference"]]
@@ -193,7 +217,7 @@ def main() -> None:
     }
     results["jacobians"] = {
         "relative_difference": percentiles(relative),
-        "prediction_error": {name: percentiles(values) for name, values in prediction.items()},
+        "prediction_error": {name: prediction_stats(values) for name, values in prediction.items()},
     }
     failures = [
         {**{"seed": ep.seed, "e1": ep.e1, "e2": ep.e2, "collisions": ep.collisions}, **d}
@@ -205,18 +229,17 @@ def main() -> None:
     results["failures"] = failures
 
     rows = {
-        "generalized, 400 kg": reach_stats(
-            EvaluationSummary(ENV_ID, summary.episodes[:ablation]), details[:ablation]
-        )
+        main_label: reach_stats(EvaluationSummary(ENV_ID, summary.episodes[:ablation]), details[:ablation])
     }
+    variants = [(ablation, 400.0, "fixed_base", args.clearance)]
+    if args.clearance > 0:
+        variants.append((ablation, 400.0, "generalized", 0.0))
+    variants += [(args.light_episodes, 40.0, jacobian, args.clearance) for jacobian in JACOBIAN_TYPES]
     walls = {}
-    if ablation:
-        s, d, walls["fixed_base, 400 kg"] = run(ablation, {}, "fixed_base", False, "fixed_base, 400 kg")
-        rows["fixed_base, 400 kg"] = reach_stats(s, d)
-    if args.light_episodes:
-        for jacobian in ("generalized", "fixed_base"):
-            label = f"{jacobian}, 40 kg"
-            s, d, walls[label] = run(args.light_episodes, {"base_mass": 40.0}, jacobian, False, label)
+    for episodes, mass, jacobian, clearance in variants:
+        if episodes:
+            label = f"{jacobian}, clearance {clearance} m, {mass:.0f} kg"
+            s, d, walls[label] = run(episodes, {"base_mass": mass}, jacobian, clearance, False, label)
             rows[label] = reach_stats(s, d)
     results["ablation"] = rows
     results["ablation_wall_s"] = walls
@@ -224,7 +247,7 @@ def main() -> None:
     command = (
         f"python benchmarks/reachability.py --episodes {args.episodes} "
         f"--ablation-episodes {args.ablation_episodes} "
-        f"--light-episodes {args.light_episodes}"
+        f"--light-episodes {args.light_episodes} --clearance {args.clearance}"
     )
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, 2-core CPU shared with other jobs"
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -289,18 +312,22 @@ def main() -> None:
         "",
         f"Over {rd['n']} states visited by the controller (every {JACOBIAN_SAMPLE_EVERY}th step):",
         "",
-        "| quantity | mean | median | p95 | max |",
+        "| ‖J* − J_m‖_F / ‖J_m‖_F | mean | median | p95 | max |",
         "|---|---|---|---|---|",
-        f"| relative difference ‖J* − J_m‖_F / ‖J_m‖_F | {quartet(rd)} |",
-        f"| one-step tip displacement prediction error, J* (generalized) | {quartet(pg)} |",
-        f"| one-step tip displacement prediction error, J_m (fixed base) | {quartet(pf)} |",
+        f"| visited states | {quartet(rd)} |",
         "",
-        f"Prediction error: ‖J q̇_cmd dt − Δx‖ / ‖Δx‖ over the {pg['n']} sampled steps whose tips",
-        "moved more than 0.1 mm, with q̇_cmd the commanded joint speeds and Δx the tool tips' actual",
-        "displacement in one control step. Ratio fixed-base / generalized (mean): "
-        f"{pf['mean'] / pg['mean']:.1f}.",
+        "| one-step tip displacement prediction error | aggregate | median | p95 |",
+        "|---|---|---|---|",
+        f"| J* (generalized) | {pg['aggregate']:.4f} | {pg['median']:.4f} | {pg['p95']:.4f} |",
+        f"| J_m (fixed base) | {pf['aggregate']:.4f} | {pf['median']:.4f} | {pf['p95']:.4f} |",
         "",
-        "## 3. Ablation: fixed-base Jacobian, and a 40 kg base",
+        f"Prediction error of ‖J q̇_cmd dt − Δx‖ relative to ‖Δx‖ over the {pg['n']} sampled steps whose",
+        f"tips moved more than {1000 * MOVING:.0f} mm, with q̇_cmd the commanded joint speeds and Δx the",
+        "tool tips' actual displacement in one control step (aggregate: sum of errors over sum of",
+        "displacements). Ratio fixed-base / generalized (aggregate): "
+        f"{pf['aggregate'] / pg['aggregate']:.1f}.",
+        "",
+        "## 3. Ablation: fixed-base Jacobian, no clearance rows, and a 40 kg base",
         "",
         "Same seeds (0..N-1) for each row; feedback at 20 Hz corrects what the Jacobian mispredicts.",
         "",

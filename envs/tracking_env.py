@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 import pybullet
-from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from scipy.spatial.transform import Rotation
 
+from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from sb3_cher.tracking.center import SpinCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
-from sb3_cher.tracking.so3 import exp_map, log_map, plane_basis, validate_vector
+from sb3_cher.tracking.so3 import exp_map, log_map, plane_basis, validate_rotation, validate_vector
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
 
 ROTATION_SOURCES = ("true", "estimator", "icp")
@@ -86,7 +86,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     :param spin_rate_range: range of drawn spin rates (rad/s); the paper's is 0.5-2.5.
     :param axis_tilt_deg: largest tilt (deg) of the episode's spin axis from the nominal one.
     :param target_radius: radius of the target circles (m).
-    :param rotation_source: where rotation estimates come from:
+    :param rotation_source: where rotation estimates come from (default ``"icp"``):
         ``"true"``: the simulator's true rotation since the last good frame, times a random rotation
         of ``rotation_noise_deg`` degrees (isolates prediction and policy from perception);
         ``"estimator"``: ``pose_estimator.relative_rotation(last good cloud, cloud)``, the paper's
@@ -122,7 +122,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         spin_rate_range: tuple[float, float] = (0.5, 2.5),
         axis_tilt_deg: float = 10.0,
         target_radius: float = PAPER_TARGET_RADIUS,
-        rotation_source: str = "true",
+        rotation_source: str = "icp",
         rotation_noise_deg: float = 0.0,
         pose_estimator: Any = None,
         prediction_method: str = "spin",
@@ -355,7 +355,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         cloud = self._scan(t)
         predictor = self.predictor
         try:
-            orientation = self._estimate_orientation(t, cloud)
+            # Validate once, so that a bad estimate changes neither the centre nor the predictor.
+            orientation = validate_rotation(self._estimate_orientation(t, cloud), "estimated rotation")
             observed = None
             if self.target_observation_noise is not None:
                 truth = self.object.target_positions(t)
@@ -367,7 +368,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             predictor.update(
                 orientation, observed_points=observed, center=self._center_estimate(), relative_to="reset"
             )
-        except ValueError as error:  # a failed estimate: coast on the prediction, report it
+        except (ValueError, TypeError) as error:  # a failed estimate: coast on the prediction, report it
             if predictor.ready:
                 predictor.coast()
             failed, reason = True, str(error)

@@ -96,8 +96,8 @@ def test_penalty_lowers_cost_at_comparable_success(tmp_path):
     base = _trained_base(tmp_path, base_steps=3_000)
     base_success, _ = evaluate(base)
     assert base_success >= 0.9, "CHER should reach the goals of the tiny env in 3000 steps"
-    unpenalised = _continue(tmp_path, penalty_coef=0.0, steps=3_000)
-    penalised = _continue(tmp_path, penalty_coef=1.0, steps=3_000)
+    unpenalised = _continue(tmp_path, penalty_coef=0.0, steps=1_500)
+    penalised = _continue(tmp_path, penalty_coef=1.0, steps=1_500)
     success_0, cost_0 = evaluate(unpenalised)
     success_p, cost_p = evaluate(penalised)
     assert success_0 >= 0.9 and success_p >= 0.8

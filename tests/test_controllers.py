@@ -5,13 +5,13 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, SpaceRobotDualArmEnv
 
 import sb3_cher  # noqa: F401  (registers the envs)
 from sb3_cher.controllers import JacobianController
 from sb3_cher.controllers.generalized_jacobian import quaternion_to_matrix
 from sb3_cher.controllers.jacobian import damped_least_squares
-from sb3_cher.evaluation import evaluate
+from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, SpaceRobotDualArmEnv
+from sb3_cher.evaluation import evaluate, run_episode
 
 ENV_ID = "SpaceRobotDualArm-v0"
 
@@ -127,6 +127,21 @@ def test_reaches_fixed_goals_within_threshold(env, controller, seed):
     assert info["e1"] <= 0.05 and info["e2"] <= 0.05
 
 
+def test_clearance_keeps_the_wrist_off_the_satellite(env):
+    """Seed 430's goal folds the left wrist onto the base without clearance rows (measured: 32
+    collision steps, 0.049 m short at the end); with the default 0.05 m clearance it never touches."""
+    results = {}
+    for clearance in (0.0, 0.05):
+        ctl = JacobianController(env, clearance=clearance)
+        try:
+            results[clearance] = run_episode(ctl, env, 430)
+        finally:
+            ctl.close()
+    assert results[0.0].collisions > 0
+    assert results[0.05].collisions == 0
+    assert results[0.05].success and max(results[0.05].e1, results[0.05].e2) < 0.005
+
+
 def test_far_goals_saturate_at_the_action_bound(env, controller):
     """An unreachable goal 5 m away gives actions on the bound, never beyond it."""
     obs, _ = env.reset(seed=0)
@@ -226,6 +241,8 @@ def test_bad_arguments_raise():
             JacobianController(space_env, gain=-1.0)
         with pytest.raises(ValueError, match="damping"):
             JacobianController(space_env, damping=0.0)
+        with pytest.raises(ValueError, match="clearance"):
+            JacobianController(space_env, clearance=float("nan"))
     finally:
         space_env.close()
 
@@ -239,9 +256,11 @@ def test_controller_from_another_env_drives_evaluate(controller):
 
 
 def test_cli_controller_entry(env):
-    from sb3_cher.cli import load_policy
+    """``sb3-cher eval --model jacobian`` builds the controller through the CLI's CONTROLLERS table."""
+    from sb3_cher.cli import CONTROLLERS
 
-    policy = load_policy("jacobian", "cher", ENV_ID, {})
+    policy = CONTROLLERS["jacobian"](gym.make(ENV_ID))
+    assert isinstance(policy, JacobianController)
     obs, _ = env.reset(seed=0)
     action, _ = policy.predict(obs, deterministic=True)
     assert action.shape == (12,) and np.all(np.abs(action) <= 1.0)

@@ -7,6 +7,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+
 from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
 
 ENV_ID = "SpaceRobotDualArmTracking-v0"
@@ -163,7 +164,7 @@ def test_perception_estimator_and_icp_sources_follow_the_spin():
     estimator = PoseEstimator(method="symmetric_icp")  # the perception module's interface, no weights
     for source, kwargs in (("icp", {}), ("estimator", {"pose_estimator": estimator})):
         environment = SpaceRobotDualArmTrackingEnv(
-            spin_rate=-2.0, rotation_source=source, max_episode_steps=40, **kwargs
+            spin_rate=-2.0, rotation_source=source, center_source="true", max_episode_steps=40, **kwargs
         )
         history = _run(environment, 40, seed=5)
         errors = [

@@ -3,15 +3,15 @@
 # (18.3 +- 6.3 over 1000 episodes, benchmarks/results/reachability.md), i.e. the constraint asks the
 # policy to disturb the base no more than the model-based reference does. The multiplier follows
 # the episodic cost (CHER's default, docs/algorithms/cher.md) with CHER's default step 0.01.
+# ConstrainedPointGoal-v0: a budget of 1 step inside the costly disc per episode.
 # Train:  sb3-cher train --algo cher --env SpaceRobotDualArm-v0 --conf-file zoo_configs/cher_l.yml --seed 0
 #
-# Every other setting is CHER-P's (zoo_configs/cher.yml, lambda_p = 0.5), so the constrained rows of
-# Table 1 differ only in how the cost enters (tests/test_experiments.py checks that they stay in step).
+# Every other setting is CHER-P's (zoo_configs/cher.yml, lambda_p = 0.5, including its threshold
+# curriculum), so the constrained rows of Table 1 differ only in how the cost enters
+# (tests/test_experiments.py checks that they stay in step with cher.yml).
 SpaceRobotDualArm-v0:
   n_timesteps: !!float 3e5
   policy: 'MultiInputPolicy'
-  env_kwargs:
-    distance_threshold: 0.02
   monitor_kwargs: "dict(info_keywords=('is_success', 'cost', 'e1', 'e2'))"
   buffer_size: 1000000
   learning_starts: 2000
@@ -25,6 +25,13 @@ SpaceRobotDualArm-v0:
   cost_method: 'lagrangian'
   cost_limit: 18.0
   policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  callback:
+    - sb3_cher.training.ThresholdCurriculumCallback:
+        initial: 0.05
+        final: 0.015
+        factor: 0.8
+        success_rate: 0.8
+        window: 50
 
 # The fast constrained goal env shipped for tests and quick experiments.
 ConstrainedPointGoal-v0:

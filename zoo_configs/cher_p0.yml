@@ -1,13 +1,12 @@
 # CHER-P with lambda_p = 0 (Table 1): the cost critic is learned but does not act on the actor.
 # Train:  sb3-cher train --algo cher --env SpaceRobotDualArm-v0 --conf-file zoo_configs/cher_p0.yml --seed 0
 #
-# Every other setting is CHER-P's (zoo_configs/cher.yml, lambda_p = 0.5), so the constrained rows of
-# Table 1 differ only in how the cost enters (tests/test_experiments.py checks that they stay in step).
+# Every other setting is CHER-P's (zoo_configs/cher.yml, lambda_p = 0.5, including its threshold
+# curriculum), so the constrained rows of Table 1 differ only in how the cost enters
+# (tests/test_experiments.py checks that they stay in step with cher.yml).
 SpaceRobotDualArm-v0:
   n_timesteps: !!float 3e5
   policy: 'MultiInputPolicy'
-  env_kwargs:
-    distance_threshold: 0.02
   monitor_kwargs: "dict(info_keywords=('is_success', 'cost', 'e1', 'e2'))"
   buffer_size: 1000000
   learning_starts: 2000
@@ -21,6 +20,13 @@ SpaceRobotDualArm-v0:
   cost_method: 'penalty'
   penalty_coef: 0.0
   policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  callback:
+    - sb3_cher.training.ThresholdCurriculumCallback:
+        initial: 0.05
+        final: 0.015
+        factor: 0.8
+        success_rate: 0.8
+        window: 50
 
 # The fast constrained goal env shipped for tests and quick experiments.
 ConstrainedPointGoal-v0:

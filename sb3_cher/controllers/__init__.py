@@ -4,7 +4,17 @@ They use the simulator's model of the robot, which the learned methods do not: t
 (a reachability check of the workspace and a baseline row), labelled model-based wherever reported.
 """
 
-from sb3_cher.controllers.generalized_jacobian import FreeFloatingKinematics, FreeFloatingTerms
+from sb3_cher.controllers.generalized_jacobian import (
+    ClearanceModel,
+    FreeFloatingKinematics,
+    FreeFloatingTerms,
+)
 from sb3_cher.controllers.jacobian import JACOBIAN_TYPES, JacobianController
 
-__all__ = ["JACOBIAN_TYPES", "FreeFloatingKinematics", "FreeFloatingTerms", "JacobianController"]
+__all__ = [
+    "JACOBIAN_TYPES",
+    "ClearanceModel",
+    "FreeFloatingKinematics",
+    "FreeFloatingTerms",
+    "JacobianController",
+]

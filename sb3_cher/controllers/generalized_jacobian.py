@@ -229,7 +229,7 @@ class ClearanceModel:
     def __init__(self, kinematics: FreeFloatingKinematics, arm_links: list[int], obstacle_links: list[int]):
         self.kinematics = kinematics
         self.arm_links = [int(link) for link in arm_links]
-        self.obstacle_links = {int(link) for link in obstacle_links}
+        self.obstacle_links = sorted({int(link) for link in obstacle_links})
 
     def _pose(self, joint_angles: np.ndarray) -> None:
         client, body = self.kinematics.bullet_client, self.kinematics.robot_id
@@ -257,10 +257,12 @@ class ClearanceModel:
         columns = np.concatenate([np.arange(BASE_DOFS), BASE_DOFS + kin._dof_columns])
         rows, distances = [], []
         for link in self.arm_links:
+            # one query per (arm link, obstacle link) pair: a query against the whole body would also
+            # return the arm's own touching neighbours and costs about 5x more
             closest = [
                 c
-                for c in client.getClosestPoints(body, body, margin, linkIndexA=link)
-                if c[4] in self.obstacle_links
+                for obstacle in self.obstacle_links
+                for c in client.getClosestPoints(body, body, margin, linkIndexA=link, linkIndexB=obstacle)
             ]
             if not closest:
                 continue

@@ -53,13 +53,21 @@ class JacobianController:
     bound ``action_scale * joint_velocity_limits`` (the policy's bound) while both tips keep their
     straight-line directions, and normalised to the env's action in [-1, 1].
 
-    **Model-based**: it uses the simulator's own model of the robot (kinematics and inertia, through
-    PyBullet's ``calculateJacobian`` and ``calculateMassMatrix`` on ``env.unwrapped``'s client) and the
-    full state in the observation (joint angles and speeds, tool tips, base attitude and velocity).
-    The learned methods have neither the model nor the dynamics, so it is a reference, not a
-    competitor. It never steps or reads the env it was built from: the model calls take the joint
-    angles as arguments, so the controller may drive any env of the same robot (e.g. the separate
-    one :func:`sb3_cher.evaluation.evaluate` creates).
+    **Clearance**: a goal close to the satellite can make the minimum-norm solution fold a wrist onto
+    the base (measured: 7 of 1,000 episodes touched it and ended up to 0.049 m short). Each arm link
+    from the forearm to wrist 3 that comes within ``clearance`` of the satellite adds one row
+    :math:`n^T J^*_p \\dot q = K (c - d)` to the least-squares problem, asking its distance :math:`d`
+    (along the normal :math:`n`, at the closest point :math:`p`) to grow back to the clearance
+    :math:`c`. Far from the satellite the law is exactly the one above.
+
+    **Model-based**: it uses the simulator's own model of the robot (kinematics, inertia and collision
+    shapes, through PyBullet's ``calculateJacobian``, ``calculateMassMatrix`` and ``getClosestPoints``
+    on a private copy of the robot built like ``env.unwrapped.robot``) and the full state in the
+    observation (joint angles and speeds, tool tips, base attitude and velocity). The learned
+    methods have neither the model nor the dynamics, so it is a reference, not a competitor. It
+    never steps or reads the env it was built from, so it may drive any env of the same robot (e.g.
+    the separate one :func:`sb3_cher.evaluation.evaluate` creates); a base mass changed on the env
+    after construction is not seen.
 
     It has the Stable-Baselines3 ``predict`` interface, so it can stand in for a trained model
     (``sb3-cher eval --model jacobian``).
@@ -70,8 +78,10 @@ class JacobianController:
         error per control step (fast, and without overshoot since :math:`K \\, dt < 1`).
     :param damping: :math:`\\lambda` in m; bounds the joint speeds near singular configurations.
     :param jacobian: ``"generalized"`` (momentum-aware :math:`J^*`) or ``"fixed_base"`` (:math:`J_m`,
-        the arms' Jacobian as if the base were fixed in space: the ablation of the base reaction).
+        the arms' Jacobian as if the base were fixed in space: the ablation of the base reaction, for
+        the tips' rows; the clearance rows keep the base reaction).
     :param compensate_drift: subtract the tool-tip drift caused by the system's current momentum.
+    :param clearance: distance (m) to the satellite below which arm links are pushed away; 0 disables.
     """
 
     def __init__(

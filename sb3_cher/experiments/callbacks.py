@@ -41,7 +41,9 @@ class NormalizedPredictor:
         self.model = model
         self.vec_normalize = vec_normalize
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ):
         if self.vec_normalize is not None:
             observation = self.vec_normalize.normalize_obs(observation)
         return self.model.predict(observation, state, episode_start, deterministic)
@@ -132,7 +134,8 @@ class TestCurveCallback(BaseCallback):
         self._last_eval = self.num_timesteps
         if self.verbose:
             print(
-                f"[test curve] step {self.num_timesteps}: e1 {row['e1_mean']:.4f} m, e2 {row['e2_mean']:.4f} m, "
+                f"[test curve] step {self.num_timesteps}: e1 {row['e1_mean']:.4f} m, "
+                f"e2 {row['e2_mean']:.4f} m, "
                 f"cost {row['cost_mean']:.3f}, success {row['success_rate']:.2f}"
             )
 

@@ -86,7 +86,11 @@ class RunSpec:
         return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:8]
 
     def relative_dir(self) -> Path:
-        return Path(self.key) / f"{self.env_id}-{self.n_timesteps}steps-{self.group_hash()}" / f"seed_{self.seed}"
+        return (
+            Path(self.key)
+            / f"{self.env_id}-{self.n_timesteps}steps-{self.group_hash()}"
+            / f"seed_{self.seed}"
+        )
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, default=str)
@@ -124,7 +128,8 @@ def make_spec(
     if budget < 1 or seed < 0 or test_episodes < 1 or curve_freq < 1 or curve_episodes < 1:
         raise ValueError(
             f"need steps >= 1, seed >= 0, test/curve episodes >= 1 and curve_freq >= 1; got steps={budget}, "
-            f"seed={seed}, test_episodes={test_episodes}, curve_freq={curve_freq}, curve_episodes={curve_episodes}"
+            f"seed={seed}, test_episodes={test_episodes}, curve_freq={curve_freq}, "
+            f"curve_episodes={curve_episodes}"
         )
     return RunSpec(
         key=algorithm.key,
@@ -340,10 +345,20 @@ def run_all(
     if pending and backend == "local":
         with ThreadPoolExecutor(max_workers=workers) as pool:
             futures = {
-                pool.submit(execute_local, specs[i], log_dir / specs[i].relative_dir(), timeout): i for i in pending
+                pool.submit(execute_local, specs[i], log_dir / specs[i].relative_dir(), timeout): i
+                for i in pending
             }
             for future in as_completed(futures):
-                report(futures[future], future.result())
+                i = futures[future]
+                try:
+                    outcome = future.result()
+                except Exception as err:  # e.g. the folder could not be written: report, keep going
+                    run_dir = log_dir / specs[i].relative_dir()
+                    run_dir.mkdir(parents=True, exist_ok=True)
+                    with open(run_dir / "train.log", "a") as log:
+                        log.write(f"[runner] the run could not be executed: {err!r}\n")
+                    outcome = RunOutcome(specs[i], run_dir, "failed", _record_failure(run_dir, -1))
+                report(i, outcome)
     elif pending:
         import ray
 

@@ -112,7 +112,9 @@ def main(argv: list[str]) -> int:
         return status
     start = time.time()
     policy = load_run_policy(run_dir)
-    summary = evaluate(policy, spec.test_env, n_episodes=spec.test_episodes, seed=spec.test_seed, progress=False)
+    summary = evaluate(
+        policy, spec.test_env, n_episodes=spec.test_episodes, seed=spec.test_seed, progress=False
+    )
     summary.write_json(str(run_dir / "test.json"))
     print(summary.table(), flush=True)
     record = {

@@ -157,6 +157,7 @@ def train(
     eval_classes = _evaluation_set(train_objects, config, seed=20_000 + seed)
 
     step = 0
+    elapsed_before = 0.0  # training time of the run being resumed
     if resume is not None:
         checkpoint = torch.load(resume, map_location="cpu", weights_only=False)
         model.load_state_dict(checkpoint["model"])
@@ -165,6 +166,7 @@ def train(
         generator.rng = pickle.loads(checkpoint["generator"])
         torch.set_rng_state(checkpoint["torch_rng"])
         step = int(checkpoint["step"])
+        elapsed_before = float(checkpoint.get("elapsed_s", 0.0))
         print(f"resumed from {resume} at step {step}")
     writer = SummaryWriter(str(tensorboard_log)) if tensorboard_log is not None else None
 
@@ -180,6 +182,7 @@ def train(
                 "step": step,
                 "config": config.to_dict(),
                 "seed": seed,
+                "elapsed_s": round(elapsed_before + time.time() - start, 1),
             },
             path,
         )
@@ -211,7 +214,7 @@ def train(
             classes = evaluate(model, eval_classes, with_classes=True)
             record = {
                 "step": step,
-                "elapsed_s": round(time.time() - start, 1),
+                "elapsed_s": round(elapsed_before + time.time() - start, 1),
                 "unseen_median_deg": round(unseen["median_error_deg"], 3),
                 "unseen_p90_deg": round(unseen["p90_error_deg"], 3),
                 "train_objects_median_deg": round(classes["median_error_deg"], 3),
@@ -238,13 +241,47 @@ def train(
         config=config.to_dict(),
         seed=seed,
         steps=step,
-        wall_time_s=round(time.time() - start, 1),
+        wall_time_s=round(elapsed_before + time.time() - start, 1),
         machine=f"{platform.machine()} {platform.processor() or ''} torch {torch.__version__}".strip(),
         train_objects=train_objects.class_names,
         test_objects=test_objects.class_names,
     )
     (output / "history.json").write_text(json.dumps(history, indent=1))
     print(f"saved {weights}")
+    return weights
+
+
+def export_checkpoint(checkpoint_path: Path, output: Path) -> Path:
+    """Write ``OUTPUT/pose_estimator.pt`` from a training checkpoint (e.g. of an interrupted run)."""
+    checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
+    values = dict(checkpoint["config"])
+    for key in ("noise_std", "rotation_weights", "rotation_max_deg", "named_test"):
+        values[key] = tuple(values[key])
+    config = TrainConfig(**values)
+    train_objects, test_objects = default_object_split(
+        config.n_random_train, config.n_random_test, config.named_test
+    )
+    model = RelativeRotationNet(
+        PointNetConfig.from_dict({**config.model, "num_classes": train_objects.num_classes})
+    )
+    model.load_state_dict(checkpoint["model"])
+    model.eval()
+    output.mkdir(parents=True, exist_ok=True)
+    weights = output / "pose_estimator.pt"
+    save_weights(
+        weights,
+        model,
+        train_objects.class_names,
+        config=config.to_dict(),
+        seed=checkpoint["seed"],
+        steps=int(checkpoint["step"]),
+        planned_steps=config.steps,
+        wall_time_s=checkpoint.get("elapsed_s"),
+        exported_from=str(checkpoint_path),
+        train_objects=train_objects.class_names,
+        test_objects=test_objects.class_names,
+    )
+    print(f"saved {weights} (step {checkpoint['step']} of {config.steps})")
     return weights
 
 
@@ -258,12 +295,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tensorboard-log", type=Path, default=None, help="TensorBoard log folder")
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint.pt to resume from")
     parser.add_argument("--steps", type=int, default=None, help="override the config's number of steps")
+    parser.add_argument(
+        "--export", type=Path, default=None, help="only write OUTPUT/pose_estimator.pt from this checkpoint"
+    )
     return parser
 
 
 def train_pose_main(argv: list[str] | None = None) -> int:
     """Command-line entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
+    if args.export is not None:
+        if not args.export.is_file():
+            raise ValueError(f"--export checkpoint {args.export} does not exist")
+        export_checkpoint(args.export, args.output)
+        return 0
     config = TrainConfig.from_yaml(args.config) if args.config is not None else TrainConfig()
     if args.steps is not None:
         if args.steps <= 0:
