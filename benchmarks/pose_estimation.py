@@ -65,7 +65,15 @@ def partial_view_pair(
     base = random_rotations(1, rng)[0]
     clouds = []
     for pose in (base, rotation @ base):
-        hits = render_partial_view(mesh, pose, sensor, num_rays=2048, rng=rng, physics_client=client)[:, :3]
+        # Thin shapes (satellite panels seen edge-on) fill little of the ray disc: cast more rays until
+        # there are enough returns to preprocess.
+        rays = 2048
+        hits = render_partial_view(mesh, pose, sensor, num_rays=rays, rng=rng, physics_client=client)[:, :3]
+        while len(hits) < 512 and rays < 32768:
+            rays *= 2
+            hits = render_partial_view(mesh, pose, sensor, num_rays=rays, rng=rng, physics_client=client)[
+                :, :3
+            ]
         hits += rng.normal(scale=noise, size=hits.shape)
         clouds.append(preprocess_scan(hits, num_points=128, viewpoint=sensor))
     return clouds[0], clouds[1]
@@ -314,7 +322,8 @@ def write_report(results: dict, output: Path) -> None:
         "",
         "## Partial LiDAR-like views (ray-cast, self-occluded)",
         "",
-        "Sensor fixed 4 object radii away, 2048 rays per frame (PyBullet `rayTestBatch`), point noise as "
+        "Sensor fixed 4 object radii away, 2048 rays per frame (doubled until at least 512 hit; PyBullet "
+        "`rayTestBatch`), point noise as "
         "above, then open3d preprocessing (outlier removal, normals estimated and oriented to the sensor, "
         "farthest-point sampling to 128). The network was trained on full-surface samples only.",
         "",

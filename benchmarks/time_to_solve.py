@@ -25,9 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from sb3_cher.runs import RunCurves, read_run
+from sb3_cher.runs import plot_learning_curves, read_run
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = {
@@ -50,48 +48,6 @@ def launch(name: str, algo: str, conf: str, args: argparse.Namespace, log_root: 
 
 def run_dir(log_root: Path, algo: str, env_id: str) -> Path:
     return log_root / algo / f"{env_id}_1"
-
-
-def rolling(values: np.ndarray, window: int = 20) -> np.ndarray:
-    if len(values) == 0:
-        return values
-    kernel = np.ones(min(window, len(values))) / min(window, len(values))
-    return np.convolve(values, kernel, mode="valid")
-
-
-def plot(curves: dict[str, RunCurves], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
-    for name, c in curves.items():
-        wall = c.wall_time_at(c.eval_steps) / 60
-        axes[0, 0].plot(c.eval_steps, c.eval_success, marker="o", label=name)
-        axes[0, 1].plot(wall, c.eval_success, marker="o", label=name)
-        for key, style in (("e1", "-"), ("e2", "--")):
-            if key in c.episode_values:
-                smooth = rolling(c.episode_values[key])
-                steps = c.episode_steps[len(c.episode_steps) - len(smooth) :]
-                axes[1, 0].plot(steps, smooth, style, label=f"{name} {key}")
-                axes[1, 1].plot(c.wall_time_at(steps) / 60, smooth, style, label=f"{name} {key}")
-    for ax in axes[0]:
-        ax.axhline(0.9, color="gray", lw=0.8, ls=":")
-        ax.set_ylabel("eval success rate (0.05 m)")
-    for ax in axes[1]:
-        ax.axhline(0.05, color="gray", lw=0.8, ls=":")
-        ax.set_ylabel("final e1 / e2 (m), training episodes")
-        ax.set_yscale("log")
-    for ax in axes[:, 0]:
-        ax.set_xlabel("env steps")
-    for ax in axes[:, 1]:
-        ax.set_xlabel("wall-clock (min)")
-    axes[0, 0].legend()
-    axes[1, 0].legend(fontsize=7)
-    fig.suptitle("SpaceRobotDualArm-v0: time to solve")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
 
 
 def main() -> int:
@@ -149,7 +105,7 @@ def main() -> int:
         for name, c in curves.items():
             for steps, wall, success in zip(c.eval_steps, c.wall_time_at(c.eval_steps), c.eval_success):
                 writer.writerow([name, int(steps), f"{wall:.1f}", f"{success:.3f}"])
-    plot(curves, output / "time_to_solve.png")
+    plot_learning_curves(curves, output / "time_to_solve.png", title="SpaceRobotDualArm-v0: time to solve")
 
     lines = [
         f"# Time to solve SpaceRobotDualArm-v0 (eval success >= {args.target:.0%} at 0.05 m)",

@@ -87,3 +87,47 @@ def read_run(run_dir: str | Path) -> RunCurves:
         if "successes" in data:
             eval_success = data["successes"].astype(float).mean(axis=1)
     return RunCurves(steps, wall, values, eval_steps, eval_success)
+
+
+def rolling(values: np.ndarray, window: int = 20) -> np.ndarray:
+    """Moving average over ``window`` values (shorter at the start is dropped)."""
+    if len(values) == 0:
+        return values
+    kernel = np.ones(min(window, len(values))) / min(window, len(values))
+    return np.convolve(values, kernel, mode="valid")
+
+
+def plot_learning_curves(curves: dict[str, RunCurves], path: str | Path, title: str = "") -> None:
+    """Plot evaluation success and training e1/e2 against env steps and wall-clock (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    for name, c in curves.items():
+        wall = c.wall_time_at(c.eval_steps) / 60
+        axes[0, 0].plot(c.eval_steps, c.eval_success, marker="o", label=name)
+        axes[0, 1].plot(wall, c.eval_success, marker="o", label=name)
+        for key, style in (("e1", "-"), ("e2", "--")):
+            if key in c.episode_values:
+                smooth = rolling(c.episode_values[key])
+                steps = c.episode_steps[len(c.episode_steps) - len(smooth) :]
+                axes[1, 0].plot(steps, smooth, style, label=f"{name} {key}")
+                axes[1, 1].plot(c.wall_time_at(steps) / 60, smooth, style, label=f"{name} {key}")
+    for ax in axes[0]:
+        ax.axhline(0.9, color="gray", lw=0.8, ls=":")
+        ax.set_ylabel("eval success rate (0.05 m)")
+    for ax in axes[1]:
+        ax.axhline(0.05, color="gray", lw=0.8, ls=":")
+        ax.set_ylabel("final e1 / e2 (m), training episodes")
+        ax.set_yscale("log")
+    for ax in axes[:, 0]:
+        ax.set_xlabel("env steps")
+    for ax in axes[:, 1]:
+        ax.set_xlabel("wall-clock (min)")
+    axes[0, 0].legend()
+    axes[1, 0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)

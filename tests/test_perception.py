@@ -380,3 +380,46 @@ def test_tiny_training_run_checkpoints_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="unknown keys"):
         (tmp_path / "bad.yml").write_text("stepz: 3\n")
         train_pose_main(["--config", str(tmp_path / "bad.yml"), "--output", str(output)])
+
+
+def test_network_branches_and_hypotheses_are_rotations():
+    torch.manual_seed(0)
+    clouds = torch.from_numpy(
+        np.stack(
+            [
+                np.concatenate(sample_pair(cube_mesh(), np.eye(3), np.random.default_rng(i), 64))
+                for i in range(3)
+            ]
+        )
+    ).float()
+    a, b = clouds[:, :64], clouds[:, 64:]
+    small = {"encoder_channels": (16, 32, 64), "latent_dims": (64, 32), "head_hidden": 16, "num_classes": 5}
+    for correspondence, count in ((True, 2), (False, 1)):
+        model = RelativeRotationNet(PointNetConfig(correspondence=correspondence, **small)).eval()
+        rotation, logits, latent = model(a, b)
+        assert rotation.shape == (3, 3, 3) and logits.shape == (3, 5) and latent.shape == (3, 32)
+        assert _is_rotation(rotation.detach().numpy())
+        hypotheses = model.hypotheses(a, b)
+        assert hypotheses.shape == (3, count, 3, 3) and _is_rotation(hypotheses.detach().numpy())
+        assert torch.allclose(hypotheses[:, 0], rotation, atol=1e-5)
+    # The paper branch alone starts at the identity; a channel mismatch is refused.
+    assert torch.allclose(rotation, torch.eye(3).expand(3, 3, 3), atol=1e-5)
+    with pytest.raises(ValueError, match="channels"):
+        model(a[..., :3], b[..., :3])
+
+
+def test_correspondence_branch_is_rotation_equivariant():
+    """Turning both clouds by Q turns the correspondence estimate R into Q R Q^T (by construction)."""
+    torch.manual_seed(1)
+    rng = np.random.default_rng(0)
+    model = RelativeRotationNet(PointNetConfig(encoder_channels=(16, 32, 64), latent_dims=(64, 32))).eval()
+    relative = random_rotations(1, rng)[0]
+    a, b = sample_pair(random_satellite_mesh(rng).normalized(), relative, rng, 96)
+    q = random_rotations(1, rng)[0]
+    turned_a, turned_b = transform_cloud(a, q), transform_cloud(b, q)
+    model = model.double()
+    ta = torch.tensor(np.stack([a, turned_a]), dtype=torch.float64)
+    tb = torch.tensor(np.stack([b, turned_b]), dtype=torch.float64)
+    with torch.no_grad():
+        hypotheses = model.hypotheses(ta, tb)[:, 1].numpy()
+    assert np.allclose(q @ hypotheses[0] @ q.T, hypotheses[1], atol=1e-8)
