@@ -36,3 +36,8 @@ _register(
     entry_point="sb3_cher.envs.point_goal:ConstrainedPointGoalEnv",
     max_episode_steps=50,
 )
+_register(
+    "SpaceRobotDualArmTracking-v0",
+    entry_point="sb3_cher.envs.tracking_env:SpaceRobotDualArmTrackingEnv",
+    max_episode_steps=200,
+)

@@ -235,17 +235,18 @@ def test_spin_center_estimator_separates_centre_from_surface_offset():
         estimator.add(np.zeros(3), 2 * np.eye(3))
 
 
-def test_moving_the_centre_keeps_predictions_consistent():
-    """Passing a better centre estimate later moves the rotation centre, not the targets."""
+@pytest.mark.parametrize("method", ["ekf", "spin"])
+def test_moving_the_centre_keeps_predictions_consistent(method):
+    """A new centre estimate moves the filters' reference, not the targets: moving the centre along the
+    spin axis describes the same motion, so the prediction must stay exact at once."""
     obj = _object(1.5)
-    predictor = TargetPredictor(DT, method="spin")
-    wrong = obj.center + np.array([0.02, -0.01, 0.0])
-    predictor.reset(obj.target_positions(0.0), wrong)
-    for k in range(1, 31):
-        predictor.update(obj.relative_rotation((k - 1) * DT, k * DT), center=obj.center if k > 10 else wrong)
-    np.testing.assert_allclose(predictor.center, obj.center)
-    truth = obj.target_positions(31 * DT)
-    assert np.linalg.norm(predictor.predict() - truth, axis=1).max() < 0.003
+    predictor = TargetPredictor(DT, method=method)
+    _run(predictor, obj, steps=20)
+    moved = obj.center + 0.05 * obj.axis
+    predictor.update(obj.relative_rotation(20 * DT, 21 * DT), center=moved)
+    np.testing.assert_allclose(predictor.center, moved)
+    truth = obj.target_positions(22 * DT)
+    assert np.linalg.norm(predictor.predict() - truth, axis=1).max() < 0.002
 
 
 # ------------------------------------------------------------------------ bad input
