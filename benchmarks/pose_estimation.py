@@ -137,6 +137,43 @@ def classification_accuracy(
     return accuracies
 
 
+def measure_latency(
+    estimators: dict[str, PoseEstimator],
+    network: PoseEstimator,
+    meshes,
+    noise: float,
+    rng: np.random.Generator,
+) -> dict[str, dict[str, float]]:
+    """Per-pair latency (ms) of each method at batch 1 and batch 64, plus the bare model forward pass."""
+    rotation = random_rotations_with_angle(np.array([np.deg2rad(5.0)]), rng)[0]
+    pair = sample_pair(cube_mesh().normalized(), rotation, rng, 128, noise)
+    batch = [sample_pair(meshes[i % len(meshes)], rotation, rng, 128, noise) for i in range(64)]
+    latency_ms = {
+        m: {
+            "batch_1": latency(e, pair, 50 if m in ("network", "icp") else 10),
+            "batch_64": batched_latency(e, batch),
+        }
+        for m, e in estimators.items()
+    }
+    with torch.inference_mode():
+        model = network.model
+        a = torch.as_tensor(pair[0][None], dtype=torch.float32)
+        b = torch.as_tensor(pair[1][None], dtype=torch.float32)
+        for _ in range(5):
+            model(a, b)
+        times = []
+        for _ in range(100):
+            start = time.perf_counter()
+            model(a, b)
+            times.append(time.perf_counter() - start)
+    latency_ms["network (model forward only)"] = {
+        "batch_1": 1e3 * float(np.median(times)),
+        "batch_64": float("nan"),
+    }
+    latency_ms["load_average_1min"] = {"batch_1": os.getloadavg()[0], "batch_64": float("nan")}
+    return latency_ms
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped ones)")
@@ -147,6 +184,11 @@ def main() -> None:
         "--methods", nargs="+", default=["network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid"]
     )
     parser.add_argument("--output", type=Path, default=Path("benchmarks/results/pose_estimation.md"))
+    parser.add_argument(
+        "--latency-only",
+        action="store_true",
+        help="re-measure only the latency (e.g. when the machine is quieter) and update the existing report",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
@@ -162,6 +204,16 @@ def main() -> None:
     }
     train_objects, test_objects = default_object_split()
     test_meshes = test_objects.meshes
+    if args.latency_only:
+        results = json.loads(args.output.with_suffix(".json").read_text())
+        results["latency_ms"] = measure_latency(estimators, network, test_meshes, args.noise, rng)
+        results["meta"]["latency_command"] = (
+            "OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --latency-only "
+            + datetime.now(timezone.utc).strftime("(%Y-%m-%d %H:%M UTC)")
+        )
+        print("latency", json.dumps(results["latency_ms"]))
+        write_report(results, args.output)
+        return
     results: dict = {"magnitude": {}, "spin": {}}
 
     # 1. Relative-rotation magnitude on unseen objects.
@@ -228,29 +280,7 @@ def main() -> None:
     pb.disconnect(client)
 
     # 4. Latency per pair on this CPU (one torch thread).
-    rotation = random_rotations_with_angle(np.array([np.deg2rad(5.0)]), rng)[0]
-    pair = sample_pair(cube_mesh().normalized(), rotation, rng, 128, args.noise)
-    batch = [
-        sample_pair(test_meshes[i % len(test_meshes)], rotation, rng, 128, args.noise) for i in range(64)
-    ]
-    results["latency_ms"] = {
-        m: {
-            "batch_1": latency(e, pair, 50 if m in ("network", "icp") else 10),
-            "batch_64": batched_latency(e, batch),
-        }
-        for m, e in estimators.items()
-    }
-    with torch.inference_mode():
-        model = network.model
-        a = torch.as_tensor(pair[0][None], dtype=torch.float32)
-        b = torch.as_tensor(pair[1][None], dtype=torch.float32)
-        for _ in range(5):
-            model(a, b)
-        start = time.perf_counter()
-        for _ in range(100):
-            model(a, b)
-        model_only = 1e3 * (time.perf_counter() - start) / 100
-    results["latency_ms"]["network (model forward only)"] = {"batch_1": model_only, "batch_64": float("nan")}
+    results["latency_ms"] = measure_latency(estimators, network, test_meshes, args.noise, rng)
     print("latency", json.dumps(results["latency_ms"]))
 
     # 5. Classification head on P_c, held-out samples of the training objects.
@@ -340,8 +370,19 @@ def write_report(results: dict, output: Path) -> None:
         "|---|---|---|",
     ]
     for name, row in results["latency_ms"].items():
+        if name == "load_average_1min":
+            continue
         batch = "n/a" if np.isnan(row["batch_64"]) else f"{row['batch_64']:.2f}"
         lines.append(f"| {name} | {row['batch_1']:.2f} | {batch} |")
+    load = results["latency_ms"].get("load_average_1min", {}).get("batch_1")
+    if load is not None:
+        lines.append("")
+        lines.append(
+            f"1-min load average when the latency was measured: {load:.1f} on 2 cores "
+            "(other jobs were running; the timings include their contention)."
+        )
+    if "latency_command" in results["meta"]:
+        lines.append(f"Latency re-measured with `{results['meta']['latency_command']}`.")
     cls = results["classification"]
     lines += [
         "",

@@ -86,7 +86,10 @@ def resolve_policy(model: str, algo: str, log_dir: str) -> tuple[Any, str]:
         if not (Path(model) / "DONE.json").is_file():
             raise ValueError(f"run folder {model} has no DONE.json (the run did not finish)")
         return load_run_policy(model, gym.make(ENV_ID)), f"run folder `{model}`"
-    return load_policy(model, algo, ENV_ID, {}), f"`{model}`"
+    description = f"`{model}`"
+    if model in list_pretrained():
+        description += f" (shipped: {list_pretrained()[model]})"
+    return load_policy(model, algo, ENV_ID, {}), description
 
 
 def summarise(trajectories: np.ndarray) -> dict[str, Any]:
@@ -197,6 +200,11 @@ def main(argv: list[str]) -> int:
         raise ValueError(f"--masses must be fractions in (0, 2], got {fractions}")
     if args.action_noise < 0:
         raise ValueError(f"--action-noise must be >= 0, got {args.action_noise}")
+    # one small forward pass per step: a second torch thread only adds contention (measured: an
+    # episode took 4.9 s with 2 threads and 0.39 s with 1 on the shared 2-core machine)
+    import torch
+
+    torch.set_num_threads(1)
     policy, description = resolve_policy(args.model, args.algo, args.log_dir)
     out = output_dir(args)
     nominal = nominal_base_mass()

@@ -64,10 +64,12 @@ def evaluate_model_based(
     if cache.is_file():
         return json.loads(cache.read_text())
     import gymnasium as gym
+    import torch
 
     from sb3_cher.cli import CONTROLLERS
     from sb3_cher.evaluation import evaluate
 
+    torch.set_num_threads(1)  # per-step evaluation: more threads only contend (see fig4)
     if controller not in CONTROLLERS:
         return f"no controller {controller!r} in sb3_cher.cli.CONTROLLERS"
     try:

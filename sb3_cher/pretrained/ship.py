@@ -69,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--machine", default=default_machine)
     parser.add_argument("--eval-json", default=None, help="output of sb3-cher eval --json to include")
     parser.add_argument("--notes", default="")
+    parser.add_argument(
+        "--continues", default=None, help="record (.json) of the run this one continued (--trained-agent)"
+    )
     args = parser.parse_args(argv)
 
     run = Path(args.run)
@@ -99,6 +102,21 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.machine})"
         ),
     }
+    if args.continues:
+        with open(args.continues) as f:
+            previous = json.load(f)
+        previous.pop("evaluation", None)
+        earlier = previous.pop("stages", [previous])
+        record["stages"] = [
+            *earlier,
+            {k: record[k] for k in ("config", "seed", "command", "env_steps", "wall_time_min")},
+        ]
+        record["env_steps"] = sum(stage["env_steps"] for stage in record["stages"])
+        record["wall_time_min"] = round(sum(stage["wall_time_min"] for stage in record["stages"]), 1)
+        record["summary"] = (
+            f"{args.algo} on {args.env} in {len(record['stages'])} stages ({record['env_steps']} env steps, "
+            f"{record['wall_time_min']:.0f} min on {args.machine}); commands in the record"
+        )
     if args.eval_json:
         with open(args.eval_json) as f:
             record["evaluation"] = json.load(f)["stats"]

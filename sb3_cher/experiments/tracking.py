@@ -1,0 +1,566 @@
+"""The tracking experiment (the paper's Fig. 5b): both arms track target points on a spinning satellite.
+
+``sb3-cher experiment tracking [--quick] [--seeds N] [--output docs/results]`` runs the shipped CHER
+policy (and the model-based :class:`~sb3_cher.controllers.JacobianController` as a labelled reference)
+in ``SpaceRobotDualArmTracking-v0`` at the spin speeds 0.5, 1.0, 1.5, 2.0 and 2.5 rad/s, and writes
+
+- ``tracking.png``: ``e1 + e2`` over time per speed with the Theorem 1 bound (Eq. 22), and the true
+  target, the predicted target and the tool tip of the left arm in the rotation plane;
+- ``tracking.md``: per speed, the mean ``e1 + e2`` after convergence, the measured and the
+  theoretical convergence time ``T_B``, and the error split by source (pose estimate, prediction,
+  policy lag);
+- ``tracking.json``: the same numbers, machine-readable.
+
+First a short sweep with exact rotations (``rotation_source="true"``, which isolates the policy's lag
+from perception) picks the prediction horizon that tracks best (``--horizons``); ``--horizon`` skips it.
+
+**Error sources.** With ``h`` the prediction horizon, the goal the policy receives at step ``t`` is
+the prediction ``g_t`` of the target at ``t + h``; by the triangle inequality the tracking error at
+``t + h`` is at most ``|g_t - p_{t+h}|`` (*prediction*) plus ``|tip_{t+h} - g_t|`` (*policy lag*: how far
+the tip is from where it was sent). The *pose estimate*'s share is the difference between the run with
+the perception chain and the same run with exact rotations.
+
+**Theorem 1.** ``U_e`` is the reaching policy's success radius (``distance_threshold``, 0.05 m per
+arm) and ``eps_pg`` the 95 % quantile of the prediction error after the first second, so the bound on
+``e1 + e2`` is ``U_e1 + U_e2 + eps_pg1 + eps_pg2``; the theoretical ``T_B`` is ``d_e / (v_e - v)`` with
+``d_e`` the initial distance, ``v_e`` the tip speed the controller reaches (95 % quantile over the
+episode) and ``v`` the target's speed, ``inf`` when ``v_e <= v`` (the slower arm sets it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+from sb3_cher.tracking.bounds import (
+    convergence_time_bound,
+    measured_convergence_time,
+    prediction_error_bound,
+    tracking_error_bound,
+)
+
+#: The paper's spin speeds (rad/s, Fig. 5b).
+PAPER_SPIN_RATES = (0.5, 1.0, 1.5, 2.0, 2.5)
+#: The issue's goal for the mean ``e1 + e2`` after convergence (m).
+TRACKING_GOAL = 0.05
+#: Time (s) excluded from ``eps_pg`` while the filters start up.
+WARMUP_SECONDS = 1.0
+CONTROLLERS = ("cher", "jacobian")
+ENV_ID = "SpaceRobotDualArmTracking-v0"
+
+
+class Policy(Protocol):
+    """Anything with the Stable-Baselines3 ``predict`` interface."""
+
+    def predict(self, observation: Any, deterministic: bool = True) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclass
+class EpisodeTrace:
+    """Per-step record of one tracking episode (``T`` steps after the reset)."""
+
+    dt: float
+    horizon: int
+    spin_rate: float
+    e1: np.ndarray  #: (T,) m, against the true targets
+    e2: np.ndarray
+    true_targets: np.ndarray  #: (T, 6)
+    predicted_targets: np.ndarray  #: (T, 6), the desired goals (for step t + horizon)
+    tips: np.ndarray  #: (T, 6) tool tips (achieved goals)
+    orientation_error_deg: np.ndarray  #: (T,)
+    estimate_failed: np.ndarray  #: (T,) bool
+    spin_rate_estimate: float
+    spin_axis_estimate: np.ndarray
+    spin_axis_true: np.ndarray
+    initial_tips: np.ndarray  #: (6,)
+    initial_targets: np.ndarray  #: (6,)
+    frames: list[np.ndarray] = field(default_factory=list)
+    frame_steps: list[int] = field(default_factory=list)
+
+    @property
+    def time(self) -> np.ndarray:
+        return (np.arange(len(self.e1)) + 1) * self.dt
+
+    @property
+    def error_sum(self) -> np.ndarray:
+        return self.e1 + self.e2
+
+
+def _per_arm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(T, 2) distances per arm between two (T, 6) series."""
+    return np.linalg.norm((a - b).reshape(len(a), 2, 3), axis=2)
+
+
+def run_tracking_episode(
+    env: gym.Env,
+    policy: Policy,
+    spin_rate: float,
+    seed: int,
+    steps: int | None = None,
+    render_every: int = 0,
+) -> EpisodeTrace:
+    """Run one tracking episode and record it.
+
+    :param env: a ``SpaceRobotDualArmTracking-v0`` env (wrappers allowed).
+    :param policy: a controller with SB3's ``predict``; called deterministically.
+    :param spin_rate: signed spin rate (rad/s) of this episode; the axis is drawn by the env.
+    :param seed: reset seed (axis tilt, phase, point clouds).
+    :param steps: steps to run; default the env's episode length.
+    :param render_every: keep ``env.render()`` every that many steps (0: none; needs ``rgb_array``).
+    """
+    unwrapped = env.unwrapped
+    if not hasattr(unwrapped, "predictor"):
+        raise TypeError(f"run_tracking_episode needs a {ENV_ID} env, got {type(unwrapped).__name__}")
+    steps = int(unwrapped.max_episode_steps if steps is None else steps)
+    if steps < 2:
+        raise ValueError(f"steps must be at least 2, got {steps}")
+    obs, info = env.reset(seed=seed, options={"spin_rate": float(spin_rate)})
+    initial_tips = np.asarray(obs["achieved_goal"], dtype=np.float64).copy()
+    initial_targets = np.asarray(info["true_targets"], dtype=np.float64).copy()
+    rec: dict[str, list] = {k: [] for k in ("e1", "e2", "true", "pred", "tips", "orient", "failed")}
+    frames, frame_steps = [], []
+    if render_every:
+        frames.append(env.render())
+        frame_steps.append(0)
+    for step in range(steps):
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, _, truncated, info = env.step(action)
+        rec["e1"].append(info["e1"])
+        rec["e2"].append(info["e2"])
+        rec["true"].append(info["true_targets"])
+        rec["pred"].append(info["predicted_targets"])
+        rec["tips"].append(np.asarray(obs["achieved_goal"], dtype=np.float64))
+        rec["orient"].append(info["orientation_error_deg"])
+        rec["failed"].append(info["estimate_failed"])
+        if render_every and (step + 1) % render_every == 0:
+            frames.append(env.render())
+            frame_steps.append(step + 1)
+        if truncated and step + 1 < steps:
+            raise ValueError(f"the env truncated after {step + 1} steps; ask for at most that many")
+    return EpisodeTrace(
+        dt=float(unwrapped.dt),
+        horizon=int(unwrapped.prediction_horizon),
+        spin_rate=float(spin_rate),
+        e1=np.asarray(rec["e1"], dtype=np.float64),
+        e2=np.asarray(rec["e2"], dtype=np.float64),
+        true_targets=np.asarray(rec["true"], dtype=np.float64),
+        predicted_targets=np.asarray(rec["pred"], dtype=np.float64),
+        tips=np.asarray(rec["tips"], dtype=np.float64),
+        orientation_error_deg=np.asarray(rec["orient"], dtype=np.float64),
+        estimate_failed=np.asarray(rec["failed"], dtype=bool),
+        spin_rate_estimate=float(info["spin_rate_estimate"]),
+        spin_axis_estimate=np.asarray(info["spin_axis_estimate"], dtype=np.float64),
+        spin_axis_true=np.asarray(info["spin_axis_true"], dtype=np.float64),
+        initial_tips=initial_tips,
+        initial_targets=initial_targets,
+        frames=frames,
+        frame_steps=frame_steps,
+    )
+
+
+def episode_metrics(trace: EpisodeTrace, success_threshold: float = 0.05) -> dict[str, float]:
+    """Theorem 1 quantities and the error split by source for one episode (m and s).
+
+    :param trace: a recorded episode.
+    :param success_threshold: ``U_e`` per arm (the reaching policy's success radius, m).
+    :return: ``eps_pg`` (sum over arms), ``bound``, ``T_B`` (measured: the error stays under the bound
+        afterwards), ``T_B_theory`` (Eq. 22 from the tip and target speeds), ``mean_after`` (mean
+        ``e1 + e2`` from ``T_B`` on, or over the second half when it never converges),
+        ``prediction`` and ``policy_lag`` (means over the second half), ``orientation_deg``,
+        ``late_trend`` (mean error of the last quarter minus that of the third quarter: a positive
+        value is the paper's sign of divergence) and ``failed_estimates``.
+    """
+    h, dt, n = trace.horizon, trace.dt, len(trace.e1)
+    if n <= h + 1:
+        raise ValueError(f"the episode ({n} steps) must be longer than the horizon + 1 ({h + 1})")
+    err = trace.error_sum
+    # Goal issued at step t (for t + h) against the truth and the tip at t + h.
+    pred_err = _per_arm(trace.predicted_targets[: n - h], trace.true_targets[h:])
+    lag = _per_arm(trace.tips[h:], trace.predicted_targets[: n - h])
+    start = min(int(round(WARMUP_SECONDS / dt)), n - h - 1)
+    eps = sum(
+        prediction_error_bound(
+            trace.predicted_targets[start : n - h, 3 * i : 3 * i + 3],
+            trace.true_targets[start + h :, 3 * i : 3 * i + 3],
+            quantile=0.95,
+        )
+        for i in range(2)
+    )
+    bound = tracking_error_bound(2 * success_threshold, eps)
+    t_b = measured_convergence_time(err, bound, dt)
+    # Eq. 22 per arm with constant speeds: the tip speed the controller demonstrably reaches (95 %
+    # quantile over the episode) against the target's mean speed; the slower arm sets T_B. (The
+    # per-step series would integrate the tip's speed after it caught up, when it only matches v.)
+    tip_speed = np.quantile(_per_arm(trace.tips[1:], trace.tips[:-1]) / dt, 0.95, axis=0)
+    target_speed = np.mean(_per_arm(trace.true_targets[1:], trace.true_targets[:-1]) / dt, axis=0)
+    initial = _per_arm(trace.initial_tips[None], trace.initial_targets[None])[0]
+    t_b_theory = max(
+        convergence_time_bound(float(initial[i]), float(tip_speed[i]), float(target_speed[i]))
+        for i in range(2)
+    )
+    half = n // 2
+    after = err[int(round(t_b / dt)) :] if np.isfinite(t_b) else err[half:]
+    quarter = n // 4
+    return {
+        "eps_pg": float(eps),
+        "bound": float(bound),
+        "T_B": float(t_b),
+        "T_B_theory": float(t_b_theory),
+        "mean_after": float(np.mean(after)) if after.size else float("nan"),
+        "mean_second_half": float(np.mean(err[half:])),
+        "max_second_half": float(np.max(err[half:])),
+        "prediction": float(pred_err[max(half - h, 0) :].sum(axis=1).mean()),
+        "policy_lag": float(lag[max(half - h, 0) :].sum(axis=1).mean()),
+        "orientation_deg": float(np.mean(trace.orientation_error_deg[half:])),
+        "late_trend": float(np.mean(err[n - quarter :]) - np.mean(err[n - 2 * quarter : n - quarter])),
+        "failed_estimates": float(np.sum(trace.estimate_failed)),
+    }
+
+
+def make_tracking_env(horizon: int, rotation_source: str, render: bool = False, **kwargs: Any) -> gym.Env:
+    """``SpaceRobotDualArmTracking-v0`` with the given prediction horizon and rotation source."""
+    import sb3_cher  # noqa: F401  (registers the env IDs)
+
+    if render:
+        kwargs["render_mode"] = "rgb_array"
+    return gym.make(ENV_ID, prediction_horizon=horizon, rotation_source=rotation_source, **kwargs)
+
+
+def make_controller(name: str, env: gym.Env) -> Policy:
+    """The shipped CHER policy (``"cher"``) or the model-based reference (``"jacobian"``) for ``env``."""
+    if name == "cher":
+        from sb3_cher.pretrained import load_pretrained
+
+        return load_pretrained("cher-p", env=env, device="cpu")
+    if name == "jacobian":
+        from sb3_cher.controllers import JacobianController
+
+        return JacobianController(env)
+    raise ValueError(f"unknown controller {name!r}; valid choices: {CONTROLLERS}")
+
+
+# ------------------------------------------------------------------- the experiment
+def _parse(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="sb3-cher experiment tracking",
+        description="Track target points on a spinning satellite at several spin speeds (Fig. 5b).",
+    )
+    parser.add_argument("--quick", action="store_true", help="2 speeds, 1 seed, 60 steps: a check (~1 min)")
+    parser.add_argument("--seeds", type=int, default=None, help="episodes per speed (default 2; quick 1)")
+    parser.add_argument("--output", default="docs/results", help="folder of tracking.md/.png/.json")
+    parser.add_argument("--speeds", type=float, nargs="+", default=None, help="spin speeds (rad/s)")
+    parser.add_argument("--steps", type=int, default=None, help="steps per episode (default 200; quick 60)")
+    parser.add_argument("--horizon", type=int, default=None, help="prediction horizon; skips the sweep")
+    parser.add_argument(
+        "--horizons", type=int, nargs="+", default=[1, 2, 3, 4], help="horizons of the sweep (1: paper)"
+    )
+    parser.add_argument(
+        "--rotation-source", default="icp", choices=("icp", "estimator", "true"), help="pose estimate"
+    )
+    parser.add_argument(
+        "--controllers", nargs="+", default=list(CONTROLLERS), help=f"from {CONTROLLERS}; cher first"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = parser.parse_args(list(argv))
+    if args.seeds is None:
+        args.seeds = 1 if args.quick else 2
+    if args.steps is None:
+        args.steps = 60 if args.quick else 200
+    if args.speeds is None:
+        args.speeds = [0.5, 2.5] if args.quick else list(PAPER_SPIN_RATES)
+    if args.quick and args.horizon is None:
+        args.horizons = args.horizons[:2]
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    if not 10 <= args.steps <= 200:
+        raise ValueError(f"--steps must be in [10, 200] (the env's episode length), got {args.steps}")
+    for h in [args.horizon] if args.horizon is not None else args.horizons:
+        if h < 1:
+            raise ValueError(f"horizons must be at least 1 step, got {h}")
+    for w in args.speeds:
+        if not (np.isfinite(w) and 0 < w <= 2.5 * 1.5):
+            raise ValueError(f"spin speeds must be in (0, 3.75] rad/s, got {w}")
+    for name in args.controllers:
+        if name not in CONTROLLERS:
+            raise ValueError(f"unknown controller {name!r}; valid choices: {CONTROLLERS}")
+    return args
+
+
+def _run_cells(
+    controller: str,
+    horizon: int,
+    rotation_source: str,
+    speeds: Sequence[float],
+    seeds: int,
+    steps: int,
+    bar: tqdm,
+) -> dict[float, list[EpisodeTrace]]:
+    env = make_tracking_env(horizon, rotation_source)
+    try:
+        policy = make_controller(controller, env)
+        out: dict[float, list[EpisodeTrace]] = {}
+        for w in speeds:
+            out[w] = []
+            for seed in range(seeds):
+                bar.set_postfix_str(f"{controller} {rotation_source} h={horizon} {w} rad/s seed {seed}")
+                out[w].append(run_tracking_episode(env, policy, w, seed, steps))
+                bar.update(1)
+        return out
+    finally:
+        env.close()
+
+
+def _mean_metrics(traces: Sequence[EpisodeTrace], threshold: float) -> dict[str, float]:
+    per = [episode_metrics(t, threshold) for t in traces]
+    # T_B over seeds: the worst (inf if any seed never converges), as the bound must hold for all.
+    merged = {k: float(np.mean([m[k] for m in per])) for k in per[0] if k not in ("T_B", "T_B_theory")}
+    merged["T_B"] = float(max(m["T_B"] for m in per))
+    merged["T_B_theory"] = float(max(m["T_B_theory"] for m in per))
+    # Converged: under the bound for (at least) the whole second half of every episode.
+    merged["converged"] = float(all(m["T_B"] <= 0.5 * len(t.e1) * t.dt for m, t in zip(per, traces)))
+    return merged
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "inf" if not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _plot(path: Path, cells: dict[str, dict[float, list[EpisodeTrace]]], metrics: dict, speeds) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_cher.tracking.so3 import plane_basis
+
+    fig, axes = plt.subplots(2, len(speeds), figsize=(3.4 * len(speeds), 6.4), squeeze=False)
+    styles = {"cher": ("C0", "-"), "jacobian": ("C1", "--")}
+    for j, w in enumerate(speeds):
+        ax = axes[0, j]
+        for name, by_speed in cells.items():
+            if name.startswith("cher/"):
+                continue  # the exact-rotation runs are in the table, not on the plot
+            colour, style = styles[name]
+            for k, trace in enumerate(by_speed[w]):
+                ax.plot(
+                    trace.time, trace.error_sum, color=colour, ls=style, lw=1, label=name if k == 0 else None
+                )
+        bound = metrics["cher"][w]["bound"]
+        ax.axhline(bound, color="k", ls=":", lw=1, label=f"Thm 1 bound ({bound:.3f} m)")
+        t_b = metrics["cher"][w]["T_B"]
+        if np.isfinite(t_b):
+            ax.axvline(t_b, color="C0", ls=":", lw=1, label=f"$T_B$ = {t_b:.2f} s")
+        ax.axhline(TRACKING_GOAL, color="C3", ls="-.", lw=0.8, label="goal 0.05 m")
+        ax.set_title(f"{w} rad/s")
+        ax.set_xlabel("time (s)")
+        ax.set_ylim(0, max(0.2, bound * 1.2))
+        if j == 0:
+            ax.set_ylabel("$e_1 + e_2$ (m)")
+        ax.legend(fontsize=6)
+        # Left arm's target, prediction and tip in the rotation plane of the first CHER episode.
+        trace = cells["cher"][w][0]
+        axis = trace.spin_axis_true / np.linalg.norm(trace.spin_axis_true)
+        b1, b2 = plane_basis(axis)
+        centre = trace.true_targets[:, :3].mean(axis=0)
+        h = trace.horizon
+
+        def project(points: np.ndarray, centre=centre, b1=b1, b2=b2) -> tuple[np.ndarray, np.ndarray]:
+            rel = points - centre
+            return rel @ b1, rel @ b2
+
+        ax = axes[1, j]
+        ax.plot(*project(trace.true_targets[:, :3]), color="k", lw=1, label="true target")
+        ax.plot(
+            *project(trace.predicted_targets[:-h, :3]), ".", color="C2", ms=2, label=f"predicted ({h} ahead)"
+        )
+        ax.plot(*project(trace.tips[:, :3]), color="C0", lw=0.8, label="left tip (CHER)")
+        ax.set_aspect("equal")
+        ax.set_xlabel("rotation plane $x$ (m)")
+        if j == 0:
+            ax.set_ylabel("rotation plane $y$ (m)")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str]) -> int:
+    """Run ``sb3-cher experiment tracking``; see the module docstring."""
+    import time
+
+    import torch
+
+    from sb3_cher.experiments.common import provenance
+
+    argv = list(argv)
+    args = _parse(argv)
+    torch.set_num_threads(1)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    sweep = [] if args.horizon is not None else list(args.horizons)
+    total = len(sweep) * len(args.speeds) * args.seeds
+    extra_true_run = "cher" in args.controllers and args.rotation_source != "true" and not sweep
+    total += len(args.speeds) * args.seeds * (len(args.controllers) + int(extra_true_run))
+    bar = tqdm(total=total, desc="tracking", disable=args.no_progress)
+    threshold = 0.05
+
+    # 1. Horizon sweep with exact rotations: the policy's lag alone decides the horizon.
+    sweep_rows: dict[int, dict[float, dict[str, float]]] = {}
+    sweep_traces: dict[int, dict[float, list[EpisodeTrace]]] = {}
+    for h in sweep:
+        sweep_traces[h] = _run_cells("cher", h, "true", args.speeds, args.seeds, args.steps, bar)
+        sweep_rows[h] = {w: _mean_metrics(sweep_traces[h][w], threshold) for w in args.speeds}
+    if sweep:
+        horizon = min(
+            sweep, key=lambda h: np.mean([sweep_rows[h][w]["mean_second_half"] for w in args.speeds])
+        )
+    else:
+        horizon = args.horizon
+
+    # 2. The experiment at the chosen horizon, plus CHER with exact rotations (the pose share).
+    cells: dict[str, dict[float, list[EpisodeTrace]]] = {}
+    for name in args.controllers:
+        cells[name] = _run_cells(
+            name, horizon, args.rotation_source, args.speeds, args.seeds, args.steps, bar
+        )
+    if "cher" in args.controllers and args.rotation_source != "true":
+        # The sweep's run at the chosen horizon is the same run (same seeds and steps): reuse it.
+        cells["cher/true"] = sweep_traces.get(horizon) or _run_cells(
+            "cher", horizon, "true", args.speeds, args.seeds, args.steps, bar
+        )
+    bar.close()
+    metrics = {
+        name: {w: _mean_metrics(by_speed[w], threshold) for w in args.speeds}
+        for name, by_speed in cells.items()
+    }
+    elapsed = time.time() - start
+
+    if "cher" in cells:
+        _plot(out / "tracking.png", cells, metrics, args.speeds)
+    lines = _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance)
+    (out / "tracking.md").write_text("\n".join(lines) + "\n")
+    payload = {
+        "horizon": horizon,
+        "rotation_source": args.rotation_source,
+        "seeds": args.seeds,
+        "steps": args.steps,
+        "speeds": args.speeds,
+        "sweep": {str(h): {str(w): m for w, m in rows.items()} for h, rows in sweep_rows.items()},
+        "metrics": {n: {str(w): m for w, m in rows.items()} for n, rows in metrics.items()},
+        "wall_time_s": elapsed,
+    }
+    (out / "tracking.json").write_text(json.dumps(payload, indent=1, allow_nan=True) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {out / 'tracking.md'}, {out / 'tracking.png'} and {out / 'tracking.json'}")
+    return 0
+
+
+def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> list[str]:
+    lines = ["# Tracking target points on a spinning satellite (Fig. 5b)", ""]
+    lines += provenance(
+        "tracking",
+        argv,
+        {
+            "Episodes": f"{args.seeds} seed(s) per speed (seeds 0..{args.seeds - 1}), {args.steps} steps "
+            f"of 0.05 s, random axis tilt (up to 10 deg) and phase per seed",
+            "Pose estimate": (
+                f"`rotation_source={args.rotation_source!r}`; predictor `spin`, centre from the scans"
+            ),
+            "Prediction horizon": f"{horizon} step(s)"
+            + (" (chosen by the sweep below)" if sweep_rows else ""),
+            "Wall time": f"{elapsed:.0f} s",
+        },
+    )
+    lines += ["", "![e1 + e2 over time](tracking.png)", ""]
+    if sweep_rows:
+        lines += [
+            "## Prediction horizon (CHER, exact rotations)",
+            "",
+            "Mean $e_1 + e_2$ (m) over the second half of the episodes; `rotation_source='true'`, so only "
+            "the prediction and the policy's lag matter. The best horizon (lowest mean over speeds) "
+            "is used below.",
+            "",
+            "| horizon | " + " | ".join(f"{w} rad/s" for w in args.speeds) + " |",
+            "|---|" + "---|" * len(args.speeds),
+        ]
+        for h, rows in sweep_rows.items():
+            mark = " (paper)" if h == 1 else ""
+            mark += " **chosen**" if h == horizon else ""
+            lines.append(
+                f"| {h}{mark} | " + " | ".join(_fmt(rows[w]["mean_second_half"]) for w in args.speeds) + " |"
+            )
+        lines.append("")
+    lines += [
+        "## Tracking error and convergence",
+        "",
+        "$T_B$: time after which $e_1 + e_2$ stays under the Theorem 1 bound $U_{e_1} + U_{e_2} + "
+        "\\epsilon_{p_{g_1}} + \\epsilon_{p_{g_2}}$ (worst seed; inf: not within the episode); "
+        "$T_B$ (Eq. 22): $d_e / (\\dot p_e - v)$ with the initial distance, the tip speed reached (95 % "
+        "quantile) and the target speed, slower arm. 'mean after' is the mean $e_1 + e_2$ from $T_B$ "
+        "on. Converged: $T_B$ within the first half of every episode.",
+        "",
+        "| controller | spin (rad/s) | mean after (m) | max, 2nd half (m) | bound (m) | $T_B$ (s) | "
+        "$T_B$ Eq. 22 (s) | converged | goal <= 0.05 m |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    labels = {
+        "cher": f"CHER ({args.rotation_source})",
+        "jacobian": f"Jacobian, model-based ({args.rotation_source})",
+        "cher/true": "CHER (exact rotations)",
+    }
+    for name, rows in metrics.items():
+        for w in args.speeds:
+            m = rows[w]
+            lines.append(
+                f"| {labels[name]} | {w} | {_fmt(m['mean_after'])} | {_fmt(m['max_second_half'])} | "
+                f"{_fmt(m['bound'])} | {_fmt(m['T_B'], 2)} | {_fmt(m['T_B_theory'], 2)} | "
+                f"{'yes' if m['converged'] else 'no'} | "
+                f"{'yes' if m['mean_after'] <= TRACKING_GOAL else 'no'} |"
+            )
+    if "cher" in metrics:
+        lines += [
+            "",
+            "## Where the error comes from (CHER, second half of the episodes)",
+            "",
+            "Prediction: $|g_t - p_{t+h}|$, the goal sent at $t$ against the true target at $t + h$; "
+            "policy lag: $|tip_{t+h} - g_t|$; their sum bounds $e_1 + e_2$. Pose share: mean $e_1 + e_2$ "
+            "with the perception chain minus the same with exact rotations; orientation error of the "
+            "estimate in degrees.",
+            "",
+            "| spin (rad/s) | $e_1 + e_2$ (m) | prediction (m) | policy lag (m) | pose share (m) | "
+            "orientation error (deg) | failed estimates |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for w in args.speeds:
+            m = metrics["cher"][w]
+            pose = (
+                _fmt(m["mean_second_half"] - metrics["cher/true"][w]["mean_second_half"])
+                if "cher/true" in metrics
+                else "n/a"
+            )
+            lines.append(
+                f"| {w} | {_fmt(m['mean_second_half'])} | {_fmt(m['prediction'])} | "
+                f"{_fmt(m['policy_lag'])} | "
+                f"{pose} | {_fmt(m['orientation_deg'], 2)} | {int(m['failed_estimates'])} |"
+            )
+    return lines
+
+
+__all__ = [
+    "PAPER_SPIN_RATES",
+    "EpisodeTrace",
+    "episode_metrics",
+    "main",
+    "make_controller",
+    "make_tracking_env",
+    "run_tracking_episode",
+]
