@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium_robotics.core import GoalEnv
+
 from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 from sb3_cher.envs.robots.dual_ur5 import NOMINAL_ARM_CONFIGURATION, DualUR5SpaceRobot
 from sb3_cher.envs.tasks.dual_arm_reach import DualArmReach, joint_range_array

@@ -11,6 +11,7 @@ import argparse
 from typing import Any
 
 import numpy as np
+
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import safe_mean
 
-
 #: Model attribute holding the curriculum's current threshold (saved with the model).
 CURRICULUM_ATTRIBUTE = "curriculum_distance_threshold"
 

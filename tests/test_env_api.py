@@ -9,10 +9,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
-from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, OBSERVATION_SIZE, SpaceRobotDualArmEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_cher  # noqa: F401  (registers the IDs)
+from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, OBSERVATION_SIZE, SpaceRobotDualArmEnv
 
 ENV_IDS = ["SpaceRobotDualArm-v0", "SpaceRobotDualArmDense-v0"]
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from sb3_cher.envs.robots.dual_ur5 import NOMINAL_ARM_CONFIGURATION
 from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, SpaceRobotDualArmEnv
 

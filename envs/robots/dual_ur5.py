@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pybullet
+
 from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 from sb3_cher.urdf import urdf_path
 

@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
 from sb3_cher.envs.robots.dual_ur5 import DualUR5SpaceRobot
 
 REWARD_TYPES = ("sparse", "dense")

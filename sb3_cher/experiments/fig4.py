@@ -282,6 +282,6 @@ def main(argv: list[str]) -> int:
     (out / "fig4.json").write_text(
         json.dumps({"provenance": details, "dt": dt, "pairs": pairs, "masses": masses})
     )
-    plot(pairs, masses, dt, out / "fig4.png", f"Fig. 4: {description.strip('`')}")
+    plot(pairs, masses, dt, out / "fig4.png", f"Fig. 4: {description.split(' (shipped')[0].strip('`')}")
     print("\n".join(lines))
     return 0
