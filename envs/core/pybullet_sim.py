@@ -2,9 +2,23 @@
 
 from __future__ import annotations
 
+import atexit
+import weakref
+
 import numpy as np
 import pybullet
 from pybullet_utils import bullet_client
+
+#: Sims still connected. PyBullet's ``BulletClient.__del__`` fails with a ``TypeError`` when it runs
+#: during interpreter shutdown (after ``pybullet`` itself is torn down), so envs that were never
+#: closed are disconnected before that.
+_OPEN_SIMS: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_sims() -> None:
+    for sim in list(_OPEN_SIMS):
+        sim.close()
 
 
 class PyBulletSim:
@@ -30,6 +44,7 @@ class PyBulletSim:
         self.render_width = int(render_width)
         self.render_height = int(render_height)
         self.bullet_client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        _OPEN_SIMS.add(self)
         self.bullet_client.setGravity(0.0, 0.0, 0.0)
         self.bullet_client.setTimeStep(self.timestep)
         # Deterministic contact ordering so that identical seeds give identical trajectories.
