@@ -216,8 +216,8 @@ def demo_main(argv: Sequence[str]) -> int:
         "",
         f"Converged after T_B = {t_b} (e1 + e2 under the Theorem 1 bound {metrics['bound']:.3f} m "
         f"from then on); mean e1 + e2 after that: {metrics['mean_after']:.4f} m (goal <= {SUCCESS_GOAL} m); "
-        f"prediction error {metrics['prediction']:.4f} m, policy lag {metrics['policy_lag']:.4f} m, orientation error "
-        f"{metrics['orientation_deg']:.2f} deg (second half); failed scans (coasted): "
+        f"prediction error {metrics['prediction']:.4f} m, policy lag {metrics['policy_lag']:.4f} m, "
+        f"orientation error {metrics['orientation_deg']:.2f} deg (second half); failed scans (coasted): "
         f"{int(metrics['failed_estimates'])}.",
         "",
         f"**Success: {'yes' if success else 'no'}**",
