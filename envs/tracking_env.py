@@ -96,7 +96,9 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         (drift-free, any angle).
     :param rotation_noise_deg: noise angle of the ``"true"`` source (deg).
     :param pose_estimator: any object with ``relative_rotation(cloud_a, cloud_b) -> (3, 3)``; for
-        ``"estimator"``, default ``sb3_cher.perception.PoseEstimator.pretrained()``.
+        ``"estimator"``, default ``sb3_cher.perception.PoseEstimator.pretrained(method="hybrid")``
+        (the PointNet refined by symmetric ICP: 0.51-0.75 deg median error at the tracking spin
+        rates in ``benchmarks/results/pose_estimation.md``; the network alone is coarse).
     :param prediction_method: ``"spin"`` (default, the better predictor in
         ``benchmarks/results/prediction_accuracy.md``) or ``"ekf"`` (the paper's Eqs. 18-20).
     :param prediction_horizon: steps ahead the desired goals are predicted (1: the paper's).
@@ -338,7 +340,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             if self.pose_estimator is None:
                 from sb3_cher.perception.estimator import PoseEstimator  # torch only when needed
 
-                self.pose_estimator = PoseEstimator.pretrained()
+                self.pose_estimator = PoseEstimator.pretrained(method="hybrid")
             relative = np.asarray(self.pose_estimator.relative_rotation(self._last_good_cloud, cloud))
             return relative @ self._last_good_orientation
         from sb3_cher.perception.icp import symmetric_icp_register

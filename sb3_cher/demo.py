@@ -34,6 +34,8 @@ DEMO_ROTATION_SOURCES = ("icp", "estimator", "true")
 #: Prediction horizon (steps) chosen by ``sb3-cher experiment tracking`` for the CHER policy.
 DEFAULT_HORIZON = 2
 SUCCESS_GOAL = 0.05
+#: A view from above the arms' side, where the grasp points on the plates are not hidden.
+DEMO_CAMERA = {"distance": 2.5, "yaw": 60.0, "pitch": -70.0}
 
 
 def _positive_int(text: str) -> int:
@@ -129,11 +131,14 @@ def _snapshot_strip(path: Path, frames: list[np.ndarray], times: list[float]) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(frames), figsize=(2.6 * len(frames), 2.3), squeeze=False)
-    for ax, frame, t in zip(axes[0], frames, times):
+    cols = min(3, len(frames))
+    rows = -(-len(frames) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.9 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, frame, t in zip(axes.flat, frames, times):
         ax.imshow(frame)
         ax.set_title(f"t = {t:.2f} s", fontsize=8)
-        ax.axis("off")
     fig.suptitle("red / green: true grasp points (left / right arm); yellow: predicted", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -179,7 +184,9 @@ def demo_main(argv: Sequence[str]) -> int:
             f"ahead, CHER policy 'cher-p'; {args.steps} steps of {env.unwrapped.dt:.2f} s ...",
             flush=True,
         )
-        trace = run_tracking_episode(env, policy, spin_rate, args.seed, args.steps, render_every=gif_every)
+        trace = run_tracking_episode(
+            env, policy, spin_rate, args.seed, args.steps, render_every=gif_every, camera=DEMO_CAMERA
+        )
     finally:
         env.close()
     metrics = episode_metrics(trace)

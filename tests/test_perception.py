@@ -310,7 +310,7 @@ def test_shipped_weights_load_and_beat_the_identity():
     estimates = network.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
     errors = np.rad2deg(angular_distance(estimates, rotations))
     identity_errors = np.rad2deg(angular_distance(np.eye(3), rotations))
-    # Shipped weights: 35 deg vs 63 deg for the identity on these pairs; an untrained network is no better
+    # Shipped weights: 36 deg vs 63 deg for the identity on these pairs; an untrained network is no better
     # than the identity (its head starts at zero, the correspondence branch at random).
     assert np.median(errors) < 0.75 * np.median(identity_errors)
     # Tracking regime (1.4-7.2 deg per frame): the hybrid reaches about half a degree.

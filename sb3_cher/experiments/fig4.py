@@ -151,11 +151,13 @@ def plot(
     plt.close(fig)
 
 
-def metres(mean: float, std: float) -> str:
-    """``mean ± std`` in m, with enough digits for sub-millimetre errors."""
-    if max(abs(mean), abs(std)) < 1e-3:
-        return f"{mean:.1e} ± {std:.1e}"
-    return f"{mean:.4f} ± {std:.4f}"
+def metres(mean: float, std: float | None = None) -> str:
+    """``mean ± std`` (or ``mean``) in m, with enough digits for sub-millimetre errors."""
+    small = max(abs(mean), abs(std or 0.0)) < 1e-3
+    text = f"{mean:.1e}" if small else f"{mean:.4f}"
+    if std is not None:
+        text += f" ± {std:.1e}" if small else f" ± {std:.4f}"
+    return text
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -219,7 +221,16 @@ def main(argv: list[str]) -> int:
             rng = np.random.default_rng([args.seed, p, r])
             runs.append(error_trajectory(policy, env, args.seed + p, args.action_noise, rng))
             bar.update(1)
-        pairs.append({"seed": args.seed + p, **summarise(np.stack(runs))})
+        # the same pair without noise: what the policy does on its own, next to its robustness
+        clean = error_trajectory(policy, env, args.seed + p)[-1]
+        pairs.append(
+            {
+                "seed": args.seed + p,
+                "noise_free_e1": float(clean[0]),
+                "noise_free_e2": float(clean[1]),
+                **summarise(np.stack(runs)),
+            }
+        )
     bar.close()
     env.close()
 
@@ -249,15 +260,19 @@ def main(argv: list[str]) -> int:
         "",
         "## a) Random start/target pairs",
         "",
-        "| pair (seed) | initial e1, e2 (m) | final e1 (m) | final e2 (m) | success |",
-        "|---|---|---|---|---|",
+        f"Final errors with action noise (mean ± std over the {repetitions} repetitions) and, for reference, "
+        "of the same pair without noise.",
+        "",
+        "| pair (seed) | initial e1, e2 (m) | final e1 (m) | final e2 (m) | success "
+        "| noise-free final e1, e2 (m) |",
+        "|---|---|---|---|---|---|",
     ]
     for p in pairs:
         lines.append(
             f"| {p['seed']} | {p['initial_e1']:.3f}, {p['initial_e2']:.3f} | "
             f"{metres(p['final_e1_mean'], p['final_e1_std'])} | "
             f"{metres(p['final_e2_mean'], p['final_e2_std'])} | "
-            f"{100 * p['success_rate']:.0f} % |"
+            f"{100 * p['success_rate']:.0f} % | {metres(p['noise_free_e1'])}, {metres(p['noise_free_e2'])} |"
         )
     lines += [
         "",

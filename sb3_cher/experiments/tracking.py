@@ -23,8 +23,8 @@ the perception chain and the same run with exact rotations.
 **Theorem 1.** ``U_e`` is the reaching policy's success radius (``distance_threshold``, 0.05 m per
 arm) and ``eps_pg`` the 95 % quantile of the prediction error after the first second, so the bound on
 ``e1 + e2`` is ``U_e1 + U_e2 + eps_pg1 + eps_pg2``; the theoretical ``T_B`` is ``d_e / (v_e - v)`` with
-``d_e`` the initial distance, ``v_e`` the tip speed the controller reaches (95 % quantile over the
-episode) and ``v`` the target's speed, ``inf`` when ``v_e <= v`` (the slower arm sets it).
+``d_e`` the initial distance, ``v_e`` the top tip speed the controller reaches in the episode and
+``v`` the target's speed, ``inf`` when ``v_e <= v`` (the slower arm sets it).
 """
 
 from __future__ import annotations
@@ -106,6 +106,7 @@ def run_tracking_episode(
     seed: int,
     steps: int | None = None,
     render_every: int = 0,
+    camera: dict[str, float] | None = None,
 ) -> EpisodeTrace:
     """Run one tracking episode and record it.
 
@@ -115,6 +116,8 @@ def run_tracking_episode(
     :param seed: reset seed (axis tilt, phase, point clouds).
     :param steps: steps to run; default the env's episode length.
     :param render_every: keep ``env.render()`` every that many steps (0: none; needs ``rgb_array``).
+    :param camera: ``distance``, ``yaw``, ``pitch`` (m, deg) of a camera aimed at the satellite's
+        centre, instead of the env's default view.
     """
     unwrapped = env.unwrapped
     if not hasattr(unwrapped, "predictor"):
@@ -127,8 +130,15 @@ def run_tracking_episode(
     initial_targets = np.asarray(info["true_targets"], dtype=np.float64).copy()
     rec: dict[str, list] = {k: [] for k in ("e1", "e2", "true", "pred", "tips", "orient", "failed")}
     frames, frame_steps = [], []
+
+    def render() -> np.ndarray:
+        image = env.render()  # also moves the target and prediction markers
+        if camera is None:
+            return image
+        return unwrapped.sim.render(target=tuple(unwrapped.object.center), **camera)
+
     if render_every:
-        frames.append(env.render())
+        frames.append(render())
         frame_steps.append(0)
     for step in range(steps):
         action, _ = policy.predict(obs, deterministic=True)
@@ -141,7 +151,7 @@ def run_tracking_episode(
         rec["orient"].append(info["orientation_error_deg"])
         rec["failed"].append(info["estimate_failed"])
         if render_every and (step + 1) % render_every == 0:
-            frames.append(env.render())
+            frames.append(render())
             frame_steps.append(step + 1)
         if truncated and step + 1 < steps:
             raise ValueError(f"the env truncated after {step + 1} steps; ask for at most that many")
@@ -176,7 +186,8 @@ def episode_metrics(trace: EpisodeTrace, success_threshold: float = 0.05) -> dic
         ``e1 + e2`` from ``T_B`` on, or over the second half when it never converges),
         ``prediction`` and ``policy_lag`` (means over the second half), ``orientation_deg``,
         ``late_trend`` (mean error of the last quarter minus that of the third quarter: a positive
-        value is the paper's sign of divergence) and ``failed_estimates``.
+        value is the paper's sign of divergence), ``failed_estimates``, and the spin filter's final
+        ``axis_error_deg`` and ``rate_error_pct``.
     """
     h, dt, n = trace.horizon, trace.dt, len(trace.e1)
     if n <= h + 1:
@@ -196,16 +207,18 @@ def episode_metrics(trace: EpisodeTrace, success_threshold: float = 0.05) -> dic
     )
     bound = tracking_error_bound(2 * success_threshold, eps)
     t_b = measured_convergence_time(err, bound, dt)
-    # Eq. 22 per arm with constant speeds: the tip speed the controller demonstrably reaches (95 %
-    # quantile over the episode) against the target's mean speed; the slower arm sets T_B. (The
-    # per-step series would integrate the tip's speed after it caught up, when it only matches v.)
-    tip_speed = np.quantile(_per_arm(trace.tips[1:], trace.tips[:-1]) / dt, 0.95, axis=0)
+    # Eq. 22 per arm with constant speeds: the top tip speed the controller reached in the episode
+    # against the target's mean speed; the slower arm sets T_B. (The per-step series would integrate
+    # the tip's speed after it caught up, when it only matches v.)
+    tip_speed = np.max(_per_arm(trace.tips[1:], trace.tips[:-1]) / dt, axis=0)
     target_speed = np.mean(_per_arm(trace.true_targets[1:], trace.true_targets[:-1]) / dt, axis=0)
     initial = _per_arm(trace.initial_tips[None], trace.initial_targets[None])[0]
     t_b_theory = max(
         convergence_time_bound(float(initial[i]), float(tip_speed[i]), float(target_speed[i]))
         for i in range(2)
     )
+    axis_true = trace.spin_axis_true / np.linalg.norm(trace.spin_axis_true)
+    cos_axis = float(np.dot(trace.spin_axis_estimate, axis_true) / np.linalg.norm(trace.spin_axis_estimate))
     half = n // 2
     after = err[int(round(t_b / dt)) :] if np.isfinite(t_b) else err[half:]
     quarter = n // 4
@@ -222,6 +235,11 @@ def episode_metrics(trace: EpisodeTrace, success_threshold: float = 0.05) -> dic
         "orientation_deg": float(np.mean(trace.orientation_error_deg[half:])),
         "late_trend": float(np.mean(err[n - quarter :]) - np.mean(err[n - 2 * quarter : n - quarter])),
         "failed_estimates": float(np.sum(trace.estimate_failed)),
+        # Of the spin filter at the last step (NaN if no estimate ever succeeded).
+        "axis_error_deg": float(np.degrees(np.arccos(np.clip(cos_axis, -1.0, 1.0)))),
+        "rate_error_pct": float(
+            100 * abs(trace.spin_rate_estimate - abs(trace.spin_rate)) / abs(trace.spin_rate)
+        ),
     }
 
 
@@ -504,8 +522,8 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
         "",
         "$T_B$: time after which $e_1 + e_2$ stays under the Theorem 1 bound $U_{e_1} + U_{e_2} + "
         "\\epsilon_{p_{g_1}} + \\epsilon_{p_{g_2}}$ (worst seed; inf: not within the episode); "
-        "$T_B$ (Eq. 22): $d_e / (\\dot p_e - v)$ with the initial distance, the tip speed reached (95 % "
-        "quantile) and the target speed, slower arm. 'mean after' is the mean $e_1 + e_2$ from $T_B$ "
+        "$T_B$ (Eq. 22): $d_e / (\\dot p_e - v)$ with the initial distance, the top tip speed reached "
+        "and the target speed, slower arm. 'mean after' is the mean $e_1 + e_2$ from $T_B$ "
         "on. Converged: $T_B$ within the first half of every episode.",
         "",
         "| controller | spin (rad/s) | mean after (m) | max, 2nd half (m) | bound (m) | $T_B$ (s) | "
@@ -534,11 +552,11 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
             "Prediction: $|g_t - p_{t+h}|$, the goal sent at $t$ against the true target at $t + h$; "
             "policy lag: $|tip_{t+h} - g_t|$; their sum bounds $e_1 + e_2$. Pose share: mean $e_1 + e_2$ "
             "with the perception chain minus the same with exact rotations; orientation error of the "
-            "estimate in degrees.",
+            "estimate in degrees; spin axis and speed errors of the spin filter at the end.",
             "",
             "| spin (rad/s) | $e_1 + e_2$ (m) | prediction (m) | policy lag (m) | pose share (m) | "
-            "orientation error (deg) | failed estimates |",
-            "|---|---|---|---|---|---|---|",
+            "orientation error (deg) | spin axis error (deg) | spin speed error (%) | failed estimates |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for w in args.speeds:
             m = metrics["cher"][w]
@@ -550,7 +568,9 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
             lines.append(
                 f"| {w} | {_fmt(m['mean_second_half'])} | {_fmt(m['prediction'])} | "
                 f"{_fmt(m['policy_lag'])} | "
-                f"{pose} | {_fmt(m['orientation_deg'], 2)} | {int(m['failed_estimates'])} |"
+                f"{pose} | {_fmt(m['orientation_deg'], 2)} | "
+                f"{_fmt(m['axis_error_deg'], 2)} | {_fmt(m['rate_error_pct'], 2)} | "
+                f"{int(m['failed_estimates'])} |"
             )
     return lines
 
