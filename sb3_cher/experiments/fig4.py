@@ -1,9 +1,10 @@
 """``sb3-cher experiment fig4``: robustness of a trained policy (the paper's Fig. 3-C and Fig. 4).
 
 a) Errors e1, e2 during an episode for ``--pairs`` random start/target pairs (random start
-   configurations, which the policy never saw in training: it always started at the nominal one),
-   each repeated ``--repetitions`` times. The env and the policy are deterministic, so the
-   repetitions differ by Gaussian noise of std ``--action-noise`` added to every normalised joint
+   configurations: the paper's policy trained from the nominal start only; a policy trained with
+   random starts, such as the shipped ``cher-p``'s second stage, has seen such starts), each
+   repeated ``--repetitions`` times. The env and the policy are deterministic, so the repetitions
+   differ by Gaussian noise of std ``--action-noise`` added to every normalised joint
    speed command (actuator noise; with 0 all repetitions are the same episode).
 b) Errors e1, e2 during an episode with the base mass at ``--masses`` fractions of its nominal
    400 kg (the policy trained at 400 kg), on the same ``--mass-episodes`` test episodes each.

@@ -196,10 +196,12 @@ class PoseEstimator:
         if self.method == "network":
             return self._network(pairs)
         if self.method == "hybrid":
+            # Candidates: the network's estimate, then the identity (right for the small rotations
+            # between consecutive scans, where a wrong network basin would otherwise stick).
             network = self._network(pairs)
-            refine = self.symmetric_icp_config
+            identity = np.eye(3)
             return np.stack(
-                [symmetric_icp_register(a, b, r, refine).rotation for (a, b), r in zip(pairs, network)]
+                [self._refine(a, b, np.stack([r, identity])) for (a, b), r in zip(pairs, network)]
             )
         if self.method == "icp":
             return np.stack([icp_register(a, b, config=self.icp_config).rotation for a, b in pairs])
