@@ -7,18 +7,13 @@ import pybullet
 
 from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 from sb3_cher.urdf import urdf_path
+from sb3_cher.urdf.generate_dual_ur5 import JOINT_NAMES
 
 URDF_NAME = "dual_ur5_space_robot.urdf"
 BASE_SIDE = 0.9452  # m, edge of the cube satellite (FACTS.md section 2)
 ARM_NAMES = ("left", "right")
-UR5_JOINTS = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
+#: Joint names of one UR5, joints 1-6 (as the URDF generator names them, prefixed by the arm name).
+UR5_JOINTS = JOINT_NAMES
 #: Joint speed limits (rad/s) and torque limits (N m) of one UR5, joints 1-6 (FACTS.md section 2).
 UR5_VELOCITY_LIMITS = np.array([2.0942, 2.0942, 2.0942, 3.14, 3.14, 3.14])
 UR5_TORQUE_LIMITS = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
