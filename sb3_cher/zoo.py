@@ -31,6 +31,8 @@ ZOO_KEYS = frozenset(
         "env_kwargs",
         "monitor_kwargs",
         "normalize_kwargs",
+        "noise_type",
+        "noise_std",
     }
 )
 

@@ -118,7 +118,6 @@ def make_spec(
     """
     from sb3_cher.zoo import validate_zoo_config
 
-    allow_zoo_noise_keys()
     config_file = algorithm.config_path(config_dir)
     if not config_file.is_file():
         raise ValueError(f"config file {config_file} of {algorithm.label!r} does not exist")
@@ -146,19 +145,6 @@ def make_spec(
         curve_freq=int(curve_freq),
         curve_episodes=int(curve_episodes),
     )
-
-
-def allow_zoo_noise_keys() -> None:
-    """Let ``validate_zoo_config`` accept rl-zoo's ``noise_type``/``noise_std`` (DDPG exploration).
-
-    rl_zoo3 consumes them itself (``ExperimentManager._preprocess_action_noise``); the list of zoo
-    keys in :mod:`sb3_cher.zoo` predates the DDPG baseline. Idempotent.
-    """
-    import sb3_cher.zoo as zoo
-
-    missing = {"noise_type", "noise_std"} - set(zoo.ZOO_KEYS)
-    if missing:
-        zoo.ZOO_KEYS = frozenset(zoo.ZOO_KEYS | missing)
 
 
 @dataclass

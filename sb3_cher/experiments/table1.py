@@ -93,7 +93,7 @@ def _cell(row: dict[str, float], metric: str, digits: int) -> str:
     mean, std = row.get(f"{metric}_mean", np.nan), row.get(f"{metric}_std", np.nan)
     if np.isnan(mean):
         return "n/a"
-    if 0 < abs(mean) < 10 ** (-digits + 1):  # e.g. the model-based row's sub-millimetre errors
+    if metric in ("e1", "e2") and 0 < abs(mean) < 1e-3:  # e.g. the model-based row's sub-mm errors
         return f"{mean:.1e} ± {std:.1e}" if not np.isnan(std) else f"{mean:.1e}"
     return f"{mean:.{digits}f} ± {std:.{digits}f}" if not np.isnan(std) else f"{mean:.{digits}f}"
 

@@ -23,7 +23,7 @@ import yaml
 
 import sb3_cher  # noqa: F401  (registers the envs)
 from sb3_cher.experiments.callbacks import NormalizedPredictor
-from sb3_cher.experiments.runner import RunSpec, allow_zoo_noise_keys
+from sb3_cher.experiments.runner import RunSpec
 
 CURVE_CALLBACK = "sb3_cher.experiments.callbacks.TestCurveCallback"
 
@@ -99,7 +99,6 @@ def main(argv: list[str]) -> int:
     run_dir = Path(argv[0]).resolve()
     spec = RunSpec.from_json((run_dir / "spec.json").read_text())
     config = write_run_config(spec, run_dir)
-    allow_zoo_noise_keys()
     train_args = [
         "--algo", spec.algo, "--env", spec.env_id, "--conf-file", str(config), "--seed", str(spec.seed),
         "-f", str(run_dir / "train"), "-n", str(spec.n_timesteps), "--num-threads", "1", "--eval-freq", "-1",
