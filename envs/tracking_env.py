@@ -99,6 +99,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         ``"estimator"``, default ``sb3_cher.perception.PoseEstimator.pretrained(method="hybrid")``
         (the PointNet refined by symmetric ICP: 0.51-0.75 deg median error at the tracking spin
         rates in ``benchmarks/results/pose_estimation.md``; the network alone is coarse).
+    :param estimate_gate_deg: for ``"estimator"``, an estimate farther than this from the rotation the
+        spin filter predicts is rejected as failed (the filter coasts); ``None`` accepts every estimate.
     :param prediction_method: ``"spin"`` (default, the better predictor in
         ``benchmarks/results/prediction_accuracy.md``) or ``"ekf"`` (the paper's Eqs. 18-20).
     :param prediction_horizon: steps ahead the desired goals are predicted (1: the paper's).
@@ -127,6 +129,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         rotation_source: str = "icp",
         rotation_noise_deg: float = 0.0,
         pose_estimator: Any = None,
+        estimate_gate_deg: float | None = 30.0,
         prediction_method: str = "spin",
         prediction_horizon: int = 1,
         predictor_kwargs: dict[str, Any] | None = None,
@@ -183,6 +186,9 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.rotation_source = rotation_source
         self.rotation_noise = np.deg2rad(float(rotation_noise_deg))
         self.pose_estimator = pose_estimator
+        if estimate_gate_deg is not None and not estimate_gate_deg > 0:
+            raise ValueError(f"estimate_gate_deg must be > 0 or None, got {estimate_gate_deg!r}")
+        self.estimate_gate_deg = estimate_gate_deg
         self.prediction_method = prediction_method
         self.prediction_horizon = int(prediction_horizon)
         self.predictor_kwargs = dict(predictor_kwargs or {})
@@ -342,6 +348,15 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
 
                 self.pose_estimator = PoseEstimator.pretrained(method="hybrid")
             relative = np.asarray(self.pose_estimator.relative_rotation(self._last_good_cloud, cloud))
+            if self.predictor.ready and self.estimate_gate_deg is not None:
+                # Innovation gate: nearly symmetric objects make single estimates flip by ~180 deg;
+                # such an outlier is treated as a failed estimate (the filter coasts) instead of
+                # corrupting the orientation that every later estimate builds on.
+                expected = self.predictor.spin_filter.rotation_over(t - self._last_good_time)
+                cosine = (np.trace(expected.T @ relative) - 1.0) / 2.0
+                deviation = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+                if deviation > self.estimate_gate_deg:
+                    raise ValueError(f"estimate rejected: {deviation:.1f} deg from the predicted rotation")
             return relative @ self._last_good_orientation
         from sb3_cher.perception.icp import symmetric_icp_register
         from sb3_cher.perception.sampling import normalize_pair

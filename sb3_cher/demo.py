@@ -14,9 +14,11 @@ success) and writes to the output folder:
 - ``snapshots.png``: a strip of rendered frames (the paper's Fig. 6) and ``tracking.gif``, the episode;
 - ``report.md`` and ``report.json``: the printed report and its numbers.
 
-The default pose estimate is ``"icp"`` (registration against the first scan), because the shipped
-PointNet's two-frame estimates (``--rotation-source estimator``, the paper's chain) drift: see
-``docs/guides/demo.md`` for the measurements.
+The default pose estimate is ``"estimator"``: the shipped PointNet refined by symmetric ICP
+(``PoseEstimator.pretrained(method="hybrid")``) on consecutive scans, the paper's chain, with the
+tracking env's innovation gate rejecting the occasional 180-degree flip of a nearly symmetric
+satellite (without the gate the composed estimates diverge: see ``docs/guides/demo.md``).
+``--rotation-source icp`` registers each scan against the first one instead (no learned model).
 """
 
 from __future__ import annotations
@@ -64,8 +66,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--horizon", type=_positive_int, default=DEFAULT_HORIZON, help="prediction horizon")
     parser.add_argument(
         "--rotation-source",
-        default="icp",
-        help=f"pose estimate, one of {DEMO_ROTATION_SOURCES} (default icp; see the guide)",
+        default="estimator",
+        help=f"pose estimate, one of {DEMO_ROTATION_SOURCES} (default estimator: PointNet + ICP)",
     )
     parser.add_argument(
         "--frame-drop", type=float, default=0.0, help="probability that a scan fails (the filter coasts)"

@@ -235,3 +235,51 @@ def test_gym_make_with_the_registered_id():
     obs, *_ = environment.step(environment.action_space.sample())
     assert obs["desired_goal"].shape == (6,)
     environment.close()
+
+
+class _FlippingEstimator:
+    """Symmetric ICP that returns a 180-degree flip on every fifth call (as nearly symmetric objects
+    make a learned estimator do)."""
+
+    def __init__(self):
+        from sb3_cher.perception.estimator import PoseEstimator
+
+        self.inner = PoseEstimator(method="symmetric_icp")
+        self.calls = 0
+
+    def relative_rotation(self, cloud_a, cloud_b):
+        self.calls += 1
+        rotation = self.inner.relative_rotation(cloud_a, cloud_b)
+        if self.calls % 5 == 0:
+            return np.diag([1.0, -1.0, -1.0]) @ rotation
+        return rotation
+
+
+@pytest.mark.parametrize("gate, expect_tracking", [(30.0, True), (None, False)])
+def test_innovation_gate_rejects_flipped_estimates(gate, expect_tracking):
+    environment = SpaceRobotDualArmTrackingEnv(
+        spin_rate=1.5,
+        rotation_source="estimator",
+        pose_estimator=_FlippingEstimator(),
+        estimate_gate_deg=gate,
+        center_source="true",
+        max_episode_steps=30,
+    )
+    history = _run(environment, 30, seed=2)
+    errors = [
+        np.linalg.norm(history[k][0]["desired_goal"] - history[k + 1][1]["true_targets"])
+        for k in range(15, 29)
+    ]
+    rejected = sum(info["estimate_failed"] for _, info in history)
+    if expect_tracking:
+        assert rejected >= 4  # the flips were caught and coasted over
+        assert np.mean(errors) < 0.05, np.mean(errors)
+    else:
+        assert rejected == 0
+        assert np.mean(errors) > 0.1, np.mean(errors)  # a flip corrupts every later estimate
+    environment.close()
+
+
+def test_bad_gate_is_refused():
+    with pytest.raises(ValueError, match="estimate_gate_deg"):
+        SpaceRobotDualArmTrackingEnv(estimate_gate_deg=0.0)
