@@ -16,13 +16,7 @@ ENV_ID = "ConstrainedPointGoal-v0"
 SMALL = dict(net_arch=[16, 16])
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny networks run faster on one thread, and the test machine is shared."""
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _small_model(env=ENV_ID, **kwargs):

@@ -8,7 +8,6 @@ with a penalty. The expensive test trains from scratch.
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
 
 import sb3_cher  # noqa: F401
 from sb3_cher import CHER
@@ -16,12 +15,7 @@ from sb3_cher import CHER
 ENV_ID = "ConstrainedPointGoal-v0"
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def evaluate(model: CHER, n_episodes: int = 30) -> tuple[float, float]:

@@ -46,9 +46,10 @@ from sb3_cher.tracking.bounds import (
     prediction_error_bound,
     tracking_error_bound,
 )
+from sb3_cher.tracking.spinning_object import PAPER_SPIN_SPEEDS
 
 #: The paper's spin speeds (rad/s, Fig. 5b).
-PAPER_SPIN_RATES = (0.5, 1.0, 1.5, 2.0, 2.5)
+PAPER_SPIN_RATES = PAPER_SPIN_SPEEDS
 #: The issue's goal for the mean ``e1 + e2`` after convergence (m).
 TRACKING_GOAL = 0.05
 #: Time (s) excluded from ``eps_pg`` while the filters start up.

@@ -232,6 +232,24 @@ def train(
             save_checkpoint()
     if writer is not None:
         writer.close()
+    weights = _write_weights(
+        output,
+        model,
+        config,
+        train_objects,
+        test_objects,
+        seed=seed,
+        steps=step,
+        wall_time_s=round(elapsed_before + time.time() - start, 1),
+        machine=f"{platform.machine()} {platform.processor() or ''} torch {torch.__version__}".strip(),
+    )
+    (output / "history.json").write_text(json.dumps(history, indent=1))
+    print(f"saved {weights}")
+    return weights
+
+
+def _write_weights(output: Path, model, config, train_objects, test_objects, **record) -> Path:
+    """Write ``OUTPUT/pose_estimator.pt`` with the record of how it was made (``record`` entries)."""
     model.eval()
     weights = output / "pose_estimator.pt"
     save_weights(
@@ -239,15 +257,10 @@ def train(
         model,
         train_objects.class_names,
         config=config.to_dict(),
-        seed=seed,
-        steps=step,
-        wall_time_s=round(elapsed_before + time.time() - start, 1),
-        machine=f"{platform.machine()} {platform.processor() or ''} torch {torch.__version__}".strip(),
         train_objects=train_objects.class_names,
         test_objects=test_objects.class_names,
+        **record,
     )
-    (output / "history.json").write_text(json.dumps(history, indent=1))
-    print(f"saved {weights}")
     return weights
 
 
@@ -265,21 +278,18 @@ def export_checkpoint(checkpoint_path: Path, output: Path) -> Path:
         PointNetConfig.from_dict({**config.model, "num_classes": train_objects.num_classes})
     )
     model.load_state_dict(checkpoint["model"])
-    model.eval()
     output.mkdir(parents=True, exist_ok=True)
-    weights = output / "pose_estimator.pt"
-    save_weights(
-        weights,
+    weights = _write_weights(
+        output,
         model,
-        train_objects.class_names,
-        config=config.to_dict(),
+        config,
+        train_objects,
+        test_objects,
         seed=checkpoint["seed"],
         steps=int(checkpoint["step"]),
         planned_steps=config.steps,
         wall_time_s=checkpoint.get("elapsed_s"),
         exported_from=str(checkpoint_path),
-        train_objects=train_objects.class_names,
-        test_objects=test_objects.class_names,
     )
     print(f"saved {weights} (step {checkpoint['step']} of {config.steps})")
     return weights
