@@ -344,3 +344,38 @@ def test_shared_cost_trunk_layout_and_learning():
     assert model.critic.n_cost_critics == 2
     model.learn(250)
     assert np.isfinite(model.logger.name_to_value["train/cost_critic_loss"])
+
+
+def _strip_critic_layout(path):
+    """Rewrite a saved model as a file from before the layout was recorded (no share_cost_trunk)."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    assert "share_cost_trunk" in data["policy_kwargs"]
+    del data["policy_kwargs"]["share_cost_trunk"]
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, content in entries.items():
+            archive.writestr(name, content)
+
+
+@pytest.mark.parametrize("share_cost_trunk", [False, True])
+def test_load_infers_critic_layout_of_files_without_it(tmp_path, share_cost_trunk):
+    model = _small_model(policy_kwargs=dict(net_arch=[16], share_cost_trunk=share_cost_trunk))
+    model.learn(150)
+    path = tmp_path / "model.zip"
+    model.save(path)
+    _strip_critic_layout(path)
+    loaded = CHER.load(path, env=gym.make(ENV_ID))
+    assert loaded.policy.share_cost_trunk is share_cost_trunk
+    assert loaded.policy_kwargs["share_cost_trunk"] is share_cost_trunk
+    obs = loaded.get_env().reset()
+    np.testing.assert_allclose(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], atol=1e-6
+    )
+    # a file object is read twice (layout, then the model) from where it stood
+    with open(path, "rb") as stream:
+        assert CHER.load(stream, env=gym.make(ENV_ID)).policy.share_cost_trunk is share_cost_trunk

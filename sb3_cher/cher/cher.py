@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import math
+import pathlib
 from collections import deque
 from typing import Any, ClassVar, TypeVar
 
@@ -14,6 +16,7 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from stable_baselines3.td3.td3 import TD3
@@ -316,6 +319,9 @@ class CHER(TD3):
                 )
         OffPolicyAlgorithm._setup_model(self)
         self._create_aliases()
+        if isinstance(self.policy, CHERPolicy):
+            # saved explicitly, so a file keeps its critic layout whatever the default becomes
+            self.policy_kwargs["share_cost_trunk"] = self.policy.share_cost_trunk
         # fused parameter lists for the soft target updates (one foreach call each)
         self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
         self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
@@ -617,6 +623,33 @@ class CHER(TD3):
             progress_bar=progress_bar,
         )
 
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfCHER],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfCHER:
+        """Load a model saved by :meth:`save` (see ``stable_baselines3`` ``BaseAlgorithm.load``).
+
+        Files saved before the critic layout was recorded (``share_cost_trunk`` missing from their
+        ``policy_kwargs``) get it from their critic weights, so they load whatever the default is.
+        """
+        custom_objects = _with_critic_layout(path, custom_objects)
+        return super().load(  # type: ignore[return-value]
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
+
     def save(self, *args: Any, **kwargs: Any) -> None:
         # statistics of the latest rollout go into the saved policy as well
         self._flush_normalizer()
@@ -651,3 +684,29 @@ def _check_non_negative(name: str, value: float) -> None:
         or value < 0
     ):
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+
+def _with_critic_layout(
+    path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None
+) -> dict[str, Any] | None:
+    """``custom_objects`` with ``policy_kwargs["share_cost_trunk"]`` read from the saved critic if absent.
+
+    The last critic layer has one output per member with separate cost networks and two (reward and
+    cost) with cost heads on the reward trunks.
+    """
+    if custom_objects and "policy_kwargs" in custom_objects:
+        return custom_objects
+    start = path.tell() if isinstance(path, io.BufferedIOBase) else None
+    data, params, _ = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
+    if start is not None:
+        path.seek(start)  # type: ignore[union-attr]
+    policy_kwargs = dict((data or {}).get("policy_kwargs") or {})
+    policy_state = (params or {}).get("policy", {})
+    last_weights = sorted(
+        (key for key in policy_state if key.startswith("critic.layers.") and key.endswith(".weight")),
+        key=lambda key: int(key.split(".")[2]),
+    )
+    if "share_cost_trunk" in policy_kwargs or not last_weights:
+        return custom_objects
+    policy_kwargs["share_cost_trunk"] = policy_state[last_weights[-1]].shape[-1] == 2
+    return {**(custom_objects or {}), "policy_kwargs": policy_kwargs}
