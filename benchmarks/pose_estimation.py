@@ -4,12 +4,13 @@ Every method sees the same clouds: 128 points per frame, each frame with its own
 Gaussian point noise, on objects never seen in training (the test split of ``default_object_split``) for
 the magnitude bins, and on the tracking targets (the cube and freshly drawn satellites) for the spin-speed
 bins at ``dt = 0.05 s``. Reports median and 90th-percentile angular error (degrees), the classification
-accuracy on held-out samples, and the latency per pair (batch 1 and batched).
+accuracy on held-out samples, and the latency per pair (batch 1 and batched, wall and CPU time), with the
+old paths (``hybrid_reference``: the nn.Module forward and one float64 symmetric-ICP call per pair and
+candidate; the network's nn.Module path) timed round-robin with the new ones in the same run.
 
 Usage::
 
-    OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --pairs-per-bin 100 \\
-        --output benchmarks/results/pose_estimation.md
+    OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --pairs-per-bin 100 --noise 0.01 --seed 123
 """
 
 from __future__ import annotations
@@ -100,26 +101,69 @@ def run_methods(estimators: dict[str, PoseEstimator], pairs: list, rotations: np
     return results
 
 
-def latency(estimator: PoseEstimator, pair: tuple[np.ndarray, np.ndarray], repeats: int) -> float:
-    """Median wall time (ms) of one ``relative_rotation`` call, after a warm-up."""
-    for _ in range(3):
-        estimator.relative_rotation(*pair)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        estimator.relative_rotation(*pair)
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
+class _TimedCall:
+    """One latency sample: wall time and this thread's CPU time (ms). On a shared machine the wall time
+    includes waiting for the other jobs; the CPU time is what the call itself costs."""
+
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def __call__(self, fn, *args) -> None:
+        wall, cpu = time.perf_counter(), time.thread_time()
+        fn(*args)
+        self.cpu.append(1e3 * (time.thread_time() - cpu))
+        self.wall.append(1e3 * (time.perf_counter() - wall))
 
 
-def batched_latency(estimator: PoseEstimator, pairs: list, repeats: int = 3) -> float:
-    """Best-of-``repeats`` wall time per pair (ms) of one batched call."""
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        estimator.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
-        best = min(best, time.perf_counter() - start)
-    return 1e3 * best / len(pairs)
+class ModulePathNetwork:
+    """The network on its original path (the ``nn.Module`` forward, not the inference twin), for the
+    old-versus-new latency comparison."""
+
+    def __init__(self, estimator: PoseEstimator) -> None:
+        self.estimator = estimator
+
+    def relative_rotation(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> np.ndarray:
+        return self.estimator._network([self.estimator._prepare(cloud_a, cloud_b)], reference=True)[0]
+
+    def relative_rotations(self, clouds_a, clouds_b) -> np.ndarray:
+        pairs = [self.estimator._prepare(a, b) for a, b in zip(clouds_a, clouds_b)]
+        return self.estimator._network(pairs, reference=True)
+
+
+def interleaved_latency(
+    estimators: dict, pair: tuple[np.ndarray, np.ndarray], batch: list, repeats: int, batch_repeats: int
+) -> dict[str, dict[str, float]]:
+    """Latency per pair (ms) of every estimator at batch 1 and batch ``len(batch)``, round-robin: each
+    round times every estimator once, so the old and new paths see the same machine load. Medians of
+    wall and CPU time; FPFH + RANSAC (tens of ms) gets a quarter of the rounds."""
+    single = {name: _TimedCall() for name in estimators}
+    batched = {name: _TimedCall() for name in estimators}
+    clouds_a, clouds_b = [a for a, _ in batch], [b for _, b in batch]
+    for estimator in estimators.values():  # warm-up
+        estimator.relative_rotation(*pair)
+        estimator.relative_rotations(clouds_a[:4], clouds_b[:4])
+    for round_ in range(repeats):
+        for name, estimator in estimators.items():
+            if name == "fpfh_ransac" and round_ % 4:
+                continue
+            single[name](estimator.relative_rotation, *pair)
+    for round_ in range(batch_repeats):
+        for name, estimator in estimators.items():
+            if name == "fpfh_ransac" and round_:
+                continue
+            batched[name](estimator.relative_rotations, clouds_a, clouds_b)
+    n = len(batch)
+    return {
+        name: {
+            "batch_1_wall": float(np.median(single[name].wall)),
+            "batch_1_cpu": float(np.median(single[name].cpu)),
+            "batched_wall": float(np.median(batched[name].wall)) / n,
+            "batched_cpu": float(np.median(batched[name].cpu)) / n,
+            "batch_size": n,
+        }
+        for name in estimators
+    }
 
 
 def classification_accuracy(
@@ -143,35 +187,50 @@ def measure_latency(
     meshes,
     noise: float,
     rng: np.random.Generator,
-) -> dict[str, dict[str, float]]:
-    """Per-pair latency (ms) of each method at batch 1 and batch 64, plus the bare model forward pass."""
+    repeats: int = 40,
+    batch_repeats: int = 5,
+) -> dict:
+    """Per-pair latency (ms) of each method at batch 1 and batch 64, the old paths interleaved with the
+    new (``hybrid_reference`` and the network's ``nn.Module`` path), plus the bare model forward passes
+    and the 1-min load average before and after."""
+    load_before = os.getloadavg()[0]
     rotation = random_rotations_with_angle(np.array([np.deg2rad(5.0)]), rng)[0]
     pair = sample_pair(cube_mesh().normalized(), rotation, rng, 128, noise)
     batch = [sample_pair(meshes[i % len(meshes)], rotation, rng, 128, noise) for i in range(64)]
-    latency_ms = {
-        m: {
-            "batch_1": latency(e, pair, 50 if m in ("network", "icp") else 10),
-            "batch_64": batched_latency(e, batch),
-        }
-        for m, e in estimators.items()
-    }
+    timed = dict(estimators)
+    if "network" in timed:
+        timed["network (nn.Module path)"] = ModulePathNetwork(network)
+    latency_ms = interleaved_latency(timed, pair, batch, repeats, batch_repeats)
+    a = torch.as_tensor(pair[0][None], dtype=torch.float32)
+    b = torch.as_tensor(pair[1][None], dtype=torch.float32)
+    forward = {"twin": _TimedCall(), "module": _TimedCall()}
     with torch.inference_mode():
-        model = network.model
-        a = torch.as_tensor(pair[0][None], dtype=torch.float32)
-        b = torch.as_tensor(pair[1][None], dtype=torch.float32)
         for _ in range(5):
-            model(a, b)
-        times = []
+            network.model(a, b)
+            network._inference(a, b)
         for _ in range(100):
-            start = time.perf_counter()
-            model(a, b)
-            times.append(time.perf_counter() - start)
-    latency_ms["network (model forward only)"] = {
-        "batch_1": 1e3 * float(np.median(times)),
-        "batch_64": float("nan"),
+            forward["twin"](network._inference, a, b)
+            forward["module"](network.model, a, b)
+    for key, label in (("twin", "inference twin"), ("module", "nn.Module")):
+        latency_ms[f"network forward only ({label})"] = {
+            "batch_1_wall": float(np.median(forward[key].wall)),
+            "batch_1_cpu": float(np.median(forward[key].cpu)),
+            "batched_wall": float("nan"),
+            "batched_cpu": float("nan"),
+        }
+    ratios = {}
+    for old, new in (("hybrid_reference", "hybrid"), ("network (nn.Module path)", "network")):
+        if old in latency_ms and new in latency_ms:
+            ratios[f"{old} / {new}"] = {
+                key: latency_ms[old][key] / latency_ms[new][key]
+                for key in ("batch_1_wall", "batch_1_cpu", "batched_wall", "batched_cpu")
+            }
+    return {
+        "per_pair": latency_ms,
+        "ratios_old_over_new": ratios,
+        "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
+        "repeats": {"batch_1": repeats, "batched": batch_repeats},
     }
-    latency_ms["load_average_1min"] = {"batch_1": os.getloadavg()[0], "batch_64": float("nan")}
-    return latency_ms
 
 
 def main() -> None:
@@ -181,7 +240,9 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.01, help="point noise std in object RMS radii")
     parser.add_argument("--seed", type=int, default=123)
     parser.add_argument(
-        "--methods", nargs="+", default=["network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid"]
+        "--methods",
+        nargs="+",
+        default=["network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference"],
     )
     parser.add_argument("--output", type=Path, default=Path("benchmarks/results/pose_estimation.md"))
     parser.add_argument(
@@ -312,6 +373,50 @@ def _cell(stats: dict) -> str:
     return f"{stats['median_deg']:.2f} / {stats['p90_deg']:.2f} ({100 * stats['within_5deg']:.0f} %)"
 
 
+def latency_lines(latency: dict) -> list[str]:
+    """The latency section of the report."""
+    per_pair = latency["per_pair"]
+    batch = next((row["batch_size"] for row in per_pair.values() if "batch_size" in row), 64)
+
+    def ms(value: float) -> str:
+        return "n/a" if np.isnan(value) else f"{value:.2f}"
+
+    lines = [
+        "",
+        "## Latency per pair (ms, this CPU, 1 torch thread)",
+        "",
+        "Old and new paths timed round-robin in the same run (each round calls every method once), so "
+        "they share the machine's load. Wall = elapsed time (includes waiting for the other jobs on "
+        "this shared machine); CPU = this thread's CPU time (what the call itself costs). Medians over "
+        f"{latency['repeats']['batch_1']} rounds at batch 1 and {latency['repeats']['batched']} at batch "
+        f"{batch} (FPFH + RANSAC: a quarter of the batch-1 rounds, one batched round).",
+        "",
+        f"| method | batch 1 wall | batch 1 CPU | batch {batch} wall | batch {batch} CPU |",
+        "|---|---|---|---|---|",
+    ]
+    for name, row in per_pair.items():
+        lines.append(
+            f"| {name} | {ms(row['batch_1_wall'])} | {ms(row['batch_1_cpu'])} | "
+            f"{ms(row['batched_wall'])} | {ms(row['batched_cpu'])} |"
+        )
+    if latency["ratios_old_over_new"]:
+        lines += ["", "Speed-up of the new path (old / new, same run):", ""]
+        lines += [f"| ratio | batch 1 wall | batch 1 CPU | batch {batch} wall | batch {batch} CPU |"]
+        lines += ["|---|---|---|---|---|"]
+        for name, row in latency["ratios_old_over_new"].items():
+            lines.append(
+                f"| {name} | {row['batch_1_wall']:.2f} | {row['batch_1_cpu']:.2f} | "
+                f"{row['batched_wall']:.2f} | {row['batched_cpu']:.2f} |"
+            )
+    load = latency["load_average_1min"]
+    lines += [
+        "",
+        f"1-min load average: {load['before']:.1f} before and {load['after']:.1f} after the latency "
+        f"measurement, on {os.cpu_count()} cores (a training job kept both busy).",
+    ]
+    return lines
+
+
 def write_report(results: dict, output: Path) -> None:
     output.parent.mkdir(parents=True, exist_ok=True)
     output.with_suffix(".json").write_text(json.dumps(results, indent=1))
@@ -362,25 +467,7 @@ def write_report(results: dict, output: Path) -> None:
     ]
     for key, row in results["partial"].items():
         lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
-    lines += [
-        "",
-        "## Latency per pair (ms, this CPU, 1 thread)",
-        "",
-        "| method | batch 1 | batch 64 |",
-        "|---|---|---|",
-    ]
-    for name, row in results["latency_ms"].items():
-        if name == "load_average_1min":
-            continue
-        batch = "n/a" if np.isnan(row["batch_64"]) else f"{row['batch_64']:.2f}"
-        lines.append(f"| {name} | {row['batch_1']:.2f} | {batch} |")
-    load = results["latency_ms"].get("load_average_1min", {}).get("batch_1")
-    if load is not None:
-        lines.append("")
-        lines.append(
-            f"1-min load average when the latency was measured: {load:.1f} on 2 cores "
-            "(other jobs were running; the timings include their contention)."
-        )
+    lines += latency_lines(results["latency_ms"])
     if "latency_command" in results["meta"]:
         lines.append(f"Latency re-measured with `{results['meta']['latency_command']}`.")
     cls = results["classification"]

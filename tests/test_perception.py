@@ -26,8 +26,9 @@ from sb3_cher.perception import (
     sample_surface,
     symmetric_icp_register,
 )
+from sb3_cher.perception.icp import batched_symmetric_icp
 from sb3_cher.perception.objects import box_mesh
-from sb3_cher.perception.pointnet import PointNetConfig, RelativeRotationNet
+from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.rotations import random_rotations_with_angle
 from sb3_cher.perception.sampling import normalize_pair, transform_cloud
 
@@ -265,9 +266,14 @@ def test_estimator_output_is_a_rotation_for_any_input_layout(small_network_estim
     assert np.allclose(shifted, rotation, atol=1e-4)
 
 
-@pytest.mark.parametrize("method", ["network", "icp"])
+@pytest.mark.parametrize("method", ["network", "icp", "hybrid"])
 def test_bad_input_raises_value_error(method, small_network_estimator):
-    estimator = small_network_estimator if method == "network" else PoseEstimator(method="icp")
+    estimators = {
+        "network": small_network_estimator,
+        "icp": PoseEstimator(method="icp"),
+        "hybrid": PoseEstimator(method="hybrid", model=small_network_estimator.model),
+    }
+    estimator = estimators[method]
     rng = np.random.default_rng(0)
     good, _ = sample_pair(cube_mesh(), np.eye(3), rng, num_points=64)
     nan_cloud = good.copy()
@@ -423,3 +429,71 @@ def test_correspondence_branch_is_rotation_equivariant():
     with torch.no_grad():
         hypotheses = model.hypotheses(ta, tb)[:, 1].numpy()
     assert np.allclose(q @ hypotheses[0] @ q.T, hypotheses[1], atol=1e-8)
+
+
+# ---------------------------------------------------------------------------- fast inference path
+def test_inference_twin_reproduces_the_shipped_network():
+    """Folded batch norms and the rest of the inference path give the nn.Module's outputs (eval mode)."""
+    from sb3_cher.perception import pretrained_weights_path
+    from sb3_cher.perception.estimator import load_weights
+
+    model, _, _ = load_weights(pretrained_weights_path())
+    twin = InferenceRotationNet(model)
+    rng = np.random.default_rng(11)
+    rotations = random_rotations(3, rng)
+    pairs = [sample_pair(random_satellite_mesh(rng).normalized(), r, rng, 128, 0.01) for r in rotations]
+    a = torch.tensor(np.stack([p[0] for p in pairs]), dtype=torch.float32)
+    b = torch.tensor(np.stack([p[1] for p in pairs]), dtype=torch.float32)
+    with torch.inference_mode():
+        expected = model(a, b)
+        expected_hypotheses = model.hypotheses(a, b)
+        expected_uneven = model.hypotheses(a[:, :100], b)  # clouds of different sizes: separate passes
+    rotation, logits, latent = twin(a, b)
+    assert torch.allclose(rotation, expected[0], atol=1e-4)
+    assert torch.allclose(logits, expected[1], atol=1e-3 * (1 + expected[1].abs().max()))
+    assert torch.allclose(latent, expected[2], atol=1e-4 * (1 + expected[2].abs().max()))
+    assert torch.allclose(twin.hypotheses(a, b), expected_hypotheses, atol=1e-4)
+    assert torch.allclose(twin.hypotheses(a[:, :100], b), expected_uneven, atol=1e-4)
+    with pytest.raises(ValueError, match="channels"):
+        twin(a[..., :3], b[..., :3])
+
+
+def test_batched_symmetric_icp_agrees_with_the_reference():
+    rng = np.random.default_rng(12)
+    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(2.0, 8.0, size=6)), rng)
+    meshes = [random_satellite_mesh(rng).normalized() for _ in range(3)] + [cube_mesh().normalized()] * 3
+    pairs = [sample_pair(m, r, rng, 128, 0.01) for m, r in zip(meshes, rotations)]
+    a, b = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    init = random_rotations_with_angle(np.deg2rad(np.full(6, 3.0)), rng) @ rotations
+    rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, init, chunk=4)
+    reference = [symmetric_icp_register(a[i], b[i], init[i]) for i in range(6)]
+    angles = np.rad2deg(angular_distance(rotation, np.stack([r.rotation for r in reference])))
+    assert angles.max() < 0.01  # float32 vs float64, same algorithm and stopping rules
+    assert np.allclose(fitness, [r.fitness for r in reference])
+    assert np.allclose(rmse, [r.inlier_rmse for r in reference], atol=1e-5)
+    assert np.allclose(translation, np.stack([r.translation for r in reference]), atol=1e-4)
+    # Both recover the truth on these easy pairs; so does open3d's point-to-plane ICP, less closely.
+    assert np.median(np.rad2deg(angular_distance(rotation, rotations))) < 1.5
+    open3d = np.stack([icp_register(a[i], b[i], init[i]).rotation for i in range(6)])
+    assert np.median(np.rad2deg(angular_distance(rotation, open3d))) < 3.0
+    with pytest.raises(ValueError, match="need"):
+        batched_symmetric_icp(a[..., :3], b[..., :3])
+
+
+def test_fast_hybrid_matches_the_reference_hybrid():
+    network = PoseEstimator.pretrained()
+    hybrid = PoseEstimator(method="hybrid", model=network.model)
+    reference = PoseEstimator(method="hybrid_reference", model=network.model)
+    rng = np.random.default_rng(13)
+    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(1.4, 7.2, size=6)), rng)
+    meshes = [random_satellite_mesh(rng).normalized() for _ in range(3)] + [cube_mesh().normalized()] * 3
+    pairs = [sample_pair(m, r, rng, 128, 0.01) for m, r in zip(meshes, rotations)]
+    pairs[1] = (pairs[1][0][:100], pairs[1][1])  # uneven sizes go in their own group
+    clouds_a, clouds_b = [p[0] for p in pairs], [p[1] for p in pairs]
+    fast = hybrid.relative_rotations(clouds_a, clouds_b)
+    slow = reference.relative_rotations(clouds_a, clouds_b)
+    assert np.rad2deg(angular_distance(fast, slow)).max() < 0.05
+    assert np.median(np.rad2deg(angular_distance(fast, rotations))) < 1.5
+    # Single calls equal the batch; (N, 3) input estimates normals once per cloud.
+    assert np.allclose(hybrid.relative_rotation(*pairs[0]), fast[0], atol=1e-6)
+    assert _is_rotation(hybrid.relative_rotation(pairs[0][0][:, :3], pairs[0][1][:, :3]))

@@ -29,16 +29,23 @@ from sb3_cher.perception.icp import (
     FPFHConfig,
     ICPConfig,
     SymmetricICPConfig,
+    batched_symmetric_icp,
     fpfh_ransac_register,
     icp_register,
     symmetric_icp_register,
 )
-from sb3_cher.perception.pointnet import PointNetConfig, RelativeRotationNet
+from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.preprocess import MIN_POINTS, estimate_normals, farthest_point_indices, validate_pair
 from sb3_cher.perception.rotations import rotation_axis_angle
 from sb3_cher.perception.sampling import normalize_pair
 
-METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid")
+#: Settings of the hybrid's fast refinement: the default stages with at most 6 iterations per stage and
+#: a 1e-4 step tolerance (the reference uses 10 and 1e-5). Measured on 320 pairs (cube and satellites
+#: at tracking speeds, unseen objects at 10-45 deg and uniform rotations): the same median and 90th
+#: percentile errors to 0.01 deg, with about 30-40 % fewer iterations.
+FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=1e-4)
+
+METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
 PRETRAINED_FILE = "pose_estimator.pt"
 
@@ -83,15 +90,22 @@ class PoseEstimator:
     :param method: ``"network"`` (the PointNet); ``"icp"`` (open3d point-to-plane ICP from the identity,
         the classical baseline for small rotations); ``"symmetric_icp"`` (this package's symmetric,
         normal-compatible point-to-plane ICP from the identity, :func:`symmetric_icp_register`);
-        ``"fpfh_ransac"`` (open3d global registration, then open3d ICP); or ``"hybrid"`` (the network's
-        candidates, :meth:`RelativeRotationNet.hypotheses`, refined by symmetric ICP: the network finds
-        the basin, ICP the last degree).
+        ``"fpfh_ransac"`` (open3d global registration, then open3d ICP); ``"hybrid"`` (the network's
+        estimate and the identity refined by symmetric ICP, :meth:`_refine`: the network finds the
+        basin, ICP the last degree), run on the fast inference path (:class:`InferenceRotationNet`,
+        :func:`batched_symmetric_icp`, whole batches at once); or ``"hybrid_reference"``, the same
+        hybrid on the original path (the ``nn.Module`` forward and one float64
+        :func:`symmetric_icp_register` call per candidate and pair), kept as the reference the fast path
+        is measured and tested against.
     :param model: the network for ``"network"``/``"hybrid"``; the shipped weights when ``None``.
     :param class_names: class names of the model's classification head.
     :param num_points: clouds with more points are thinned to this many (farthest-point sampling) before
         the network; the classical methods use every point.
     :param icp_config: open3d ICP settings (normalised units).
-    :param symmetric_icp_config: symmetric ICP settings (hybrid refinement and ``"symmetric_icp"``).
+    :param symmetric_icp_config: symmetric ICP settings of ``"symmetric_icp"`` and of the reference
+        hybrid's refinement.
+    :param refinement_config: symmetric ICP settings of ``"hybrid"``'s refinement
+        (:data:`FAST_REFINEMENT` if ``None``).
     :param fpfh_config: FPFH + RANSAC settings.
     :param accept_fitness: the hybrid keeps the refined network output without trying the other
         candidates when symmetric ICP matches at least this share of the points (a converged fit
@@ -107,6 +121,7 @@ class PoseEstimator:
         num_points: int = 128,
         icp_config: ICPConfig | None = None,
         symmetric_icp_config: SymmetricICPConfig | None = None,
+        refinement_config: SymmetricICPConfig | None = None,
         fpfh_config: FPFHConfig | None = None,
         accept_fitness: float = 0.8,
         switch_margin: float = 0.1,
@@ -119,16 +134,20 @@ class PoseEstimator:
         self.num_points = int(num_points)
         self.icp_config = icp_config or ICPConfig()
         self.symmetric_icp_config = symmetric_icp_config or SymmetricICPConfig()
+        self.refinement_config = refinement_config or FAST_REFINEMENT
         self.accept_fitness = float(accept_fitness)
         self.switch_margin = float(switch_margin)
         self.fpfh_config = fpfh_config or FPFHConfig()
         self.class_names = list(class_names) if class_names is not None else []
         self.model: RelativeRotationNet | None = None
-        if method in ("network", "hybrid"):
+        self._inference: InferenceRotationNet | None = None
+        if method in ("network", "hybrid", "hybrid_reference"):
             if model is None:
                 model, names, _ = load_weights(pretrained_weights_path())
                 self.class_names = self.class_names or names
             self.model = model.eval()
+            # Folded batch norms etc.: a snapshot of the weights now (see InferenceRotationNet).
+            self._inference = InferenceRotationNet(self.model)
 
     @classmethod
     def pretrained(
@@ -156,9 +175,13 @@ class PoseEstimator:
         return cloud[farthest_point_indices(cloud[:, :3], self.num_points)]
 
     # ------------------------------------------------------------------ estimation
-    def _network(self, pairs: list[tuple[np.ndarray, np.ndarray]], hypotheses: bool = False) -> np.ndarray:
-        """Network rotations ``(B, 3, 3)``, or all candidates ``(B, H, 3, 3)`` with ``hypotheses=True``."""
-        assert self.model is not None
+    def _network(
+        self, pairs: list[tuple[np.ndarray, np.ndarray]], hypotheses: bool = False, reference: bool = False
+    ) -> np.ndarray:
+        """Network rotations ``(B, 3, 3)``, or all candidates ``(B, H, 3, 3)`` with ``hypotheses=True``;
+        on the fast inference twin unless ``reference`` (the ``nn.Module`` itself)."""
+        assert self.model is not None and self._inference is not None
+        model = self.model if reference else self._inference
         thinned = [(self._thin(a), self._thin(b)) for a, b in pairs]
         out: np.ndarray | None = None
         # One forward pass per group of equally sized clouds.
@@ -169,13 +192,13 @@ class PoseEstimator:
             for indices in groups.values():
                 a = torch.as_tensor(np.stack([thinned[i][0] for i in indices]), dtype=torch.float32)
                 b = torch.as_tensor(np.stack([thinned[i][1] for i in indices]), dtype=torch.float32)
-                result = self.model.hypotheses(a, b) if hypotheses else self.model(a, b)[0]
+                result = model.hypotheses(a, b) if hypotheses else model(a, b)[0]
                 if out is None:
                     out = np.empty((len(pairs), *result.shape[1:]))
                 out[indices] = result.double().numpy()
         return out
 
-    def _refine(self, a: np.ndarray, b: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    def _refine_reference(self, a: np.ndarray, b: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Symmetric ICP from the network's candidates (:meth:`RelativeRotationNet.hypotheses`).
 
         The refined first candidate (the network's output) is kept unless it matches fewer than
@@ -192,16 +215,41 @@ class PoseEstimator:
                 best = result
         return best.rotation
 
+    def _refine(self, pairs: list[tuple[np.ndarray, np.ndarray]], network: np.ndarray) -> np.ndarray:
+        """Batched twin of :meth:`_refine_reference` with candidates ``(network, identity)``.
+
+        Symmetric ICP (:func:`batched_symmetric_icp`) refines every pair's network estimate at once;
+        the pairs whose fit stays below ``accept_fitness`` then refine the identity, again at once, and
+        keep it if it fits ``switch_margin`` better: the same decision as the reference loop."""
+        out = np.empty((len(pairs), 3, 3))
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, (a, b) in enumerate(pairs):
+            groups.setdefault((len(a), len(b)), []).append(i)
+        config = self.refinement_config
+        for indices in groups.values():
+            a = np.stack([pairs[i][0] for i in indices])
+            b = np.stack([pairs[i][1] for i in indices])
+            rotation, _, fitness, _ = batched_symmetric_icp(a, b, network[indices], config)
+            retry = np.flatnonzero(fitness < self.accept_fitness)
+            if len(retry):
+                alt, _, alt_fitness, _ = batched_symmetric_icp(a[retry], b[retry], None, config)
+                better = alt_fitness > fitness[retry] + self.switch_margin
+                rotation[retry[better]] = alt[better]
+            out[indices] = rotation
+        return out
+
     def _estimate(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         if self.method == "network":
             return self._network(pairs)
         if self.method == "hybrid":
             # Candidates: the network's estimate, then the identity (right for the small rotations
             # between consecutive scans, where a wrong network basin would otherwise stick).
-            network = self._network(pairs)
+            return self._refine(pairs, self._network(pairs))
+        if self.method == "hybrid_reference":
+            network = self._network(pairs, reference=True)
             identity = np.eye(3)
             return np.stack(
-                [self._refine(a, b, np.stack([r, identity])) for (a, b), r in zip(pairs, network)]
+                [self._refine_reference(a, b, np.stack([r, identity])) for (a, b), r in zip(pairs, network)]
             )
         if self.method == "icp":
             return np.stack([icp_register(a, b, config=self.icp_config).rotation for a, b in pairs])
@@ -227,7 +275,8 @@ class PoseEstimator:
     ) -> np.ndarray:
         """Batched :meth:`relative_rotation`: ``(B, N, C)`` arrays or sequences of clouds -> ``(B, 3, 3)``.
 
-        The network evaluates the whole batch in one pass, which is much faster per pair than single calls.
+        The network evaluates the whole batch in one pass and the hybrid's ICP refines it at once, which is
+        faster per pair than single calls.
         """
         if len(clouds_a) != len(clouds_b):
             raise ValueError(f"got {len(clouds_a)} clouds a but {len(clouds_b)} clouds b")
@@ -246,11 +295,11 @@ class PoseEstimator:
         if self.model is None or self.model.classifier is None:
             raise ValueError("this estimator has no network with a classification head")
         a, b = self._prepare(cloud_a, cloud_b)
-        with torch.inference_mode():
-            _, logits, _ = self.model(
-                torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
-                torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
-            )
+        assert self._inference is not None
+        _, logits, _ = self._inference(
+            torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
+            torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
+        )
         probabilities = torch.softmax(logits[0], dim=0).numpy()
         index = int(np.argmax(probabilities))
         name = self.class_names[index] if index < len(self.class_names) else str(index)

@@ -255,3 +255,152 @@ def _symmetric_fit(
         return 0.0, float("inf")
     residual = ((points[keep] - target[j[keep], :3]) * target[j[keep], 3:6]).sum(1)
     return float(keep.mean()), float(np.sqrt(np.mean(residual**2)))
+
+
+_NEXT, _LAST = [1, 2, 0], [2, 0, 1]  # (l x n)_k = l_{k+1} n_{k+2} - l_{k+2} n_{k+1}
+
+
+# so(3) generators: skew(w) = w @ _GENERATORS, reshaped to (3, 3).
+_GENERATORS = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Batched twin of :func:`_small_rotation`: rotations ``(B, 3, 3)`` for rotation vectors ``(B, 3)``,
+    ``I + sinc(t) K + (1 - cos t) / t^2 K^2`` with ``K = skew(w)``, ``t = |w|`` (``np.sinc`` is safe at 0;
+    ``(1 - cos t) / t^2 = sinc(t / 2)^2 / 2``)."""
+    angle = np.sqrt((w * w).sum(1)) / np.pi
+    cross = (w @ _GENERATORS).reshape(-1, 3, 3)
+    first = np.sinc(angle)[:, None, None]
+    second = (0.5 * np.sinc(0.5 * angle) ** 2)[:, None, None]
+    return np.eye(3) + first * cross + second * (cross @ cross)
+
+
+def _compatible_distances(
+    p: np.ndarray, n: np.ndarray, target_aug: np.ndarray, normals_b_t: np.ndarray, normal_cos: float
+) -> np.ndarray:
+    """Squared distances ``(B, N, M)`` from transformed points ``p`` to the target points, ``inf`` where
+    the normals disagree (cosine below ``normal_cos``). One matrix product gives the distances:
+    ``[p, |p|^2, 1] . [-2 q, 1, |q|^2]``."""
+    augmented = np.concatenate([p, (p * p).sum(-1, keepdims=True), np.ones_like(p[..., :1])], axis=2)
+    d2 = augmented @ target_aug
+    np.putmask(d2, (n @ normals_b_t) < normal_cos, np.inf)
+    return d2
+
+
+def batched_symmetric_icp(
+    clouds_a: np.ndarray,
+    clouds_b: np.ndarray,
+    init: np.ndarray | None = None,
+    config: SymmetricICPConfig | None = None,
+    chunk: int = 8,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`symmetric_icp_register` for a batch of equally sized pairs at once, vectorised.
+
+    Same algorithm, stopping rules and score, pair by pair: brute-force nearest normal-compatible
+    neighbours (one ``N x M`` matrix product per pair) in both directions and one 6x6 Gauss-Newton
+    solve per pair and iteration; a pair leaves a stage when its update falls below ``tolerance`` or
+    fewer than 6 matches remain. The ``N x M`` work runs in float32 (the reference runs in float64; the
+    two agree to about 1e-4 deg), the 6x6 systems and the poses in float64, on chunks of ``chunk`` pairs
+    so that the distance matrices stay in the CPU cache. Per iteration it makes a few dozen array
+    operations for the whole chunk instead of that many per pair.
+
+    :param clouds_a: ``(B, N, 6)`` normalised source clouds with unit normals.
+    :param clouds_b: ``(B, M, 6)`` normalised target clouds with unit normals.
+    :param init: ``(B, 3, 3)`` initial rotations (identity if ``None``).
+    :param config: stages, iterations and tolerance (:class:`SymmetricICPConfig`).
+    :param chunk: pairs processed together.
+    :return: ``(rotations (B, 3, 3), translations (B, 3), fitness (B,), inlier_rmse (B,))``, float64;
+        fitness and RMSE as :func:`_symmetric_fit`.
+    """
+    config = config or SymmetricICPConfig()
+    a = np.asarray(clouds_a, dtype=np.float32)
+    b = np.asarray(clouds_b, dtype=np.float32)
+    if a.ndim != 3 or b.ndim != 3 or a.shape[-1] != 6 or b.shape[-1] != 6 or a.shape[0] != b.shape[0]:
+        raise ValueError(f"need (B, N, 6) and (B, M, 6) clouds, got {a.shape} and {b.shape}")
+    if init is None:
+        rotation = np.broadcast_to(np.eye(3), (len(a), 3, 3))
+    else:
+        rotation = np.asarray(init, dtype=np.float64)[:, :3, :3]
+    step = max(1, int(chunk))
+    outputs = [
+        _batched_symmetric_icp(a[s : s + step], b[s : s + step], rotation[s : s + step], config)
+        for s in range(0, len(a), step)
+    ]
+    return tuple(np.concatenate([o[k] for o in outputs]) for k in range(4))
+
+
+def _batched_symmetric_icp(
+    a: np.ndarray, b: np.ndarray, rotation: np.ndarray, config: SymmetricICPConfig
+) -> tuple[np.ndarray, ...]:
+    batch, count_a = a.shape[0], a.shape[1]
+    points_a, normals_a = a[..., :3], a[..., 3:]
+    points_b, normals_b = b[..., :3], b[..., 3:]
+    normals_b_t = np.ascontiguousarray(normals_b.transpose(0, 2, 1))
+    target_aug = np.ascontiguousarray(
+        np.concatenate(
+            [-2.0 * points_b, np.ones_like(points_b[..., :1]), (points_b * points_b).sum(-1, keepdims=True)],
+            axis=2,
+        ).transpose(0, 2, 1)
+    )
+    rotation = np.array(rotation, dtype=np.float64)
+    translation = points_b.mean(1, dtype=np.float64) - np.einsum(
+        "bij,bj->bi", rotation, points_a.mean(1, dtype=np.float64)
+    )
+    rows = np.arange(batch)[:, None]
+    index_a, index_b = np.arange(count_a)[None], np.arange(b.shape[1])[None]
+    ridge = 1e-9 * np.eye(6)
+    for distance, normal_cos in config.stages:
+        active = np.ones(batch, dtype=bool)
+        for _ in range(config.max_iterations):
+            rotation_t = rotation.transpose(0, 2, 1).astype(np.float32)
+            p = points_a @ rotation_t + translation[:, None, :].astype(np.float32)
+            n = normals_a @ rotation_t
+            d2 = _compatible_distances(p, n, target_aug, normals_b_t, normal_cos)
+            j = d2.argmin(axis=2)  # a -> b
+            i = d2.argmin(axis=1)  # b -> a
+            keep = np.concatenate([d2[rows, index_a, j], d2[rows, i, index_b]], axis=1) < distance**2
+            active &= keep.sum(1) >= 6
+            if not active.any():
+                break
+            # a -> b: residual (p_i - q_j) . n_j, lever p_i; b -> a: (p_i - q_j) . n_i, lever q_j.
+            lever = np.concatenate([p, points_b], axis=1)
+            normal = np.concatenate([normals_b[rows, j], n[rows, i]], axis=1)
+            gap = np.concatenate([p - points_b[rows, j], p[rows, i] - points_b], axis=1)
+            weight = keep.astype(np.float32)
+            jacobian = np.concatenate(
+                [
+                    lever[..., _NEXT] * normal[..., _LAST] - lever[..., _LAST] * normal[..., _NEXT],
+                    normal,
+                    ((gap * normal).sum(-1) * weight)[..., None],
+                ],
+                axis=2,
+            )
+            system = ((jacobian[..., :6] * weight[..., None]).transpose(0, 2, 1) @ jacobian).astype(
+                np.float64
+            )
+            update = -np.linalg.solve(system[..., :6] + ridge, system[..., 6:])[..., 0] * active[:, None]
+            delta = _rodrigues(update[:, :3])
+            rotation = delta @ rotation
+            translation = np.einsum("bij,bj->bi", delta, translation) + update[:, 3:]
+            active &= np.sqrt((update * update).sum(1)) >= config.tolerance
+            if not active.any():
+                break
+    # Score at the coarsest stage, as _symmetric_fit.
+    distance, normal_cos = max(config.stages, key=lambda stage: stage[0])
+    rotation_t = rotation.transpose(0, 2, 1).astype(np.float32)
+    p = points_a @ rotation_t + translation[:, None, :].astype(np.float32)
+    d2 = _compatible_distances(p, normals_a @ rotation_t, target_aug, normals_b_t, normal_cos)
+    j = d2.argmin(axis=2)
+    keep = d2[rows, index_a, j] < distance**2
+    residual = ((p - points_b[rows, j]) * normals_b[rows, j]).sum(-1).astype(np.float64)
+    kept = keep.sum(1)
+    fitness = kept / count_a
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rmse = np.where(kept > 0, np.sqrt((residual**2 * keep).sum(1) / np.maximum(kept, 1)), np.inf)
+    return rotation, translation, fitness, rmse

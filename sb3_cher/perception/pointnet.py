@@ -320,3 +320,217 @@ class RelativeRotationNet(nn.Module):
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+# ---------------------------------------------------------------------------- inference-only twin
+Layer = tuple[torch.Tensor, torch.Tensor, bool]
+
+
+def _fold_layers(module: nn.Module) -> list[Layer]:
+    """Flatten ``Linear [+ BatchNorm1d] [+ ReLU]`` blocks (nested ``Sequential`` included) into
+    ``(weight, bias, relu)`` triples with the batch norm (eval statistics) folded into the linear map:
+    ``W' = s W``, ``b' = s (b - mu) + beta`` with ``s = gamma / sqrt(var + eps)``. Dropout is skipped (it
+    is the identity in eval mode)."""
+    flat: list[nn.Module] = []
+
+    def visit(m: nn.Module) -> None:
+        if isinstance(m, nn.Sequential):
+            for child in m:
+                visit(child)
+        else:
+            flat.append(m)
+
+    visit(module)
+    layers: list[Layer] = []
+    for m in flat:
+        if isinstance(m, nn.Linear):
+            bias = m.bias if m.bias is not None else torch.zeros(m.out_features)
+            layers.append((m.weight.detach().clone(), bias.detach().clone(), False))
+        elif isinstance(m, nn.BatchNorm1d):
+            if not layers:
+                raise ValueError("batch norm without a preceding linear layer")
+            weight, bias, relu = layers[-1]
+            scale = (m.weight if m.affine else torch.ones_like(m.running_var)) / torch.sqrt(
+                m.running_var + m.eps
+            )
+            shift = (m.bias if m.affine else torch.zeros_like(m.running_mean)) - scale * m.running_mean
+            layers[-1] = ((scale[:, None] * weight).detach(), (scale * bias + shift).detach(), relu)
+        elif isinstance(m, nn.ReLU):
+            weight, bias, _ = layers[-1]
+            layers[-1] = (weight, bias, True)
+        elif isinstance(m, nn.Dropout):
+            continue
+        else:
+            raise ValueError(f"cannot fold layer {type(m).__name__}")
+    return layers
+
+
+def _apply(layers: list[Layer], x: torch.Tensor) -> torch.Tensor:
+    for weight, bias, relu in layers:
+        x = nn.functional.linear(x, weight, bias)
+        if relu:
+            x = x.relu_()
+    return x
+
+
+def _invariant_point_features_fast(cloud: torch.Tensor, neighbors: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`invariant_point_features` for inference: the neighbours (points and normals together) are
+    gathered by one ``index_select`` on the flattened batch rather than by advanced indexing, and the
+    distances of the k-NN search come from one batched matrix product. Same values up to round-off and
+    the order of the (max-pooled, hence unordered) neighbours."""
+    batch, count, channels = cloud.shape
+    points, normals = cloud[..., :3], cloud[..., 3:6]
+    k = min(neighbors, count - 1)
+    square = (points * points).sum(-1)
+    # |p_j|^2 - 2 p_i . p_j orders the neighbours of i like |p_i - p_j|^2.
+    distances = torch.baddbmm(square.unsqueeze(1), points, points.transpose(1, 2), alpha=-2.0)
+    distances.diagonal(dim1=1, dim2=2).fill_(float("inf"))
+    index = torch.from_numpy(np.argpartition(distances.numpy(), k - 1, axis=2)[..., :k])
+    flat = (index + (torch.arange(batch) * count)[:, None, None]).reshape(-1)
+    neighbour = cloud.reshape(-1, channels).index_select(0, flat).reshape(batch, count, k, channels)
+    offsets = neighbour[..., :3] - points.unsqueeze(2)
+    length = offsets.norm(dim=-1, keepdim=True).clamp_min_(1e-9)
+    normal_i, normal_j = normals.unsqueeze(2), neighbour[..., 3:6]
+    pair = torch.cat(
+        [
+            length,
+            (normal_i * offsets).sum(-1, keepdim=True) / length,
+            (normal_j * offsets).sum(-1, keepdim=True) / length,
+            (normal_i * normal_j).sum(-1, keepdim=True),
+        ],
+        dim=-1,
+    )
+    radius = points.norm(dim=-1, keepdim=True)
+    radial = (normals * points).sum(-1, keepdim=True) / radius.clamp_min(1e-9)
+    return pair, torch.cat([radius, radial], dim=-1)
+
+
+def _project_so3_inference(matrices: torch.Tensor) -> torch.Tensor:
+    """Forward pass of :func:`~sb3_cher.perception.rotations.project_to_so3` without autograd
+    bookkeeping: ``U diag(1, 1, det(U V^T)) V^T``."""
+    u, _, vh = torch.linalg.svd(matrices)
+    sign = torch.sign(torch.det(u @ vh))
+    sign = torch.where(sign == 0, torch.ones_like(sign), sign)
+    u = torch.cat([u[..., :2], u[..., 2:] * sign[..., None, None]], dim=-1)
+    return u @ vh
+
+
+class InferenceRotationNet:
+    """Inference-only twin of a :class:`RelativeRotationNet` in eval mode, for fast CPU prediction.
+
+    Every batch norm is folded into the linear layer before it, modules are replaced by plain tensor
+    functions (no ``nn.Module`` call overhead, no autograd), the descriptor's ``[hidden, context]`` layer
+    is split so the per-cloud context is multiplied once rather than once per point, and both
+    candidate rotations are projected onto SO(3) by one batched SVD. Outputs equal the source network's
+    (eval mode) to float32 round-off; the source is not modified and later changes to it are not seen.
+
+    :param model: the trained network (its eval-mode batch-norm statistics are used whatever its mode).
+    """
+
+    def __init__(self, model: RelativeRotationNet) -> None:
+        cfg = model.config
+        self.config = cfg
+        self.encoder = _fold_layers(model.encoder.layers)
+        self.descriptor: dict | None = None
+        if model.descriptor is not None:
+            d = model.descriptor
+            out = _fold_layers(d.out)
+            first_w, first_b, first_relu = out[0]
+            hidden = d.global_channels
+            self.descriptor = {
+                "neighbors": d.neighbors,
+                "local": _fold_layers(d.local),
+                "point": _fold_layers(d.point),
+                # out[0] acts on [hidden, context]: split its weight into the two halves.
+                "out_hidden": (first_w[:, :hidden].contiguous(), first_b, first_relu),
+                "out_context": first_w[:, hidden:].contiguous(),
+                "out_rest": out[1:],
+                "log_scale": model.match_log_scale.detach().clone(),
+                "weight": (
+                    model.match_weight.weight.detach().clone(),
+                    model.match_weight.bias.detach().clone(),
+                ),
+            }
+        self.latent = _fold_layers(model.latent)
+        self.rotation_head = _fold_layers(model.rotation_head)
+        self.classifier = _fold_layers(model.classifier) if model.classifier is not None else None
+
+    def _encode(self, cloud: torch.Tensor) -> torch.Tensor:
+        weight, bias, relu = self.encoder[-1]
+        hidden = _apply(self.encoder[:-1], cloud)
+        if relu:
+            return _apply(self.encoder[-1:], hidden).amax(dim=1)
+        # Without a ReLU the bias commutes with the max-pool: add it once per cloud, not per point.
+        return torch.matmul(hidden, weight.t()).amax(dim=1) + bias
+
+    def _describe(self, cloud: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d = self.descriptor
+        assert d is not None
+        pair, point = _invariant_point_features_fast(cloud, d["neighbors"])
+        local = _apply(d["local"], pair).amax(dim=2)
+        hidden = _apply(d["point"], torch.cat([local, point], dim=2))
+        context = hidden.amax(dim=1)  # (B, hidden)
+        weight, bias, relu = d["out_hidden"]
+        # Linear on [hidden, context]: hidden W_h^T + (context W_c^T + b), the second once per cloud.
+        x = torch.baddbmm(
+            torch.addmm(bias, context, d["out_context"].t()).unsqueeze(1),
+            hidden,
+            weight.t().expand(hidden.shape[0], *weight.t().shape),
+        )
+        if relu:
+            x = x.relu_()
+        descriptor = _apply(d["out_rest"], x)
+        return nn.functional.normalize(descriptor, dim=-1), context
+
+    def _shared(self, fn, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
+        if cloud_a.shape[1] == cloud_b.shape[1]:
+            out = fn(torch.cat([cloud_a, cloud_b], dim=0))
+            if isinstance(out, tuple):
+                return tuple(o.chunk(2, dim=0) for o in out)
+            return out.chunk(2, dim=0)
+        out_a, out_b = fn(cloud_a), fn(cloud_b)
+        if isinstance(out_a, tuple):
+            return tuple(zip(out_a, out_b))
+        return out_a, out_b
+
+    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
+        channels = self.config.in_channels
+        if cloud_a.shape[0] != cloud_b.shape[0]:
+            raise ValueError(f"batch sizes differ: {cloud_a.shape[0]} vs {cloud_b.shape[0]}")
+        if cloud_a.shape[-1] != channels or cloud_b.shape[-1] != channels:
+            raise ValueError(
+                f"clouds must have {channels} channels, got {cloud_a.shape[-1]} and {cloud_b.shape[-1]}"
+            )
+        feature_a, feature_b = self._shared(self._encode, cloud_a, cloud_b)
+        parts = [feature_a, feature_b]
+        covariance = None
+        if self.descriptor is not None:
+            (descriptor_a, descriptor_b), (context_a, context_b) = self._shared(
+                self._describe, cloud_a, cloud_b
+            )
+            parts += [context_a, context_b]
+            weight, bias = self.descriptor["weight"]
+            weight_logits = nn.functional.linear(descriptor_a, weight, bias).squeeze(-1)
+            covariance = soft_correspondence_covariance(
+                cloud_a, cloud_b, descriptor_a, descriptor_b, self.descriptor["log_scale"], weight_logits
+            )
+        latent = _apply(self.latent, torch.cat(parts, dim=1))
+        return _apply(self.rotation_head, latent).reshape(-1, 3, 3), covariance, latent
+
+    def __call__(
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Same as :meth:`RelativeRotationNet.forward`: ``(rotation, logits or None, P_c)``."""
+        with torch.inference_mode():
+            head, covariance, latent = self._matrices(cloud_a, cloud_b)
+            rotation = _project_so3_inference(head if covariance is None else head + covariance)
+            logits = _apply(self.classifier, latent) if self.classifier is not None else None
+        return rotation, logits, latent
+
+    def hypotheses(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
+        """Same as :meth:`RelativeRotationNet.hypotheses`: ``(B, H, 3, 3)``."""
+        with torch.inference_mode():
+            head, covariance, _ = self._matrices(cloud_a, cloud_b)
+            if covariance is None:
+                return _project_so3_inference(head).unsqueeze(1)
+            return _project_so3_inference(torch.stack([head + covariance, covariance], dim=1))
