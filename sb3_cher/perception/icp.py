@@ -335,6 +335,55 @@ def batched_symmetric_icp(
     return tuple(np.concatenate([o[k] for o in outputs]) for k in range(4))
 
 
+def _symmetric_icp_step(
+    clouds: tuple[np.ndarray, ...],
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    distance: float,
+    normal_cos: float,
+    tolerance: float,
+    ridge: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Gauss-Newton iteration of :func:`batched_symmetric_icp` for the pairs in ``clouds``:
+    ``(rotation, translation, still active)``; a pair with fewer than 6 matches keeps its pose."""
+    points_a, normals_a, points_b, normals_b, target_aug, normals_b_t = clouds
+    batch, count_a, count_b = points_a.shape[0], points_a.shape[1], points_b.shape[1]
+    rows = np.arange(batch)[:, None]
+    rotation_t = rotation.transpose(0, 2, 1).astype(np.float32)
+    p = points_a @ rotation_t + translation[:, None, :].astype(np.float32)
+    n = normals_a @ rotation_t
+    d2 = _compatible_distances(p, n, target_aug, normals_b_t, normal_cos)
+    j = d2.argmin(axis=2)  # a -> b
+    i = d2.argmin(axis=1)  # b -> a
+    keep = (
+        np.concatenate([d2[rows, np.arange(count_a)[None], j], d2[rows, i, np.arange(count_b)[None]]], axis=1)
+        < distance**2
+    )
+    active = keep.sum(1) >= 6
+    if not active.any():
+        return rotation, translation, active
+    # a -> b: residual (p_i - q_j) . n_j, lever p_i; b -> a: (p_i - q_j) . n_i, lever q_j.
+    lever = np.concatenate([p, points_b], axis=1)
+    normal = np.concatenate([normals_b[rows, j], n[rows, i]], axis=1)
+    gap = np.concatenate([p - points_b[rows, j], p[rows, i] - points_b], axis=1)
+    weight = keep.astype(np.float32)
+    jacobian = np.concatenate(
+        [
+            lever[..., _NEXT] * normal[..., _LAST] - lever[..., _LAST] * normal[..., _NEXT],
+            normal,
+            ((gap * normal).sum(-1) * weight)[..., None],
+        ],
+        axis=2,
+    )
+    system = ((jacobian[..., :6] * weight[..., None]).transpose(0, 2, 1) @ jacobian).astype(np.float64)
+    update = -np.linalg.solve(system[..., :6] + ridge, system[..., 6:])[..., 0] * active[:, None]
+    delta = _rodrigues(update[:, :3])
+    rotation = delta @ rotation
+    translation = np.einsum("bij,bj->bi", delta, translation) + update[:, 3:]
+    active &= np.sqrt((update * update).sum(1)) >= tolerance
+    return rotation, translation, active
+
+
 def _batched_symmetric_icp(
     a: np.ndarray, b: np.ndarray, rotation: np.ndarray, config: SymmetricICPConfig
 ) -> tuple[np.ndarray, ...]:
@@ -352,45 +401,26 @@ def _batched_symmetric_icp(
     translation = points_b.mean(1, dtype=np.float64) - np.einsum(
         "bij,bj->bi", rotation, points_a.mean(1, dtype=np.float64)
     )
-    rows = np.arange(batch)[:, None]
-    index_a, index_b = np.arange(count_a)[None], np.arange(b.shape[1])[None]
     ridge = 1e-9 * np.eye(6)
+    everyone = np.arange(batch)
     for distance, normal_cos in config.stages:
         active = np.ones(batch, dtype=bool)
+        live = everyone
+        subset = (points_a, normals_a, points_b, normals_b, target_aug, normals_b_t)
         for _ in range(config.max_iterations):
-            rotation_t = rotation.transpose(0, 2, 1).astype(np.float32)
-            p = points_a @ rotation_t + translation[:, None, :].astype(np.float32)
-            n = normals_a @ rotation_t
-            d2 = _compatible_distances(p, n, target_aug, normals_b_t, normal_cos)
-            j = d2.argmin(axis=2)  # a -> b
-            i = d2.argmin(axis=1)  # b -> a
-            keep = np.concatenate([d2[rows, index_a, j], d2[rows, i, index_b]], axis=1) < distance**2
-            active &= keep.sum(1) >= 6
+            # Only the pairs still active in this stage are computed (copies made when the set shrinks).
+            if len(live) != int(active.sum()):
+                live = np.flatnonzero(active)
+                subset = tuple(
+                    x[live] for x in (points_a, normals_a, points_b, normals_b, target_aug, normals_b_t)
+                )
+            rotation[live], translation[live], active[live] = _symmetric_icp_step(
+                subset, rotation[live], translation[live], distance, normal_cos, config.tolerance, ridge
+            )
             if not active.any():
                 break
-            # a -> b: residual (p_i - q_j) . n_j, lever p_i; b -> a: (p_i - q_j) . n_i, lever q_j.
-            lever = np.concatenate([p, points_b], axis=1)
-            normal = np.concatenate([normals_b[rows, j], n[rows, i]], axis=1)
-            gap = np.concatenate([p - points_b[rows, j], p[rows, i] - points_b], axis=1)
-            weight = keep.astype(np.float32)
-            jacobian = np.concatenate(
-                [
-                    lever[..., _NEXT] * normal[..., _LAST] - lever[..., _LAST] * normal[..., _NEXT],
-                    normal,
-                    ((gap * normal).sum(-1) * weight)[..., None],
-                ],
-                axis=2,
-            )
-            system = ((jacobian[..., :6] * weight[..., None]).transpose(0, 2, 1) @ jacobian).astype(
-                np.float64
-            )
-            update = -np.linalg.solve(system[..., :6] + ridge, system[..., 6:])[..., 0] * active[:, None]
-            delta = _rodrigues(update[:, :3])
-            rotation = delta @ rotation
-            translation = np.einsum("bij,bj->bi", delta, translation) + update[:, 3:]
-            active &= np.sqrt((update * update).sum(1)) >= config.tolerance
-            if not active.any():
-                break
+    rows = np.arange(batch)[:, None]
+    index_a = np.arange(count_a)[None]
     # Score at the coarsest stage, as _symmetric_fit.
     distance, normal_cos = max(config.stages, key=lambda stage: stage[0])
     rotation_t = rotation.transpose(0, 2, 1).astype(np.float32)
