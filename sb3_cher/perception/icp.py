@@ -257,6 +257,7 @@ def _symmetric_fit(
     return float(keep.mean()), float(np.sqrt(np.mean(residual**2)))
 
 
+_FAR = np.float32(1e30)  # squared-distance penalty of normal-incompatible pairs
 _NEXT, _LAST = [1, 2, 0], [2, 0, 1]  # (l x n)_k = l_{k+1} n_{k+2} - l_{k+2} n_{k+1}
 
 
@@ -284,12 +285,14 @@ def _rodrigues(w: np.ndarray) -> np.ndarray:
 def _compatible_distances(
     p: np.ndarray, n: np.ndarray, target_aug: np.ndarray, normals_b_t: np.ndarray, normal_cos: float
 ) -> np.ndarray:
-    """Squared distances ``(B, N, M)`` from transformed points ``p`` to the target points, ``inf`` where
-    the normals disagree (cosine below ``normal_cos``). One matrix product gives the distances:
-    ``[p, |p|^2, 1] . [-2 q, 1, |q|^2]``."""
+    """Squared distances ``(B, N, M)`` from transformed points ``p`` to the target points, plus
+    :data:`_FAR` where the normals disagree (cosine below ``normal_cos``), so such a pair is never the
+    nearest compatible one nor within any distance threshold. One matrix product gives the distances:
+    ``[p, |p|^2, 1] . [-2 q, 1, |q|^2]``. (Adding the penalty is several times faster than writing
+    ``inf`` through the mask, which branches on every element.)"""
     augmented = np.concatenate([p, (p * p).sum(-1, keepdims=True), np.ones_like(p[..., :1])], axis=2)
     d2 = augmented @ target_aug
-    np.putmask(d2, (n @ normals_b_t) < normal_cos, np.inf)
+    d2 += _FAR * ((n @ normals_b_t) < normal_cos)
     return d2
 
 
