@@ -23,6 +23,7 @@ from sb3_cher.perception.icp import (
     ICPConfig,
     RegistrationResult,
     SymmetricICPConfig,
+    batched_symmetric_icp,
     fpfh_ransac_register,
     icp_register,
     symmetric_icp_register,
@@ -39,7 +40,12 @@ from sb3_cher.perception.objects import (
     random_urdf_mesh,
     satellite_mesh,
 )
-from sb3_cher.perception.pointnet import PointNetConfig, PointNetEncoder, RelativeRotationNet
+from sb3_cher.perception.pointnet import (
+    InferenceRotationNet,
+    PointNetConfig,
+    PointNetEncoder,
+    RelativeRotationNet,
+)
 from sb3_cher.perception.preprocess import estimate_normals, preprocess_scan, validate_cloud, validate_pair
 from sb3_cher.perception.rotations import (
     angular_distance,
@@ -63,6 +69,7 @@ __all__ = [
     "METHODS",
     "FPFHConfig",
     "ICPConfig",
+    "InferenceRotationNet",
     "Mesh",
     "ObjectSet",
     "PairGenerator",
@@ -75,6 +82,7 @@ __all__ = [
     "SymmetricICPConfig",
     "angular_distance",
     "axis_angle_to_matrix",
+    "batched_symmetric_icp",
     "cube_mesh",
     "default_object_split",
     "estimate_normals",
