@@ -47,21 +47,36 @@ def build_models(env_id: str, warmup_steps: int, seed: int) -> dict[str, object]
         "SB3 TD3 (2 critics)": lambda: TD3(
             "MultiInputPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=NET_ARCH), **her, **common
         ),
-        "CHER-P td3 (2 reward + 1 cost critic)": lambda: CHER(
-            "MultiInputPolicy", gym.make(env_id), mode="td3", policy_kwargs=dict(net_arch=NET_ARCH), **common
-        ),
-        "CHER-P td3 (2 reward critics, cost heads on shared trunks)": lambda: CHER(
+        "CHER-P td3 (default: cost heads on the 2 reward trunks)": lambda: CHER(
             "MultiInputPolicy",
             gym.make(env_id),
             mode="td3",
             policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=True),
             **common,
         ),
+        "CHER-P td3 (2 reward + 1 separate cost network, the paper's)": lambda: CHER(
+            "MultiInputPolicy",
+            gym.make(env_id),
+            mode="td3",
+            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=False),
+            **common,
+        ),
         "SB3 DDPG (1 critic)": lambda: DDPG(
             "MultiInputPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=NET_ARCH), **her, **common
         ),
-        "CHER-P ddpg (1 reward + 1 cost critic)": lambda: CHER(
-            "MultiInputPolicy", gym.make(env_id), mode="ddpg", policy_kwargs=dict(net_arch=NET_ARCH), **common
+        "CHER-P ddpg (default: cost head on the reward trunk)": lambda: CHER(
+            "MultiInputPolicy",
+            gym.make(env_id),
+            mode="ddpg",
+            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=True),
+            **common,
+        ),
+        "CHER-P ddpg (1 reward + 1 separate cost network, the paper's)": lambda: CHER(
+            "MultiInputPolicy",
+            gym.make(env_id),
+            mode="ddpg",
+            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=False),
+            **common,
         ),
     }
     models = {}

@@ -49,8 +49,14 @@ def test_defaults_work_without_arguments():
     linears = [m for m in model.actor.mu if isinstance(m, th.nn.Linear)]
     assert [linear.out_features for linear in linears] == [256, 256, 256, 2]
     assert isinstance(model.actor.mu[-1], th.nn.Tanh)
-    assert [layer.out_features for layer in model.critic.layers] == [256, 256, 256, 1]
-    assert model.critic.n_reward_critics == 2 and model.critic.n_cost_critics == 1
+    # default critics: two reward networks of the same shape, each with a cost head (2 outputs)
+    assert [layer.out_features for layer in model.critic.layers] == [256, 256, 256, 2]
+    assert model.critic.share_cost_trunk and model.critic.n_members == 2
+    assert model.critic.n_reward_critics == 2 and model.critic.n_cost_critics == 2
+    # the paper's separate cost network on request
+    separate = CHER("MultiInputPolicy", ENV_ID, buffer_size=1_000, policy_kwargs=dict(share_cost_trunk=False))
+    assert [layer.out_features for layer in separate.critic.layers] == [256, 256, 256, 1]
+    assert separate.critic.n_members == 3 and separate.critic.n_cost_critics == 1
 
 
 @pytest.mark.parametrize("mode", ["td3", "ddpg"])

@@ -10,6 +10,9 @@
 #   succeed, down to 0.015 m. A sparse reward at 0.05 m gives no reason to get closer than ~0.03 m
 #   (FACTS.md section 7); starting tight is a sparser signal. Evaluation (EvalCallback, `sb3-cher eval`)
 #   uses the env's default 0.05 m success test, as the paper reports.
+# - share_cost_trunk=False: the paper's separate cost network (Table 1, Fig. 3 and the shipped cher-p
+#   use it). CHER's default, cost heads on the reward trunks, is cheaper per update and learned as well
+#   on this task (docs/algorithms/cher.md); pinned here so these results keep their architecture.
 SpaceRobotDualArm-v0:
   n_timesteps: !!float 3e5
   policy: 'MultiInputPolicy'
@@ -25,7 +28,7 @@ SpaceRobotDualArm-v0:
   mode: 'td3'
   cost_method: 'penalty'
   penalty_coef: 0.5
-  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05
@@ -45,4 +48,4 @@ ConstrainedPointGoal-v0:
   gradient_steps: 10
   cost_method: 'penalty'
   penalty_coef: 0.5
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], share_cost_trunk=False)"

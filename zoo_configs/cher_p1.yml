@@ -19,7 +19,7 @@ SpaceRobotDualArm-v0:
   mode: 'td3'
   cost_method: 'penalty'
   penalty_coef: 1.0
-  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05
@@ -39,4 +39,4 @@ ConstrainedPointGoal-v0:
   gradient_steps: 10
   cost_method: 'penalty'
   penalty_coef: 1.0
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], share_cost_trunk=False)"

@@ -21,7 +21,7 @@ SpaceRobotDualArm-v0:
   mode: 'td3'
   cost_method: 'penalty'
   penalty_coef: 0.5
-  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.015

@@ -20,7 +20,7 @@ SpaceRobotDualArm-v0:
   cost_method: 'none'
   reward_plus_cost: true
   reward_cost_coef: 1.0
-  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05
@@ -41,4 +41,4 @@ ConstrainedPointGoal-v0:
   cost_method: 'none'
   reward_plus_cost: true
   reward_cost_coef: 1.0
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], share_cost_trunk=False)"

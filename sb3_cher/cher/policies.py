@@ -73,10 +73,10 @@ class EnsembleQNetwork(nn.Module):
     Head layout: reward heads ``0 .. n_reward-1``, then cost heads ``n_reward .. n_reward+n_cost-1``.
     :meth:`forward` returns a tensor of shape ``(n_heads, batch, 1)``.
 
-    By default every head is a separate network (the paper's separate parameters :math:`\\phi` and
-    :math:`\\eta`), evaluated together. With ``share_cost_trunk=True`` each reward network gets a
-    second output, its cost head: the cost critic then shares the hidden layers of the reward
-    critic and costs almost nothing extra (as many cost heads as reward heads).
+    With ``share_cost_trunk=False`` every head is a separate network (the paper's separate
+    parameters :math:`\\phi` and :math:`\\eta`), evaluated together. With ``share_cost_trunk=True``
+    each reward network gets a second output, its cost head: the cost critic then shares the hidden
+    layers of the reward critic and costs almost nothing extra (as many cost heads as reward heads).
 
     :param input_dim: size of the (normalised, flattened) observation
     :param action_dim: size of the action
@@ -219,9 +219,10 @@ class CHERPolicy(BasePolicy):
     :param normalize_observations: normalise observations and goals with running statistics
     :param normalization_clip: clip range of the normalised values (OpenAI HER: 5)
     :param ortho_init: orthogonal initialisation (the paper's Algorithm 1)
-    :param share_cost_trunk: give each reward critic a second output as its cost head instead of
-        separate cost networks (then ``n_cost_critics`` follows ``n_critics``); cheaper, but the
-        cost and reward estimates share their hidden features
+    :param share_cost_trunk: give each reward critic a second output as its cost head (default;
+        ``n_cost_critics`` then follows ``n_critics``): an update then costs no more than SB3's
+        TD3 update, and on the dual arm it learned as well as separate cost networks (see
+        ``docs/algorithms/cher.md``). ``False``: separate cost networks, the paper's design
     :param optimizer_class: optimiser of actor and critics
     :param optimizer_kwargs: extra optimiser arguments (besides the learning rate); Adam and AdamW
         default to ``fused=True``
@@ -244,7 +245,7 @@ class CHERPolicy(BasePolicy):
         normalize_observations: bool = True,
         normalization_clip: float = 5.0,
         ortho_init: bool = False,
-        share_cost_trunk: bool = False,
+        share_cost_trunk: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:

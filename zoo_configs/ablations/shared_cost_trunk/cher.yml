@@ -1,0 +1,52 @@
+# Ablation of the CHER-P critic layout: zoo_configs/cher.yml (as of commit c3bf133) with the cost heads on
+# the reward trunks (share_cost_trunk=True, CHER's default since). Used by
+#   sb3-cher experiment table1 --algorithms cher_p05 --seeds 3 --steps 40000 --config-dir zoo_configs/ablations/shared_cost_trunk
+# (results: docs/results/space_robot/shared_cost_trunk/). Original header:
+# CHER hyperparameters in rl-baselines3-zoo's format, keyed by env ID.
+# Train:  sb3-cher train --algo cher --env SpaceRobotDualArm-v0 --conf-file zoo_configs/cher.yml --seed 0
+#
+# SpaceRobotDualArm-v0 is CHER-P (penalty, lambda_p = 0.5), the paper's best variant.
+# Choices and why (measurements in docs/guides/training.md):
+# - 2 episodes then 40 gradient steps (0.2 updates per env step), batch 256: training time is bound by
+#   gradient steps on this CPU, and OpenAI HER's ratio learns reaching with few updates.
+# - A threshold curriculum (sb3_cher.training.ThresholdCurriculumCallback): the reward's U_e of Eq. 7
+#   starts at the paper's 0.05 m and tightens by x0.8 each time 80 % of the last 50 training episodes
+#   succeed, down to 0.015 m. A sparse reward at 0.05 m gives no reason to get closer than ~0.03 m
+#   (FACTS.md section 7); starting tight is a sparser signal. Evaluation (EvalCallback, `sb3-cher eval`)
+#   uses the env's default 0.05 m success test, as the paper reports.
+SpaceRobotDualArm-v0:
+  n_timesteps: !!float 3e5
+  policy: 'MultiInputPolicy'
+  monitor_kwargs: "dict(info_keywords=('is_success', 'cost', 'e1', 'e2'))"
+  buffer_size: 1000000
+  learning_starts: 2000
+  batch_size: 256
+  learning_rate: !!float 1e-3
+  gamma: 0.98
+  tau: 0.05
+  train_freq: [2, 'episode']
+  gradient_steps: 40
+  mode: 'td3'
+  cost_method: 'penalty'
+  penalty_coef: 0.5
+  policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=True)"
+  callback:
+    - sb3_cher.training.ThresholdCurriculumCallback:
+        initial: 0.05
+        final: 0.015
+        factor: 0.8
+        success_rate: 0.8
+        window: 50
+
+# The fast constrained goal env shipped for tests and quick experiments.
+ConstrainedPointGoal-v0:
+  n_timesteps: !!float 2e4
+  policy: 'MultiInputPolicy'
+  monitor_kwargs: "dict(info_keywords=('is_success', 'cost'))"
+  learning_starts: 500
+  batch_size: 256
+  train_freq: [1, 'episode']
+  gradient_steps: 10
+  cost_method: 'penalty'
+  penalty_coef: 0.5
+  policy_kwargs: "dict(net_arch=[64, 64])"
