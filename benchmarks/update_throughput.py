@@ -43,41 +43,25 @@ def build_models(env_id: str, warmup_steps: int, seed: int) -> dict[str, object]
         verbose=0,
     )
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=4))
+
+    def sb3(algorithm: type) -> Callable[[], object]:
+        return lambda: algorithm(
+            "MultiInputPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=NET_ARCH), **her, **common
+        )
+
+    def cher(mode: str, share_cost_trunk: bool) -> Callable[[], object]:
+        policy_kwargs = dict(net_arch=NET_ARCH, share_cost_trunk=share_cost_trunk)
+        return lambda: CHER(
+            "MultiInputPolicy", gym.make(env_id), mode=mode, policy_kwargs=policy_kwargs, **common
+        )
+
     builders: dict[str, Callable[[], object]] = {
-        "SB3 TD3 (2 critics)": lambda: TD3(
-            "MultiInputPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=NET_ARCH), **her, **common
-        ),
-        "CHER-P td3 (default: cost heads on the 2 reward trunks)": lambda: CHER(
-            "MultiInputPolicy",
-            gym.make(env_id),
-            mode="td3",
-            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=True),
-            **common,
-        ),
-        "CHER-P td3 (2 reward + 1 separate cost network, the paper's)": lambda: CHER(
-            "MultiInputPolicy",
-            gym.make(env_id),
-            mode="td3",
-            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=False),
-            **common,
-        ),
-        "SB3 DDPG (1 critic)": lambda: DDPG(
-            "MultiInputPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=NET_ARCH), **her, **common
-        ),
-        "CHER-P ddpg (default: cost head on the reward trunk)": lambda: CHER(
-            "MultiInputPolicy",
-            gym.make(env_id),
-            mode="ddpg",
-            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=True),
-            **common,
-        ),
-        "CHER-P ddpg (1 reward + 1 separate cost network, the paper's)": lambda: CHER(
-            "MultiInputPolicy",
-            gym.make(env_id),
-            mode="ddpg",
-            policy_kwargs=dict(net_arch=NET_ARCH, share_cost_trunk=False),
-            **common,
-        ),
+        "SB3 TD3 (2 critics)": sb3(TD3),
+        "CHER-P td3 (default: cost heads on the 2 reward trunks)": cher("td3", True),
+        "CHER-P td3 (2 reward + 1 separate cost network, the paper's)": cher("td3", False),
+        "SB3 DDPG (1 critic)": sb3(DDPG),
+        "CHER-P ddpg (default: cost head on the reward trunk)": cher("ddpg", True),
+        "CHER-P ddpg (1 reward + 1 separate cost network, the paper's)": cher("ddpg", False),
     }
     models = {}
     for name, build in builders.items():
