@@ -4,9 +4,10 @@ Every method sees the same clouds: 128 points per frame, each frame with its own
 Gaussian point noise, on objects never seen in training (the test split of ``default_object_split``) for
 the magnitude bins, and on the tracking targets (the cube and freshly drawn satellites) for the spin-speed
 bins at ``dt = 0.05 s``. Reports median and 90th-percentile angular error (degrees), the classification
-accuracy on held-out samples, and the latency per pair (batch 1 and batched, wall and CPU time), with the
-old paths (``hybrid_reference``: the nn.Module forward and one float64 symmetric-ICP call per pair and
-candidate; the network's nn.Module path) timed round-robin with the new ones in the same run.
+accuracy on held-out samples, and the latency per pair (batch 1 and batched, wall and CPU time) in the
+tracking regime and for uniform random rotations, with the old paths (``hybrid_reference``: the nn.Module
+forward and one float64 symmetric-ICP call per pair and candidate; the fast hybrid in the network-first
+order; the network's nn.Module path) timed round-robin with the new ones in the same run.
 
 Usage::
 
@@ -132,32 +133,35 @@ class ModulePathNetwork:
 
 
 def interleaved_latency(
-    estimators: dict, pair: tuple[np.ndarray, np.ndarray], batch: list, repeats: int, batch_repeats: int
+    estimators: dict, pairs: list, repeats: int, batch_repeats: int
 ) -> dict[str, dict[str, float]]:
-    """Latency per pair (ms) of every estimator at batch 1 and batch ``len(batch)``, round-robin: each
-    round times every estimator once, so the old and new paths see the same machine load. Medians of
-    wall and CPU time; FPFH + RANSAC (tens of ms) gets a quarter of the rounds."""
+    """Latency per pair (ms) of every estimator at batch 1 and batch ``len(pairs)``, round-robin: each
+    round times every estimator once, so the old and new paths see the same machine load. Batch-1 round
+    ``r`` uses ``pairs[r % len(pairs)]`` (the cascade's cost depends on the pair: median and mean are
+    both reported). Medians of wall and CPU time; FPFH + RANSAC (tens of ms) gets a quarter of the
+    rounds."""
     single = {name: _TimedCall() for name in estimators}
     batched = {name: _TimedCall() for name in estimators}
-    clouds_a, clouds_b = [a for a, _ in batch], [b for _, b in batch]
+    clouds_a, clouds_b = [a for a, _ in pairs], [b for _, b in pairs]
     for estimator in estimators.values():  # warm-up
-        estimator.relative_rotation(*pair)
+        estimator.relative_rotation(*pairs[0])
         estimator.relative_rotations(clouds_a[:4], clouds_b[:4])
     for round_ in range(repeats):
         for name, estimator in estimators.items():
             if name == "fpfh_ransac" and round_ % 4:
                 continue
-            single[name](estimator.relative_rotation, *pair)
+            single[name](estimator.relative_rotation, *pairs[round_ % len(pairs)])
     for round_ in range(batch_repeats):
         for name, estimator in estimators.items():
             if name == "fpfh_ransac" and round_:
                 continue
             batched[name](estimator.relative_rotations, clouds_a, clouds_b)
-    n = len(batch)
+    n = len(pairs)
     return {
         name: {
             "batch_1_wall": float(np.median(single[name].wall)),
             "batch_1_cpu": float(np.median(single[name].cpu)),
+            "batch_1_cpu_mean": float(np.mean(single[name].cpu)),
             "batched_wall": float(np.median(batched[name].wall)) / n,
             "batched_cpu": float(np.median(batched[name].cpu)) / n,
             "batch_size": n,
@@ -181,28 +185,98 @@ def classification_accuracy(
     return accuracies
 
 
+def latency_regimes(meshes, noise: float, rng: np.random.Generator, count: int = 64) -> dict[str, list]:
+    """The pairs the latency is measured on: the tracking regime (a freshly drawn satellite per pair,
+    half at 1.0 and half at 2.5 rad/s, i.e. 2.9 and 7.2 deg per frame) and uniform random rotations on
+    the unseen test objects."""
+    angles = np.repeat(np.array([1.0, 2.5]) * DT, count // 2)
+    tracking = [
+        sample_pair(random_satellite_mesh(rng).normalized(), rotation, rng, 128, noise)
+        for rotation in random_rotations_with_angle(angles, rng)
+    ]
+    uniform = [
+        sample_pair(meshes[i % len(meshes)], rotation, rng, 128, noise)
+        for i, rotation in enumerate(random_rotations(count, rng))
+    ]
+    return {
+        "tracking regime (satellite, 1.0 and 2.5 rad/s)": tracking,
+        "uniform random rotations (unseen objects)": uniform,
+    }
+
+
+def cascade_acceptance(estimator: PoseEstimator, pairs: list) -> float | None:
+    """Share of ``pairs`` the hybrid's identity-first cascade accepts without the network."""
+    if estimator.method != "hybrid" or estimator.cascade_fitness is None:
+        return None
+    calls = []
+    network = estimator._network
+
+    def counting(subset, *args, **kwargs):
+        calls.append(len(subset))
+        return network(subset, *args, **kwargs)
+
+    estimator._network = counting
+    try:
+        estimator.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
+    finally:
+        del estimator._network
+    return 1.0 - sum(calls) / len(pairs)
+
+
 def measure_latency(
     estimators: dict[str, PoseEstimator],
     network: PoseEstimator,
     meshes,
     noise: float,
     rng: np.random.Generator,
-    repeats: int = 40,
+    repeats: int = 64,
     batch_repeats: int = 5,
 ) -> dict:
-    """Per-pair latency (ms) of each method at batch 1 and batch 64, the old paths interleaved with the
-    new (``hybrid_reference`` and the network's ``nn.Module`` path), plus the bare model forward passes
-    and the 1-min load average before and after."""
-    load_before = os.getloadavg()[0]
-    rotation = random_rotations_with_angle(np.array([np.deg2rad(5.0)]), rng)[0]
-    pair = sample_pair(cube_mesh().normalized(), rotation, rng, 128, noise)
-    batch = [sample_pair(meshes[i % len(meshes)], rotation, rng, 128, noise) for i in range(64)]
+    """Per-pair latency (ms) of each method at batch 1 and batch 64 in two regimes
+    (:func:`latency_regimes`), the old paths interleaved with the new (``hybrid_reference``, the fast
+    hybrid in the network-first order, the network's ``nn.Module`` path), with the 1-min load average
+    before and after each regime; plus the bare model forward passes."""
     timed = dict(estimators)
+    if "hybrid" in timed:
+        timed["hybrid (network first)"] = PoseEstimator(
+            method="hybrid", model=network.model, class_names=network.class_names, cascade_fitness=None
+        )
     if "network" in timed:
         timed["network (nn.Module path)"] = ModulePathNetwork(network)
-    latency_ms = interleaved_latency(timed, pair, batch, repeats, batch_repeats)
-    a = torch.as_tensor(pair[0][None], dtype=torch.float32)
-    b = torch.as_tensor(pair[1][None], dtype=torch.float32)
+    regimes = {}
+    for name, pairs in latency_regimes(meshes, noise, rng).items():
+        load_before = os.getloadavg()[0]
+        per_pair = interleaved_latency(timed, pairs, repeats, batch_repeats)
+        ratios = {}
+        for old, new in (
+            ("hybrid_reference", "hybrid"),
+            ("hybrid (network first)", "hybrid"),
+            ("network (nn.Module path)", "network"),
+        ):
+            if old in per_pair and new in per_pair:
+                ratios[f"{old} / {new}"] = {
+                    key: per_pair[old][key] / per_pair[new][key]
+                    for key in (
+                        "batch_1_wall",
+                        "batch_1_cpu",
+                        "batch_1_cpu_mean",
+                        "batched_wall",
+                        "batched_cpu",
+                    )
+                }
+        regimes[name] = {
+            "per_pair": per_pair,
+            "ratios_old_over_new": ratios,
+            "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
+            "cascade_accepted": cascade_acceptance(estimators["hybrid"], pairs)
+            if "hybrid" in estimators
+            else None,
+            "pairs": len(pairs),
+        }
+        print("latency", name, json.dumps({k: round(v["batch_1_cpu"], 2) for k, v in per_pair.items()}))
+    pair = next(iter(latency_regimes(meshes, noise, rng, count=2).values()))[0]
+    a = torch.as_tensor(network._prepare(*pair)[0][None], dtype=torch.float32)
+    b = torch.as_tensor(network._prepare(*pair)[1][None], dtype=torch.float32)
     forward = {"twin": _TimedCall(), "module": _TimedCall()}
     with torch.inference_mode():
         for _ in range(5):
@@ -211,24 +285,16 @@ def measure_latency(
         for _ in range(100):
             forward["twin"](network._inference, a, b)
             forward["module"](network.model, a, b)
-    for key, label in (("twin", "inference twin"), ("module", "nn.Module")):
-        latency_ms[f"network forward only ({label})"] = {
+    forward_only = {
+        label: {
             "batch_1_wall": float(np.median(forward[key].wall)),
             "batch_1_cpu": float(np.median(forward[key].cpu)),
-            "batched_wall": float("nan"),
-            "batched_cpu": float("nan"),
         }
-    ratios = {}
-    for old, new in (("hybrid_reference", "hybrid"), ("network (nn.Module path)", "network")):
-        if old in latency_ms and new in latency_ms:
-            ratios[f"{old} / {new}"] = {
-                key: latency_ms[old][key] / latency_ms[new][key]
-                for key in ("batch_1_wall", "batch_1_cpu", "batched_wall", "batched_cpu")
-            }
+        for key, label in (("twin", "inference twin"), ("module", "nn.Module"))
+    }
     return {
-        "per_pair": latency_ms,
-        "ratios_old_over_new": ratios,
-        "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
+        "regimes": regimes,
+        "network_forward_only": forward_only,
         "repeats": {"batch_1": repeats, "batched": batch_repeats},
     }
 
@@ -250,6 +316,7 @@ def main() -> None:
         action="store_true",
         help="re-measure only the latency (e.g. when the machine is quieter) and update the existing report",
     )
+    parser.add_argument("--latency-repeats", type=int, default=64, help="batch-1 rounds per latency regime")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
@@ -267,7 +334,9 @@ def main() -> None:
     test_meshes = test_objects.meshes
     if args.latency_only:
         results = json.loads(args.output.with_suffix(".json").read_text())
-        results["latency_ms"] = measure_latency(estimators, network, test_meshes, args.noise, rng)
+        results["latency_ms"] = measure_latency(
+            estimators, network, test_meshes, args.noise, rng, repeats=args.latency_repeats
+        )
         results["meta"]["latency_command"] = (
             "OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --latency-only "
             + datetime.now(timezone.utc).strftime("(%Y-%m-%d %H:%M UTC)")
@@ -286,6 +355,9 @@ def main() -> None:
         ]
         key = f"{low:.0f}-{high:.0f} deg"
         results["magnitude"][key] = run_methods(estimators, pairs, rotations)
+        if "hybrid" in estimators:
+            # How often the cascade accepts the refined identity (a wrong local minimum if it fits well).
+            results.setdefault("cascade_accepted", {})[key] = cascade_acceptance(estimators["hybrid"], pairs)
         print(
             key,
             json.dumps(
@@ -341,8 +413,9 @@ def main() -> None:
     pb.disconnect(client)
 
     # 4. Latency per pair on this CPU (one torch thread).
-    results["latency_ms"] = measure_latency(estimators, network, test_meshes, args.noise, rng)
-    print("latency", json.dumps(results["latency_ms"]))
+    results["latency_ms"] = measure_latency(
+        estimators, network, test_meshes, args.noise, rng, repeats=args.latency_repeats
+    )
 
     # 5. Classification head on P_c, held-out samples of the training objects.
     accuracies = classification_accuracy(network, train_objects, sets=5, pairs=256, seed=args.seed + 1)
@@ -375,8 +448,6 @@ def _cell(stats: dict) -> str:
 
 def latency_lines(latency: dict) -> list[str]:
     """The latency section of the report."""
-    per_pair = latency["per_pair"]
-    batch = next((row["batch_size"] for row in per_pair.values() if "batch_size" in row), 64)
 
     def ms(value: float) -> str:
         return "n/a" if np.isnan(value) else f"{value:.2f}"
@@ -387,32 +458,57 @@ def latency_lines(latency: dict) -> list[str]:
         "",
         "Old and new paths timed round-robin in the same run (each round calls every method once), so "
         "they share the machine's load. Wall = elapsed time (includes waiting for the other jobs on "
-        "this shared machine); CPU = this thread's CPU time (what the call itself costs). Medians over "
-        f"{latency['repeats']['batch_1']} rounds at batch 1 and {latency['repeats']['batched']} at batch "
-        f"{batch} (FPFH + RANSAC: a quarter of the batch-1 rounds, one batched round).",
-        "",
-        f"| method | batch 1 wall | batch 1 CPU | batch {batch} wall | batch {batch} CPU |",
-        "|---|---|---|---|---|",
+        "this shared machine); CPU = this thread's CPU time (what the call itself costs). Batch 1: "
+        f"median (and mean) over {latency['repeats']['batch_1']} rounds, round r on pair r of the regime; "
+        f"batched: median over {latency['repeats']['batched']} rounds of the whole regime "
+        "(FPFH + RANSAC: a quarter of the batch-1 rounds, one batched round). `hybrid` is the "
+        "identity-first cascade, `hybrid (network first)` the same fast path in the old order, "
+        "`hybrid_reference` the original path.",
     ]
-    for name, row in per_pair.items():
-        lines.append(
-            f"| {name} | {ms(row['batch_1_wall'])} | {ms(row['batch_1_cpu'])} | "
-            f"{ms(row['batched_wall'])} | {ms(row['batched_cpu'])} |"
+    for regime, data in latency["regimes"].items():
+        per_pair = data["per_pair"]
+        batch = data["pairs"]
+        columns = (
+            f"| batch 1 wall | batch 1 CPU | batch 1 CPU (mean) | batch {batch} wall | batch {batch} CPU |"
         )
-    if latency["ratios_old_over_new"]:
-        lines += ["", "Speed-up of the new path (old / new, same run):", ""]
-        lines += [f"| ratio | batch 1 wall | batch 1 CPU | batch {batch} wall | batch {batch} CPU |"]
-        lines += ["|---|---|---|---|---|"]
-        for name, row in latency["ratios_old_over_new"].items():
+        lines += [
+            "",
+            f"### {regime}",
+            "",
+            f"| method {columns}",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, row in per_pair.items():
             lines.append(
-                f"| {name} | {row['batch_1_wall']:.2f} | {row['batch_1_cpu']:.2f} | "
-                f"{row['batched_wall']:.2f} | {row['batched_cpu']:.2f} |"
+                f"| {name} | {ms(row['batch_1_wall'])} | {ms(row['batch_1_cpu'])} | "
+                f"{ms(row['batch_1_cpu_mean'])} | {ms(row['batched_wall'])} | {ms(row['batched_cpu'])} |"
             )
-    load = latency["load_average_1min"]
+        if data["ratios_old_over_new"]:
+            lines += ["", "Speed-up of the new path (old / new, same run):", ""]
+            lines += [f"| ratio {columns}"]
+            lines += ["|---|---|---|---|---|---|"]
+            for name, row in data["ratios_old_over_new"].items():
+                lines.append(
+                    f"| {name} | {row['batch_1_wall']:.2f} | {row['batch_1_cpu']:.2f} | "
+                    f"{row['batch_1_cpu_mean']:.2f} | {row['batched_wall']:.2f} | {row['batched_cpu']:.2f} |"
+                )
+        load = data["load_average_1min"]
+        accepted = data.get("cascade_accepted")
+        lines += [""]
+        if accepted is not None:
+            lines.append(
+                f"The hybrid's cascade accepted {100 * accepted:.0f} % of these pairs without the network.  "
+            )
+        lines.append(
+            f"1-min load average: {load['before']:.1f} before and {load['after']:.1f} after, "
+            f"on {os.cpu_count()} cores."
+        )
+    forward = latency["network_forward_only"]
     lines += [
         "",
-        f"1-min load average: {load['before']:.1f} before and {load['after']:.1f} after the latency "
-        f"measurement, on {os.cpu_count()} cores (a training job kept both busy).",
+        "Network forward pass alone, batch 1 (CPU ms): "
+        + ", ".join(f"{label} {row['batch_1_cpu']:.2f}" for label, row in forward.items())
+        + ".",
     ]
     return lines
 
@@ -467,6 +563,17 @@ def write_report(results: dict, output: Path) -> None:
     ]
     for key, row in results["partial"].items():
         lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
+    if results.get("cascade_accepted"):
+        lines += [
+            "",
+            "Share of pairs the hybrid's identity-first cascade accepted without the network: "
+            + ", ".join(
+                f"{key} {100 * share:.0f} %"
+                for key, share in results["cascade_accepted"].items()
+                if share is not None
+            )
+            + ".",
+        ]
     lines += latency_lines(results["latency_ms"])
     if "latency_command" in results["meta"]:
         lines.append(f"Latency re-measured with `{results['meta']['latency_command']}`.")

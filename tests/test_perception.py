@@ -26,7 +26,7 @@ from sb3_cher.perception import (
     sample_surface,
     symmetric_icp_register,
 )
-from sb3_cher.perception.icp import batched_symmetric_icp
+from sb3_cher.perception.icp import batched_symmetric_icp, symmetric_icp_pair
 from sb3_cher.perception.objects import box_mesh
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.rotations import random_rotations_with_angle
@@ -482,7 +482,9 @@ def test_batched_symmetric_icp_agrees_with_the_reference():
 
 def test_fast_hybrid_matches_the_reference_hybrid():
     network = PoseEstimator.pretrained()
-    hybrid = PoseEstimator(method="hybrid", model=network.model)
+    # The network-first order of the fast path makes the reference's decisions; the default cascade is
+    # tested below.
+    hybrid = PoseEstimator(method="hybrid", model=network.model, cascade_fitness=None)
     reference = PoseEstimator(method="hybrid_reference", model=network.model)
     rng = np.random.default_rng(13)
     rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(1.4, 7.2, size=6)), rng)
@@ -497,3 +499,66 @@ def test_fast_hybrid_matches_the_reference_hybrid():
     # Single calls equal the batch; (N, 3) input estimates normals once per cloud.
     assert np.allclose(hybrid.relative_rotation(*pairs[0]), fast[0], atol=1e-6)
     assert _is_rotation(hybrid.relative_rotation(pairs[0][0][:, :3], pairs[0][1][:, :3]))
+
+
+def test_symmetric_icp_pair_equals_the_batched_refinement():
+    rng = np.random.default_rng(14)
+    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(2.0, 40.0, size=4)), rng)
+    meshes = [random_satellite_mesh(rng).normalized() for _ in range(2)] + [cube_mesh().normalized()] * 2
+    pairs = [sample_pair(m, r, rng, 128, 0.01) for m, r in zip(meshes, rotations)]
+    a, b = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    init = random_rotations_with_angle(np.deg2rad(np.full(4, 3.0)), rng) @ rotations
+    for start in (None, init):
+        rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, start)
+        for k in range(4):
+            single = symmetric_icp_pair(a[k], b[k], None if start is None else start[k])
+            assert np.rad2deg(angular_distance(single.rotation, rotation[k])) < 1e-4
+            assert np.allclose(single.translation, translation[k], atol=1e-5)
+            assert single.fitness == pytest.approx(fitness[k]) and single.inlier_rmse == pytest.approx(
+                rmse[k]
+            )
+    with pytest.raises(ValueError, match="need"):
+        symmetric_icp_pair(a[0, :, :3], b[0, :, :3])
+
+
+def _count_network_calls(estimator: PoseEstimator, monkeypatch) -> list[int]:
+    """Patch ``estimator._network`` to record how many pairs each call gets."""
+    calls: list[int] = []
+    network = estimator._network
+
+    def counting(pairs, *args, **kwargs):
+        calls.append(len(pairs))
+        return network(pairs, *args, **kwargs)
+
+    monkeypatch.setattr(estimator, "_network", counting)
+    return calls
+
+
+def test_cascade_skips_the_network_on_tracking_pairs_and_not_on_large_rotations(monkeypatch):
+    from sb3_cher.perception import random_urdf_mesh
+
+    network = PoseEstimator.pretrained()
+    hybrid = PoseEstimator(method="hybrid", model=network.model)
+    assert hybrid.cascade_fitness is not None  # the cascade is the default
+    first = PoseEstimator(method="hybrid", model=network.model, cascade_fitness=None)
+    calls, first_calls = _count_network_calls(hybrid, monkeypatch), _count_network_calls(first, monkeypatch)
+    rng = np.random.default_rng(15)
+    # Tracking regime: consecutive scans 3-7 deg apart are accepted from the identity, no network.
+    small = random_rotations_with_angle(np.deg2rad(rng.uniform(3.0, 7.2, size=4)), rng)
+    tracking = [sample_pair(random_satellite_mesh(rng).normalized(), r, rng, 128, 0.01) for r in small]
+    estimates = hybrid.relative_rotations([a for a, _ in tracking], [b for _, b in tracking])
+    assert calls == [] and np.median(np.rad2deg(angular_distance(estimates, small))) < 1.5
+    assert np.allclose(hybrid.relative_rotation(*tracking[0]), estimates[0], atol=1e-6)  # batch 1 path
+    assert calls == []
+    first.relative_rotations([a for a, _ in tracking], [b for _, b in tracking])
+    assert first_calls == [4]  # the old order always runs the network
+    # A large rotation of an asymmetric object leaves ICP from the identity in a poor fit: the pair
+    # goes on to the network, alone (the accepted pairs of the batch do not).
+    large = random_rotations_with_angle(np.deg2rad(np.array([150.0])), rng)[0]
+    hard = sample_pair(random_urdf_mesh(999).normalized(), large, rng, 128, 0.01)
+    identity_fit = symmetric_icp_pair(*hybrid._prepare(*hard), None, hybrid.refinement_config).fitness
+    assert identity_fit < hybrid.cascade_fitness
+    hybrid.relative_rotations([tracking[0][0], hard[0]], [tracking[0][1], hard[1]])
+    assert calls == [1]
+    hybrid.relative_rotation(*hard)
+    assert calls == [1, 1]

@@ -32,6 +32,7 @@ from sb3_cher.perception.icp import (
     batched_symmetric_icp,
     fpfh_ransac_register,
     icp_register,
+    symmetric_icp_pair,
     symmetric_icp_register,
 )
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
@@ -40,10 +41,16 @@ from sb3_cher.perception.rotations import rotation_axis_angle
 from sb3_cher.perception.sampling import normalize_pair
 
 #: Settings of the hybrid's fast refinement: the default stages with at most 6 iterations per stage and
-#: a 1e-4 step tolerance (the reference uses 10 and 1e-5). Measured on 320 pairs (cube and satellites
-#: at tracking speeds, unseen objects at 10-45 deg and uniform rotations): the same median and 90th
-#: percentile errors to 0.01 deg, with about 30-40 % fewer iterations.
-FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=1e-4)
+#: a 2e-3 step tolerance (0.11 deg; the reference uses 10 and 1e-5). A stage stops once an update is
+#: below the tolerance, and Gauss-Newton's next step would be smaller still, so a loose tolerance costs
+#: little: measured on 540 pairs (cube and satellites at 0.5-2.5 rad/s, unseen objects at 0-10, 10-45
+#: and 45-180 deg from the identity and from the network), the same medians as 1e-4 to 0.03 deg (single
+#: pairs move by at most 0.36 deg) with 5.4 instead of 7.8 iterations per pair in the tracking regime.
+FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=2e-3)
+
+#: Identity-first cascade of ``"hybrid"``: accept the refined identity when at least this share of the
+#: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).
+CASCADE_FITNESS = 0.8
 
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
@@ -107,6 +114,12 @@ class PoseEstimator:
     :param refinement_config: symmetric ICP settings of ``"hybrid"``'s refinement
         (:data:`FAST_REFINEMENT` if ``None``).
     :param fpfh_config: FPFH + RANSAC settings.
+    :param cascade_fitness: the hybrid's identity-first cascade (:meth:`_cascade`): the identity is
+        refined first, and a pair whose fit matches at least this share of the points is accepted without
+        the network. ``None`` turns the cascade off (network first, then the identity, as
+        ``"hybrid_reference"``). Default: :data:`CASCADE_FITNESS`.
+    :param cascade_rmse: if set, an accepted pair's fit must also have an inlier RMS residual at or below
+        this (normalised units).
     :param accept_fitness: the hybrid keeps the refined network output without trying the other
         candidates when symmetric ICP matches at least this share of the points (a converged fit
         measured 0.65-0.86 on test objects, a diverged one about 0.45).
@@ -125,6 +138,8 @@ class PoseEstimator:
         fpfh_config: FPFHConfig | None = None,
         accept_fitness: float = 0.8,
         switch_margin: float = 0.1,
+        cascade_fitness: float | None = CASCADE_FITNESS,
+        cascade_rmse: float | None = None,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -137,6 +152,8 @@ class PoseEstimator:
         self.refinement_config = refinement_config or FAST_REFINEMENT
         self.accept_fitness = float(accept_fitness)
         self.switch_margin = float(switch_margin)
+        self.cascade_fitness = None if cascade_fitness is None else float(cascade_fitness)
+        self.cascade_rmse = None if cascade_rmse is None else float(cascade_rmse)
         self.fpfh_config = fpfh_config or FPFHConfig()
         self.class_names = list(class_names) if class_names is not None else []
         self.model: RelativeRotationNet | None = None
@@ -215,33 +232,78 @@ class PoseEstimator:
                 best = result
         return best.rotation
 
-    def _refine(self, pairs: list[tuple[np.ndarray, np.ndarray]], network: np.ndarray) -> np.ndarray:
-        """Batched twin of :meth:`_refine_reference` with candidates ``(network, identity)``.
-
-        Symmetric ICP (:func:`batched_symmetric_icp`) refines every pair's network estimate at once;
-        the pairs whose fit stays below ``accept_fitness`` then refine the identity, again at once, and
-        keep it if it fits ``switch_margin`` better: the same decision as the reference loop."""
-        out = np.empty((len(pairs), 3, 3))
+    def _symmetric_icp(
+        self, pairs: list[tuple[np.ndarray, np.ndarray]], init: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fast refinement of every pair from ``init`` ``(B, 3, 3)`` (identity if ``None``):
+        ``(rotations (B, 3, 3), fitness (B,), inlier RMSE (B,))``. Equally sized pairs go through
+        :func:`batched_symmetric_icp` together; a lone pair through :func:`symmetric_icp_pair` (same
+        result, about half the cost at batch 1)."""
+        rotation = np.empty((len(pairs), 3, 3))
+        fitness, rmse = np.empty(len(pairs)), np.empty(len(pairs))
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (a, b) in enumerate(pairs):
             groups.setdefault((len(a), len(b)), []).append(i)
         config = self.refinement_config
         for indices in groups.values():
+            if len(indices) == 1:
+                k = indices[0]
+                result = symmetric_icp_pair(*pairs[k], None if init is None else init[k], config)
+                rotation[k], fitness[k], rmse[k] = result.rotation, result.fitness, result.inlier_rmse
+                continue
             a = np.stack([pairs[i][0] for i in indices])
             b = np.stack([pairs[i][1] for i in indices])
-            rotation, _, fitness, _ = batched_symmetric_icp(a, b, network[indices], config)
-            retry = np.flatnonzero(fitness < self.accept_fitness)
-            if len(retry):
-                alt, _, alt_fitness, _ = batched_symmetric_icp(a[retry], b[retry], None, config)
-                better = alt_fitness > fitness[retry] + self.switch_margin
-                rotation[retry[better]] = alt[better]
-            out[indices] = rotation
-        return out
+            r, _, f, e = batched_symmetric_icp(a, b, None if init is None else init[indices], config)
+            rotation[indices], fitness[indices], rmse[indices] = r, f, e
+        return rotation, fitness, rmse
+
+    def _refine(
+        self,
+        pairs: list[tuple[np.ndarray, np.ndarray]],
+        network: np.ndarray,
+        identity: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """Batched twin of :meth:`_refine_reference` with candidates ``(network, identity)``.
+
+        Symmetric ICP refines every pair's network estimate at once; the pairs whose fit stays below
+        ``accept_fitness`` then refine the identity, again at once (or take it from ``identity``,
+        ``(rotations, fitness)`` already refined by the cascade), and keep it if it fits
+        ``switch_margin`` better: the same decision as the reference loop."""
+        rotation, fitness, _ = self._symmetric_icp(pairs, network)
+        retry = np.flatnonzero(fitness < self.accept_fitness)
+        if len(retry):
+            if identity is None:
+                alt, alt_fitness, _ = self._symmetric_icp([pairs[i] for i in retry], None)
+            else:
+                alt, alt_fitness = identity[0][retry], identity[1][retry]
+            better = alt_fitness > fitness[retry] + self.switch_margin
+            rotation[retry[better]] = alt[better]
+        return rotation
+
+    def _cascade(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """The hybrid, identity first: refine the identity for every pair (fast, batched); accept the
+        pairs whose fit matches at least ``cascade_fitness`` of the points (and, if set, has an inlier
+        RMSE at or below ``cascade_rmse``); run the network and :meth:`_refine` only for the rest, which
+        reuses their refined identity as its second candidate. Between consecutive scans of a tracked
+        object (1-7 deg per frame) nearly every pair is accepted, so the network is skipped there; a
+        large rotation leaves ICP from the identity in a poor local minimum whose fit stays below the
+        threshold, and goes on to the network."""
+        rotation, fitness, rmse = self._symmetric_icp(pairs, None)
+        accept = fitness >= self.cascade_fitness
+        if self.cascade_rmse is not None:
+            accept &= rmse <= self.cascade_rmse
+        rest = np.flatnonzero(~accept)
+        if len(rest):
+            subset = [pairs[i] for i in rest]
+            rotation[rest] = self._refine(subset, self._network(subset), (rotation[rest], fitness[rest]))
+        return rotation
 
     def _estimate(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         if self.method == "network":
             return self._network(pairs)
         if self.method == "hybrid":
+            if self.cascade_fitness is not None:
+                return self._cascade(pairs)
             # Candidates: the network's estimate, then the identity (right for the small rotations
             # between consecutive scans, where a wrong network basin would otherwise stick).
             return self._refine(pairs, self._network(pairs))

@@ -7,6 +7,7 @@ distance thresholds below scale-free.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -437,3 +438,114 @@ def _batched_symmetric_icp(
     with np.errstate(invalid="ignore", divide="ignore"):
         rmse = np.where(kept > 0, np.sqrt((residual**2 * keep).sum(1) / np.maximum(kept, 1)), np.inf)
     return rotation, translation, fitness, rmse
+
+
+def _small_rotation_fast(w: np.ndarray) -> np.ndarray:
+    """:func:`_small_rotation` (Rodrigues) on Python floats: a few microseconds instead of tens."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        return np.eye(3)
+    s, c = math.sin(angle), 1.0 - math.cos(angle)
+    x, y, z = x / angle, y / angle, z / angle
+    return np.array(
+        [
+            [1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z],
+            [s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z],
+            [-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)],
+        ]
+    )
+
+
+def symmetric_icp_pair(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    init: np.ndarray | None = None,
+    config: SymmetricICPConfig | None = None,
+) -> RegistrationResult:
+    """:func:`batched_symmetric_icp` for one pair, on 2-D arrays: the same algorithm, stopping rules and
+    score (float32 for the ``N x M`` work, float64 for the 6x6 systems and the pose), with about half the
+    array operations per Gauss-Newton iteration of the batched code at batch 1 (no batch axis, no
+    active-set bookkeeping, preallocated buffers). What ``"hybrid"`` runs for a single pair.
+
+    :param cloud_a: ``(N, 6)`` normalised source cloud with unit normals.
+    :param cloud_b: ``(M, 6)`` normalised target cloud with unit normals.
+    :param init: ``(3, 3)`` initial rotation (identity if ``None``).
+    :param config: stages, iterations and tolerance (:class:`SymmetricICPConfig`).
+    """
+    config = config or SymmetricICPConfig()
+    a = np.asarray(cloud_a, dtype=np.float32)
+    b = np.asarray(cloud_b, dtype=np.float32)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
+        raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
+    count_a, count_b = len(a), len(b)
+    points_a, normals_a = np.ascontiguousarray(a[:, :3]), np.ascontiguousarray(a[:, 3:])
+    points_b, normals_b = np.ascontiguousarray(b[:, :3]), np.ascontiguousarray(b[:, 3:])
+    normals_b_t = np.ascontiguousarray(normals_b.T)
+    # [p, |p|^2, 1] . [-2 q, 1, |q|^2] = |p - q|^2 in one matrix product.
+    target_aug = np.empty((5, count_b), dtype=np.float32)
+    target_aug[:3] = -2.0 * points_b.T
+    target_aug[3] = 1.0
+    target_aug[4] = (points_b * points_b).sum(1)
+    source_aug = np.empty((count_a, 5), dtype=np.float32)
+    source_aug[:, 4] = 1.0
+    rotation = np.eye(3) if init is None else np.array(init, dtype=np.float64)[:3, :3]
+    translation = points_b.mean(0, dtype=np.float64) - rotation @ points_a.mean(0, dtype=np.float64)
+    # Flat indices of (i, j(i)) and (i(j), j) in the N x M distance matrix.
+    offsets_a, rows_b = np.arange(count_a) * count_b, np.arange(count_b)
+    # Rows 0..N-1: a -> b, residual (p_i - q_j) . n_j, lever p_i; rows N..: b -> a, (p_i - q_j) . n_i,
+    # lever q_j. A rejected match gets a zero normal, which zeroes its whole row (lever x normal, normal
+    # and residual), so no weights are needed. Columns of ``jacobian``: lever x normal, normal, residual.
+    lever = np.empty((count_a + count_b, 3), dtype=np.float32)
+    lever[count_a:] = points_b
+    normal = np.empty_like(lever)
+    gap = np.empty_like(lever)
+    jacobian = np.empty((count_a + count_b, 7), dtype=np.float32)
+    ridge = 1e-9 * np.eye(6)
+    for distance, normal_cos in config.stages:
+        limit = distance**2
+        for _ in range(config.max_iterations):
+            rotation_t = rotation.T.astype(np.float32)
+            p = points_a @ rotation_t
+            p += translation.astype(np.float32)
+            n = normals_a @ rotation_t
+            source_aug[:, :3] = p
+            source_aug[:, 3] = (p * p).sum(1)
+            d2 = source_aug @ target_aug
+            d2 += _FAR * ((n @ normals_b_t) < normal_cos)
+            j = d2.argmin(1)
+            i = d2.argmin(0)
+            flat = d2.ravel()
+            keep_a = flat.take(offsets_a + j) < limit
+            keep_b = flat.take(i * count_b + rows_b) < limit
+            if np.count_nonzero(keep_a) + np.count_nonzero(keep_b) < 6:
+                break
+            lever[:count_a] = p
+            np.multiply(normals_b.take(j, axis=0), keep_a[:, None], out=normal[:count_a])
+            np.multiply(n.take(i, axis=0), keep_b[:, None], out=normal[count_a:])
+            np.subtract(p, points_b.take(j, axis=0), out=gap[:count_a])
+            np.subtract(p.take(i, axis=0), points_b, out=gap[count_a:])
+            jacobian[:, :3] = lever[:, _NEXT] * normal[:, _LAST] - lever[:, _LAST] * normal[:, _NEXT]
+            jacobian[:, 3:6] = normal
+            np.einsum("ij,ij->i", gap, normal, out=jacobian[:, 6])
+            system = (jacobian[:, :6].T @ jacobian).astype(np.float64)
+            update = -np.linalg.solve(system[:, :6] + ridge, system[:, 6])
+            delta = _small_rotation_fast(update[:3])
+            rotation = delta @ rotation
+            translation = delta @ translation + update[3:]
+            if math.sqrt(float(update @ update)) < config.tolerance:
+                break
+    # Score at the coarsest stage, as _symmetric_fit.
+    distance, normal_cos = max(config.stages, key=lambda stage: stage[0])
+    rotation_t = rotation.T.astype(np.float32)
+    p = points_a @ rotation_t + translation.astype(np.float32)
+    source_aug[:, :3] = p
+    source_aug[:, 3] = (p * p).sum(1)
+    d2 = source_aug @ target_aug
+    d2 += _FAR * (((normals_a @ rotation_t) @ normals_b_t) < normal_cos)
+    j = d2.argmin(1)
+    keep = d2.ravel().take(offsets_a + j) < distance**2
+    if not keep.any():
+        return RegistrationResult(rotation, translation, 0.0, float("inf"))
+    residual = ((p[keep] - points_b[j[keep]]) * normals_b[j[keep]]).sum(1).astype(np.float64)
+    return RegistrationResult(rotation, translation, float(keep.mean()), float(np.sqrt(np.mean(residual**2))))
