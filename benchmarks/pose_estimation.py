@@ -35,6 +35,7 @@ from sb3_cher.perception import (
     random_satellite_mesh,
     render_partial_view,
 )
+from sb3_cher.perception.estimator import CASCADE_FITNESS
 from sb3_cher.perception.objects import default_object_split
 from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle, rotation_angle
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, sample_pair
@@ -42,6 +43,7 @@ from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, sa
 MAGNITUDE_BINS_DEG = ((0.0, 10.0), (10.0, 45.0), (45.0, 180.0))
 SPIN_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5)  # rad/s, the paper's tracking range
 DT = 0.05  # s, the control step of the tracking task
+NETWORK_FIRST = "hybrid (network first)"  # the fast hybrid with its identity-first cascade turned off
 
 
 def rotations_in_bin(low_deg: float, high_deg: float, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -237,8 +239,8 @@ def measure_latency(
     hybrid in the network-first order, the network's ``nn.Module`` path), with the 1-min load average
     before and after each regime; plus the bare model forward passes."""
     timed = dict(estimators)
-    if "hybrid" in timed:
-        timed["hybrid (network first)"] = PoseEstimator(
+    if "hybrid" in timed and NETWORK_FIRST not in timed:
+        timed[NETWORK_FIRST] = PoseEstimator(
             method="hybrid", model=network.model, class_names=network.class_names, cascade_fitness=None
         )
     if "network" in timed:
@@ -250,7 +252,7 @@ def measure_latency(
         ratios = {}
         for old, new in (
             ("hybrid_reference", "hybrid"),
-            ("hybrid (network first)", "hybrid"),
+            (NETWORK_FIRST, "hybrid"),
             ("network (nn.Module path)", "network"),
         ):
             if old in per_pair and new in per_pair:
@@ -308,7 +310,16 @@ def main() -> None:
     parser.add_argument(
         "--methods",
         nargs="+",
-        default=["network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference"],
+        default=[
+            "network",
+            "icp",
+            "symmetric_icp",
+            "fpfh_ransac",
+            "hybrid",
+            NETWORK_FIRST,
+            "hybrid_reference",
+        ],
+        help=f"PoseEstimator methods, and {NETWORK_FIRST!r}: the fast hybrid with the cascade off",
     )
     parser.add_argument("--output", type=Path, default=Path("benchmarks/results/pose_estimation.md"))
     parser.add_argument(
@@ -326,7 +337,12 @@ def main() -> None:
         m: (
             network
             if m == "network"
-            else PoseEstimator(method=m, model=network.model, class_names=network.class_names)
+            else PoseEstimator(
+                method="hybrid" if m == NETWORK_FIRST else m,
+                model=network.model,
+                class_names=network.class_names,
+                cascade_fitness=None if m == NETWORK_FIRST else CASCADE_FITNESS,
+            )
         )
         for m in args.methods
     }
