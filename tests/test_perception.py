@@ -458,13 +458,21 @@ def test_inference_twin_reproduces_the_shipped_network():
         twin(a[..., :3], b[..., :3])
 
 
-def test_batched_symmetric_icp_agrees_with_the_reference():
-    rng = np.random.default_rng(12)
-    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(2.0, 8.0, size=6)), rng)
-    meshes = [random_satellite_mesh(rng).normalized() for _ in range(3)] + [cube_mesh().normalized()] * 3
+def _satellite_and_cube_pairs(seed: int, n_each: int, max_deg: float):
+    """``n_each`` satellite then ``n_each`` cube pairs rotated by 2..max_deg deg, stacked (a, b), the
+    true rotations and initial guesses 3 deg off the truth."""
+    rng = np.random.default_rng(seed)
+    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(2.0, max_deg, size=2 * n_each)), rng)
+    meshes = [random_satellite_mesh(rng).normalized() for _ in range(n_each)]
+    meshes += [cube_mesh().normalized()] * n_each
     pairs = [sample_pair(m, r, rng, 128, 0.01) for m, r in zip(meshes, rotations)]
     a, b = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-    init = random_rotations_with_angle(np.deg2rad(np.full(6, 3.0)), rng) @ rotations
+    init = random_rotations_with_angle(np.deg2rad(np.full(2 * n_each, 3.0)), rng) @ rotations
+    return a, b, rotations, init
+
+
+def test_batched_symmetric_icp_agrees_with_the_reference():
+    a, b, rotations, init = _satellite_and_cube_pairs(12, 3, 8.0)
     rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, init, chunk=4)
     reference = [symmetric_icp_register(a[i], b[i], init[i]) for i in range(6)]
     angles = np.rad2deg(angular_distance(rotation, np.stack([r.rotation for r in reference])))
@@ -502,12 +510,7 @@ def test_fast_hybrid_matches_the_reference_hybrid():
 
 
 def test_symmetric_icp_pair_equals_the_batched_refinement():
-    rng = np.random.default_rng(14)
-    rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(2.0, 40.0, size=4)), rng)
-    meshes = [random_satellite_mesh(rng).normalized() for _ in range(2)] + [cube_mesh().normalized()] * 2
-    pairs = [sample_pair(m, r, rng, 128, 0.01) for m, r in zip(meshes, rotations)]
-    a, b = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-    init = random_rotations_with_angle(np.deg2rad(np.full(4, 3.0)), rng) @ rotations
+    a, b, _, init = _satellite_and_cube_pairs(14, 2, 40.0)
     for start in (None, init):
         rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, start)
         for k in range(4):

@@ -24,7 +24,9 @@ points in every frame.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -215,6 +217,22 @@ def soft_correspondence_covariance(
     return torch.einsum("bni,bnj->bij", weights * (matched - matched_mean), source - source_mean)
 
 
+def _run_shared(fn: Callable[[torch.Tensor], Any], cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> Any:
+    """Run a weight-shared stage on both clouds: one pass when their sizes agree, else one each.
+
+    Returns ``(out_a, out_b)``, or for a stage returning a tuple, the tuple of ``(a, b)`` pairs.
+    """
+    if cloud_a.shape[1] == cloud_b.shape[1]:
+        out = fn(torch.cat([cloud_a, cloud_b], dim=0))
+        if isinstance(out, tuple):
+            return tuple(o.chunk(2, dim=0) for o in out)
+        return out.chunk(2, dim=0)
+    out_a, out_b = fn(cloud_a), fn(cloud_b)
+    if isinstance(out_a, tuple):
+        return tuple(zip(out_a, out_b))
+    return out_a, out_b
+
+
 class RelativeRotationNet(nn.Module):
     """Siamese PointNet: ``(cloud_a, cloud_b) -> (R, logits, P_c)`` with ``R`` in SO(3) taking a to b.
 
@@ -261,28 +279,16 @@ class RelativeRotationNet(nn.Module):
                 f"got {cloud_a.shape[-1]} and {cloud_b.shape[-1]}"
             )
 
-    def _shared(self, module: nn.Module, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
-        """Run a shared module on both clouds (one pass when the sizes agree)."""
-        if cloud_a.shape[1] == cloud_b.shape[1]:
-            out = module(torch.cat([cloud_a, cloud_b], dim=0))
-            if isinstance(out, tuple):
-                return tuple(o.chunk(2, dim=0) for o in out)
-            return out.chunk(2, dim=0)
-        out_a, out_b = module(cloud_a), module(cloud_b)
-        if isinstance(out_a, tuple):
-            return tuple(zip(out_a, out_b))
-        return out_a, out_b
-
     def _matrices(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """``(M_head (B, 3, 3), M_corr (B, 3, 3) or None, P_c (B, latent))``."""
         self._check(cloud_a, cloud_b)
-        feature_a, feature_b = self._shared(self.encoder, cloud_a, cloud_b)
+        feature_a, feature_b = _run_shared(self.encoder, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
         covariance = None
         if self.descriptor is not None:
-            descriptors, contexts = self._shared(self.descriptor, cloud_a, cloud_b)
+            descriptors, contexts = _run_shared(self.descriptor, cloud_a, cloud_b)
             (descriptor_a, descriptor_b), (context_a, context_b) = descriptors, contexts
             parts += [context_a, context_b]
             weight_logits = self.match_weight(descriptor_a).squeeze(-1)
@@ -482,17 +488,6 @@ class InferenceRotationNet:
         descriptor = _apply(d["out_rest"], x)
         return nn.functional.normalize(descriptor, dim=-1), context
 
-    def _shared(self, fn, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
-        if cloud_a.shape[1] == cloud_b.shape[1]:
-            out = fn(torch.cat([cloud_a, cloud_b], dim=0))
-            if isinstance(out, tuple):
-                return tuple(o.chunk(2, dim=0) for o in out)
-            return out.chunk(2, dim=0)
-        out_a, out_b = fn(cloud_a), fn(cloud_b)
-        if isinstance(out_a, tuple):
-            return tuple(zip(out_a, out_b))
-        return out_a, out_b
-
     def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
         channels = self.config.in_channels
         if cloud_a.shape[0] != cloud_b.shape[0]:
@@ -501,11 +496,11 @@ class InferenceRotationNet:
             raise ValueError(
                 f"clouds must have {channels} channels, got {cloud_a.shape[-1]} and {cloud_b.shape[-1]}"
             )
-        feature_a, feature_b = self._shared(self._encode, cloud_a, cloud_b)
+        feature_a, feature_b = _run_shared(self._encode, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
         covariance = None
         if self.descriptor is not None:
-            (descriptor_a, descriptor_b), (context_a, context_b) = self._shared(
+            (descriptor_a, descriptor_b), (context_a, context_b) = _run_shared(
                 self._describe, cloud_a, cloud_b
             )
             parts += [context_a, context_b]
