@@ -529,6 +529,14 @@ def latency_lines(latency: dict) -> list[str]:
     return lines
 
 
+def _method_table(first_column: str, rows: dict[str, dict], methods: list[str]) -> list[str]:
+    """Markdown table: one row per case, one :func:`_cell` per method."""
+    header = ["| " + first_column + " | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    return header + [
+        f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |" for key, row in rows.items()
+    ]
+
+
 def write_report(results: dict, output: Path) -> None:
     output.parent.mkdir(parents=True, exist_ok=True)
     output.with_suffix(".json").write_text(json.dumps(results, indent=1))
@@ -548,11 +556,8 @@ def write_report(results: dict, output: Path) -> None:
         "",
         "## By relative-rotation magnitude (objects never seen in training)",
         "",
-        "| bin | " + " | ".join(methods) + " |",
-        "|---|" + "---|" * len(methods),
+        *_method_table("bin", results["magnitude"], methods),
     ]
-    for key, row in results["magnitude"].items():
-        lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
     lines += [
         "",
         "## By spin speed, frame interval dt = 0.05 s (the tracking task)",
@@ -560,11 +565,8 @@ def write_report(results: dict, output: Path) -> None:
         "Cube: the paper's target (24 symmetries; per-frame rotations here stay far below 45 deg). "
         "Satellite: a freshly drawn procedural satellite per pair (proportions never seen in training).",
         "",
-        "| target, speed | " + " | ".join(methods) + " |",
-        "|---|" + "---|" * len(methods),
+        *_method_table("target, speed", results["spin"], methods),
     ]
-    for key, row in results["spin"].items():
-        lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
     lines += [
         "",
         "## Partial LiDAR-like views (ray-cast, self-occluded)",
@@ -574,11 +576,8 @@ def write_report(results: dict, output: Path) -> None:
         "above, then open3d preprocessing (outlier removal, normals estimated and oriented to the sensor, "
         "farthest-point sampling to 128). The network was trained on full-surface samples only.",
         "",
-        "| case | " + " | ".join(methods) + " |",
-        "|---|" + "---|" * len(methods),
+        *_method_table("case", results["partial"], methods),
     ]
-    for key, row in results["partial"].items():
-        lines.append(f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |")
     if results.get("cascade_accepted"):
         lines += [
             "",

@@ -352,9 +352,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
                 # Innovation gate: nearly symmetric objects make single estimates flip by ~180 deg;
                 # such an outlier is treated as a failed estimate (the filter coasts) instead of
                 # corrupting the orientation that every later estimate builds on.
+                from sb3_cher.perception.rotations import angular_distance
+
                 expected = self.predictor.spin_filter.rotation_over(t - self._last_good_time)
-                cosine = (np.trace(expected.T @ relative) - 1.0) / 2.0
-                deviation = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+                deviation = float(np.degrees(angular_distance(expected, relative)))
                 if deviation > self.estimate_gate_deg:
                     raise ValueError(f"estimate rejected: {deviation:.1f} deg from the predicted rotation")
             return relative @ self._last_good_orientation

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cher.common.figures import pyplot, save_figure
+
 #: Sources of the rotation estimate offered by the demo (see ``SpaceRobotDualArmTracking-v0``).
 DEMO_ROTATION_SOURCES = ("icp", "estimator", "true")
 #: Prediction horizon (steps) chosen by ``sb3-cher experiment tracking`` for the CHER policy.
@@ -101,10 +103,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _plot_errors(path: Path, trace: Any, metrics: dict[str, float], title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
     ax.plot(trace.time, trace.e1, lw=1, label="$e_1$ (left arm)")
@@ -122,16 +121,11 @@ def _plot_errors(path: Path, trace: Any, metrics: dict[str, float], title: str) 
     ax.set_ylim(0, max(0.2, float(np.quantile(trace.error_sum, 0.98)) * 1.1))
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def _snapshot_strip(path: Path, frames: list[np.ndarray], times: list[float]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     cols = min(3, len(frames))
     rows = -(-len(frames) // cols)
@@ -142,9 +136,7 @@ def _snapshot_strip(path: Path, frames: list[np.ndarray], times: list[float]) ->
         ax.imshow(frame)
         ax.set_title(f"t = {t:.2f} s", fontsize=8)
     fig.suptitle("red / green: true grasp points (left / right arm); yellow: predicted", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def demo_main(argv: Sequence[str]) -> int:

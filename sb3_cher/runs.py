@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_cher.common.figures import pyplot, save_figure
+
 
 @dataclass
 class RunCurves:
@@ -99,10 +101,7 @@ def rolling(values: np.ndarray, window: int = 20) -> np.ndarray:
 
 def plot_learning_curves(curves: dict[str, RunCurves], path: str | Path, title: str = "") -> None:
     """Plot evaluation success and training e1/e2 against env steps and wall-clock (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7))
     for name, c in curves.items():
@@ -128,6 +127,4 @@ def plot_learning_curves(curves: dict[str, RunCurves], path: str | Path, title: 
         ax.set_xlabel("wall-clock (min)")
     axes[0, 0].legend()
     axes[1, 0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, title)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import math
 import pathlib
+import zipfile
 from collections import deque
 from typing import Any, ClassVar, TypeVar
 
@@ -15,7 +16,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.save_util import json_to_data, load_from_zip_file, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
@@ -697,16 +698,28 @@ def _with_critic_layout(
     if custom_objects and "policy_kwargs" in custom_objects:
         return custom_objects
     start = path.tell() if isinstance(path, io.BufferedIOBase) else None
-    data, params, _ = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
+    # the small "data" entry first: the weights are read only for files that lack the layout
+    stream = path if start is not None else open_path(path, "r", verbose=0, suffix="zip")
+    try:
+        with zipfile.ZipFile(stream) as archive:  # type: ignore[arg-type]
+            data = json_to_data(archive.read("data").decode(), custom_objects=custom_objects)
+    finally:
+        if start is None:
+            stream.close()  # type: ignore[union-attr]
+        else:
+            path.seek(start)  # type: ignore[union-attr]
+    policy_kwargs = dict(data.get("policy_kwargs") or {})
+    if "share_cost_trunk" in policy_kwargs:
+        return custom_objects
+    _, params, _ = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
     if start is not None:
         path.seek(start)  # type: ignore[union-attr]
-    policy_kwargs = dict((data or {}).get("policy_kwargs") or {})
     policy_state = (params or {}).get("policy", {})
     last_weights = sorted(
         (key for key in policy_state if key.startswith("critic.layers.") and key.endswith(".weight")),
         key=lambda key: int(key.split(".")[2]),
     )
-    if "share_cost_trunk" in policy_kwargs or not last_weights:
+    if not last_weights:
         return custom_objects
     policy_kwargs["share_cost_trunk"] = policy_state[last_weights[-1]].shape[-1] == 2
     return {**(custom_objects or {}), "policy_kwargs": policy_kwargs}

@@ -123,6 +123,22 @@ def output_dir(args: argparse.Namespace) -> Path:
     return path
 
 
+def experiment_parser(experiment: str, description: str | None) -> argparse.ArgumentParser:
+    """The option parser of ``sb3-cher experiment EXPERIMENT``, its module docstring as help."""
+    return argparse.ArgumentParser(
+        prog=f"sb3-cher experiment {experiment}",
+        description=description,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+
+
+def page_header(
+    title: str, image: str, image_alt: str, experiment: str, argv: Sequence[str], details: dict[str, Any]
+) -> list[str]:
+    """Markdown lines opening a results page: title, its plot, then :func:`provenance`."""
+    return [f"# {title}", "", f"![{image_alt}]({image})", "", *provenance(experiment, argv, details)]
+
+
 def provenance(experiment: str, argv: Sequence[str], details: dict[str, Any]) -> list[str]:
     """Markdown lines saying which command, budget, seeds and machine made a result file."""
     from sb3_cher.version import __version__

@@ -16,13 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.experiments.callbacks import read_curve
 from sb3_cher.experiments.common import (
     add_training_arguments,
     budget_details,
+    experiment_parser,
     failed_lines,
     output_dir,
-    provenance,
+    page_header,
     train_algorithms,
 )
 from sb3_cher.experiments.registry import REFERENCE_KEY, Algorithm, get_task
@@ -48,10 +50,7 @@ def stack(curves: list[dict[str, np.ndarray]], column: str) -> np.ndarray:
 
 
 def plot(algorithms: list[Algorithm], outcomes: list[RunOutcome], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     groups = {
         "A: baselines and CHER-P (λp=0.5)": [
@@ -86,18 +85,11 @@ def plot(algorithms: list[Algorithm], outcomes: list[RunOutcome], path: Path, ti
             ax.set_ylabel(ylabel)
             ax.set_title(f"{group}: {ylabel}", fontsize=9)
         axes[row, 0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, title)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="sb3-cher experiment fig3",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    parser = experiment_parser("fig3", __doc__)
     add_training_arguments(parser)
     return parser
 
@@ -131,8 +123,8 @@ def main(argv: list[str]) -> int:
                         f"{c['success_rate'][i]:.3f}",
                     ]
                 )
-    lines = [f"# Fig. 3 on {task.eval_env}: learning curves", "", "![Fig. 3](fig3.png)", ""]
-    lines += provenance("fig3", argv, details)
+    title = f"Fig. 3 on {task.eval_env}: learning curves"
+    lines = page_header(title, "fig3.png", "Fig. 3", "fig3", argv, details)
     lines += [
         "",
         "Last point of each curve (the final model on the curve's test episodes), mean ± std over seeds:",

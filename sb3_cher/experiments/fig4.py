@@ -25,7 +25,8 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from sb3_cher.experiments.common import output_dir, provenance
+from sb3_cher.common.figures import pyplot, save_figure
+from sb3_cher.experiments.common import experiment_parser, output_dir, page_header
 
 ENV_ID = "SpaceRobotDualArm-v0"
 SUCCESS_DISTANCE = 0.05
@@ -114,10 +115,7 @@ def summarise(trajectories: np.ndarray) -> dict[str, Any]:
 def plot(
     pairs: list[dict[str, Any]], masses: list[dict[str, Any]], dt: float, path: Path, title: str
 ) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     for i, pair in enumerate(pairs):
@@ -146,10 +144,7 @@ def plot(
         ax.set_xlabel("time in the episode (s)")
         ax.set_ylabel("distance to target (m)")
         ax.legend(fontsize=6, ncol=2)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, title)
 
 
 def metres(mean: float, std: float | None = None) -> str:
@@ -162,11 +157,7 @@ def metres(mean: float, std: float | None = None) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="sb3-cher experiment fig4",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    parser = experiment_parser("fig4", __doc__)
     parser.add_argument(
         "--model", default="auto", help="auto | run folder | model .zip | shipped name | controller"
     )
@@ -255,8 +246,8 @@ def main(argv: list[str]) -> int:
         f"{mass_episodes} "
         f"episodes each (seeds {args.seed}..{args.seed + mass_episodes - 1}, nominal start, no noise)",
     }
-    lines = [f"# Fig. 4 on {ENV_ID}: robustness of the trained policy", "", "![Fig. 4](fig4.png)", ""]
-    lines += provenance("fig4", argv, details)
+    title = f"Fig. 4 on {ENV_ID}: robustness of the trained policy"
+    lines = page_header(title, "fig4.png", "Fig. 4", "fig4", argv, details)
     lines += [
         "",
         "## a) Random start/target pairs",

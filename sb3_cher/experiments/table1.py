@@ -17,12 +17,15 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.experiments.common import (
     add_training_arguments,
     budget_details,
+    experiment_parser,
     failed_lines,
     mean_std,
     output_dir,
+    page_header,
     provenance,
     train_algorithms,
 )
@@ -144,10 +147,7 @@ def check_claims(rows: dict[str, dict[str, float]]) -> list[str]:
 
 
 def plot(rows: dict[str, dict[str, float]], labels: dict[str, str], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     keys = list(rows)
     x = np.arange(len(keys))
@@ -187,18 +187,11 @@ def plot(rows: dict[str, dict[str, float]], labels: dict[str, str], path: Path, 
     for ax in axes:
         ax.set_xticks(x, [labels[k] for k in keys], rotation=30, ha="right", fontsize=8)
         ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, title)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="sb3-cher experiment table1",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    parser = experiment_parser("table1", __doc__)
     add_training_arguments(parser)
     parser.add_argument("--no-model-based", action="store_true", help="leave out the model-based rows")
     return parser
@@ -239,8 +232,8 @@ def main(argv: list[str]) -> int:
             rows[controller.key]["seeds"] = float("nan")
             labels[controller.key], kinds[controller.key] = controller.label, "model-based"
 
-    lines = [f"# Table 1 on {task.eval_env}", "", "![Table 1](table1.png)", ""]
-    lines += provenance("table1", argv, details)
+    title = f"Table 1 on {task.eval_env}"
+    lines = page_header(title, "table1.png", "Table 1", "table1", argv, details)
     lines += [
         "",
         "Final errors e1, e2 (m) and episodic cost (Eq. 8, sum of c_t) of the final model on the test "

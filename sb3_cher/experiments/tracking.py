@@ -40,6 +40,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
+from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.tracking.bounds import (
     convergence_time_bound,
     measured_convergence_time,
@@ -268,9 +269,10 @@ def make_controller(name: str, env: gym.Env) -> Policy:
 
 # ------------------------------------------------------------------- the experiment
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        prog="sb3-cher experiment tracking",
-        description="Track target points on a spinning satellite at several spin speeds (Fig. 5b).",
+    from sb3_cher.experiments.common import experiment_parser
+
+    parser = experiment_parser(
+        "tracking", "Track target points on a spinning satellite at several spin speeds (Fig. 5b)."
     )
     parser.add_argument("--quick", action="store_true", help="2 speeds, 1 seed, 60 steps: a check (~1 min)")
     parser.add_argument("--seeds", type=int, default=None, help="episodes per speed (default 2; quick 1)")
@@ -353,10 +355,7 @@ def _fmt(value: float, digits: int = 3) -> str:
 
 
 def _plot(path: Path, cells: dict[str, dict[float, list[EpisodeTrace]]], metrics: dict, speeds) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from sb3_cher.tracking.so3 import plane_basis
 
@@ -406,9 +405,7 @@ def _plot(path: Path, cells: dict[str, dict[float, list[EpisodeTrace]]], metrics
         if j == 0:
             ax.set_ylabel("rotation plane $y$ (m)")
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: Sequence[str]) -> int:
