@@ -473,19 +473,42 @@ def _satellite_and_cube_pairs(seed: int, n_each: int, max_deg: float):
 
 def test_batched_symmetric_icp_agrees_with_the_reference():
     a, b, rotations, init = _satellite_and_cube_pairs(12, 3, 8.0)
-    rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, init, chunk=4)
+    rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, init)
     reference = [symmetric_icp_register(a[i], b[i], init[i]) for i in range(6)]
     angles = np.rad2deg(angular_distance(rotation, np.stack([r.rotation for r in reference])))
-    assert angles.max() < 0.01  # float32 vs float64, same algorithm and stopping rules
+    # Same algorithm, stopping rules and precision (float64); the compiled search scans only the slab
+    # within the match distance, which must find the same matches as the reference's full search.
+    assert angles.max() < 1e-6
     assert np.allclose(fitness, [r.fitness for r in reference])
-    assert np.allclose(rmse, [r.inlier_rmse for r in reference], atol=1e-5)
-    assert np.allclose(translation, np.stack([r.translation for r in reference]), atol=1e-4)
+    assert np.allclose(rmse, [r.inlier_rmse for r in reference], atol=1e-9)
+    assert np.allclose(translation, np.stack([r.translation for r in reference]), atol=1e-9)
     # Both recover the truth on these easy pairs; so does open3d's point-to-plane ICP, less closely.
     assert np.median(np.rad2deg(angular_distance(rotation, rotations))) < 1.5
     open3d = np.stack([icp_register(a[i], b[i], init[i]).rotation for i in range(6)])
     assert np.median(np.rad2deg(angular_distance(rotation, open3d))) < 3.0
     with pytest.raises(ValueError, match="need"):
         batched_symmetric_icp(a[..., :3], b[..., :3])
+
+
+def test_compiled_point_pair_features_equal_the_torch_features():
+    from sb3_cher.perception.kernels import point_pair_features_kernel
+    from sb3_cher.perception.pointnet import invariant_point_features
+
+    rng = np.random.default_rng(16)
+    clouds = np.stack([sample_pair(random_satellite_mesh(rng).normalized(), np.eye(3), rng, 128, 0.01)[0]])
+    clouds = np.concatenate([clouds, clouds[:, ::-1]]).astype(np.float32)  # reordered copy: same sets
+    pair, point = point_pair_features_kernel(clouds, 12)
+    expected_pair, expected_point = invariant_point_features(torch.from_numpy(clouds), 12)
+    assert pair.shape == (2, 128, 12, 4) and point.shape == (2, 128, 2)
+    assert np.allclose(point, expected_point.numpy(), atol=1e-6)
+    # The neighbours are unordered: compare each point's features sorted by neighbour distance.
+    order = np.argsort(pair[..., 0], axis=2)[..., None]
+    expected = expected_pair.numpy()
+    expected_order = np.argsort(expected[..., 0], axis=2)[..., None]
+    assert np.allclose(
+        np.take_along_axis(pair, order, 2), np.take_along_axis(expected, expected_order, 2), atol=1e-5
+    )
+    assert np.allclose(pair[1], pair[0, ::-1], atol=1e-6)
 
 
 def test_fast_hybrid_matches_the_reference_hybrid():

@@ -32,7 +32,6 @@ from sb3_cher.perception.icp import (
     batched_symmetric_icp,
     fpfh_ransac_register,
     icp_register,
-    symmetric_icp_pair,
     symmetric_icp_register,
 )
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
@@ -177,13 +176,9 @@ class PoseEstimator:
     # ------------------------------------------------------------------ preparation
     def _prepare(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a, b = validate_pair(cloud_a, cloud_b)
-        a, b = a.astype(np.float64), b.astype(np.float64)
         if a.shape[1] == 3:
-            a, b = estimate_normals(a), estimate_normals(b)
-        else:  # normals given: make them unit length
-            a[:, 3:] /= np.linalg.norm(a[:, 3:], axis=1, keepdims=True)
-            b[:, 3:] /= np.linalg.norm(b[:, 3:], axis=1, keepdims=True)
-        a, b, _ = normalize_pair(a, b)
+            a, b = estimate_normals(a.astype(np.float64)), estimate_normals(b.astype(np.float64))
+        a, b, _ = normalize_pair(a, b, unit_normals=True)
         return a, b
 
     def _thin(self, cloud: np.ndarray) -> np.ndarray:
@@ -236,24 +231,18 @@ class PoseEstimator:
         self, pairs: list[tuple[np.ndarray, np.ndarray]], init: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fast refinement of every pair from ``init`` ``(B, 3, 3)`` (identity if ``None``):
-        ``(rotations (B, 3, 3), fitness (B,), inlier RMSE (B,))``. Equally sized pairs go through
-        :func:`batched_symmetric_icp` together; a lone pair through :func:`symmetric_icp_pair` (same
-        result, about half the cost at batch 1)."""
+        ``(rotations (B, 3, 3), fitness (B,), inlier RMSE (B,))``, each group of equally sized pairs in one
+        :func:`batched_symmetric_icp` call."""
         rotation = np.empty((len(pairs), 3, 3))
         fitness, rmse = np.empty(len(pairs)), np.empty(len(pairs))
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (a, b) in enumerate(pairs):
             groups.setdefault((len(a), len(b)), []).append(i)
-        config = self.refinement_config
         for indices in groups.values():
-            if len(indices) == 1:
-                k = indices[0]
-                result = symmetric_icp_pair(*pairs[k], None if init is None else init[k], config)
-                rotation[k], fitness[k], rmse[k] = result.rotation, result.fitness, result.inlier_rmse
-                continue
             a = np.stack([pairs[i][0] for i in indices])
             b = np.stack([pairs[i][1] for i in indices])
-            r, _, f, e = batched_symmetric_icp(a, b, None if init is None else init[indices], config)
+            start = None if init is None else init[indices]
+            r, _, f, e = batched_symmetric_icp(a, b, start, self.refinement_config)
             rotation[indices], fitness[indices], rmse[indices] = r, f, e
         return rotation, fitness, rmse
 

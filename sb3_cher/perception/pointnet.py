@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from sb3_cher.perception.kernels import point_pair_features_kernel
 from sb3_cher.perception.rotations import project_to_so3
 
 
@@ -380,35 +381,13 @@ def _apply(layers: list[Layer], x: torch.Tensor) -> torch.Tensor:
 
 
 def _invariant_point_features_fast(cloud: torch.Tensor, neighbors: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`invariant_point_features` for inference: the neighbours (points and normals together) are
-    gathered by one ``index_select`` on the flattened batch rather than by advanced indexing, and the
-    distances of the k-NN search come from one batched matrix product. Same values up to round-off and
-    the order of the (max-pooled, hence unordered) neighbours."""
-    batch, count, channels = cloud.shape
-    points, normals = cloud[..., :3], cloud[..., 3:6]
-    k = min(neighbors, count - 1)
-    square = (points * points).sum(-1)
-    # |p_j|^2 - 2 p_i . p_j orders the neighbours of i like |p_i - p_j|^2.
-    distances = torch.baddbmm(square.unsqueeze(1), points, points.transpose(1, 2), alpha=-2.0)
-    distances.diagonal(dim1=1, dim2=2).fill_(float("inf"))
-    index = torch.from_numpy(np.argpartition(distances.numpy(), k - 1, axis=2)[..., :k])
-    flat = (index + (torch.arange(batch) * count)[:, None, None]).reshape(-1)
-    neighbour = cloud.reshape(-1, channels).index_select(0, flat).reshape(batch, count, k, channels)
-    offsets = neighbour[..., :3] - points.unsqueeze(2)
-    length = offsets.norm(dim=-1, keepdim=True).clamp_min_(1e-9)
-    normal_i, normal_j = normals.unsqueeze(2), neighbour[..., 3:6]
-    pair = torch.cat(
-        [
-            length,
-            (normal_i * offsets).sum(-1, keepdim=True) / length,
-            (normal_j * offsets).sum(-1, keepdim=True) / length,
-            (normal_i * normal_j).sum(-1, keepdim=True),
-        ],
-        dim=-1,
-    )
-    radius = points.norm(dim=-1, keepdim=True)
-    radial = (normals * points).sum(-1, keepdim=True) / radius.clamp_min(1e-9)
-    return pair, torch.cat([radius, radial], dim=-1)
+    """:func:`invariant_point_features` for inference, compiled
+    (:func:`sb3_cher.perception.kernels.point_pair_features_kernel`): one loop per point finds its
+    neighbours and writes their features, instead of a distance matrix, a partition and a dozen tensor
+    operations. Same values up to float32 round-off and the order of the (max-pooled, hence unordered)
+    neighbours."""
+    pair, point = point_pair_features_kernel(np.ascontiguousarray(cloud.numpy(), dtype=np.float32), neighbors)
+    return torch.from_numpy(pair), torch.from_numpy(point)
 
 
 def _project_so3_inference(matrices: torch.Tensor) -> torch.Tensor:

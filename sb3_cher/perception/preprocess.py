@@ -9,6 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_cher.perception.kernels import (
+    CLOUD_DEGENERATE,
+    CLOUD_NOT_FINITE,
+    CLOUD_ZERO_NORMAL,
+    cloud_status_kernel,
+)
+
 MIN_POINTS = 16  # below this neither PointNet pooling nor FPFH / ICP normals are meaningful
 
 
@@ -28,13 +35,12 @@ def validate_cloud(cloud: np.ndarray, name: str = "cloud", min_points: int = MIN
         raise ValueError(f"{name} is empty")
     if cloud.shape[0] < min_points:
         raise ValueError(f"{name} has {cloud.shape[0]} points; at least {min_points} are needed")
-    if not np.all(np.isfinite(cloud)):
+    status = cloud_status_kernel(np.ascontiguousarray(cloud, dtype=np.float64))
+    if status == CLOUD_NOT_FINITE:
         raise ValueError(f"{name} contains NaN or inf coordinates")
-    points = cloud[:, :3]
-    extent = float(np.ptp(points, axis=0).max())
-    if extent <= 1e-9 * max(1.0, float(np.abs(points).max())):
+    if status == CLOUD_DEGENERATE:
         raise ValueError(f"{name} is degenerate: all points are (nearly) equal")
-    if cloud.shape[1] == 6 and np.any(np.linalg.norm(cloud[:, 3:], axis=1) < 1e-9):
+    if status == CLOUD_ZERO_NORMAL:
         raise ValueError(f"{name} has zero-length normals in columns 3-5")
     return cloud
 

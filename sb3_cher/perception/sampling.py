@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_cher.perception.kernels import normalize_pair_kernel
 from sb3_cher.perception.objects import Mesh, ObjectSet
 from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle
 
@@ -52,23 +53,26 @@ def transform_cloud(
     return out
 
 
-def normalize_pair(cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def normalize_pair(
+    cloud_a: np.ndarray, cloud_b: np.ndarray, unit_normals: bool = False
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Centre each cloud on its own centroid and scale both by one factor, the RMS radius of the two.
 
     One common scale keeps the relative rotation unchanged (it is scale-free) while making clouds of
-    different objects comparable, as the paper does before training. Normals are left untouched.
+    different objects comparable, as the paper does before training. Normals (columns 3-5) are left as
+    they are, or made unit length with ``unit_normals``. Compiled
+    (:func:`sb3_cher.perception.kernels.normalize_pair_kernel`): one pass per cloud.
 
-    :return: ``(normalised_a, normalised_b, scale)`` where ``scale`` is the factor divided by.
+    :return: ``(normalised_a, normalised_b, scale)`` (float64 copies) where ``scale`` is the factor
+        divided by.
     """
-    a = np.array(cloud_a, dtype=np.float64, copy=True)
-    b = np.array(cloud_b, dtype=np.float64, copy=True)
-    a[:, :3] -= a[:, :3].mean(axis=0)
-    b[:, :3] -= b[:, :3].mean(axis=0)
-    scale = float(np.sqrt(0.5 * ((a[:, :3] ** 2).sum(1).mean() + (b[:, :3] ** 2).sum(1).mean())))
+    a, b, scale = normalize_pair_kernel(
+        np.ascontiguousarray(cloud_a, dtype=np.float64),
+        np.ascontiguousarray(cloud_b, dtype=np.float64),
+        unit_normals,
+    )
     if scale <= 1e-12:
         raise ValueError("degenerate clouds: all points coincide")
-    a[:, :3] /= scale
-    b[:, :3] /= scale
     return a, b, scale
 
 

@@ -1,0 +1,357 @@
+"""Compiled (numba) inner loops of the perception stack: symmetric ICP and the PointNet's k-NN features.
+
+Both work on clouds of about a hundred points, where numpy's cost is the number of array operations
+(dozens per ICP iteration, each a few microseconds) rather than arithmetic. One compiled loop over the
+``N x M`` point pairs does the nearest-neighbour search in both directions and accumulates the 6x6
+Gauss-Newton system without forming a Jacobian. Compiled functions are cached on disk (numba's
+``cache=True``), so only the first import on a machine pays the compilation (a few seconds).
+
+The Python-facing wrappers with argument checks are :func:`sb3_cher.perception.icp.symmetric_icp_pair`,
+:func:`sb3_cher.perception.icp.batched_symmetric_icp` and the PointNet's inference twin
+(:class:`sb3_cher.perception.pointnet.InferenceRotationNet`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _rodrigues_left(update: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> None:
+    """Apply the small rotation ``exp([update[:3]]x)`` and translation ``update[3:]`` on the left of the
+    pose ``(rotation, translation)``, in place: ``R <- dR R``, ``t <- dR t + dt``."""
+    x, y, z = update[0], update[1], update[2]
+    angle = math.sqrt(x * x + y * y + z * z)
+    delta = np.eye(3)
+    if angle >= 1e-12:
+        s, c = math.sin(angle), 1.0 - math.cos(angle)
+        x, y, z = x / angle, y / angle, z / angle
+        delta[0, 0] = 1.0 - c * (y * y + z * z)
+        delta[0, 1] = -s * z + c * x * y
+        delta[0, 2] = s * y + c * x * z
+        delta[1, 0] = s * z + c * x * y
+        delta[1, 1] = 1.0 - c * (x * x + z * z)
+        delta[1, 2] = -s * x + c * y * z
+        delta[2, 0] = -s * y + c * x * z
+        delta[2, 1] = s * x + c * y * z
+        delta[2, 2] = 1.0 - c * (x * x + y * y)
+    new_rotation = delta @ rotation
+    new_translation = delta @ translation
+    for r in range(3):
+        translation[r] = new_translation[r] + update[3 + r]
+        for col in range(3):
+            rotation[r, col] = new_rotation[r, col]
+
+
+@_jit
+def _transform(
+    points: np.ndarray, normals: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
+    out_points: np.ndarray, out_normals: np.ndarray,
+) -> None:  # fmt: skip
+    for i in range(points.shape[0]):
+        for r in range(3):
+            out_points[i, r] = (
+                rotation[r, 0] * points[i, 0]
+                + rotation[r, 1] * points[i, 1]
+                + rotation[r, 2] * points[i, 2]
+                + translation[r]
+            )
+            out_normals[i, r] = (
+                rotation[r, 0] * normals[i, 0]
+                + rotation[r, 1] * normals[i, 1]
+                + rotation[r, 2] * normals[i, 2]
+            )
+
+
+@_jit
+def _sorted_target(points_b: np.ndarray, normals_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Cloud b prepared for :func:`_match`: its points and normals as ``(6, M)`` rows (x, y, z, nx, ny,
+    nz) sorted along the axis of largest extent, the sorting permutation, and that axis."""
+    extent = np.empty(3)
+    for r in range(3):
+        extent[r] = points_b[:, r].max() - points_b[:, r].min()
+    axis = int(np.argmax(extent))
+    order = np.argsort(points_b[:, axis], kind="mergesort")
+    target = np.empty((6, points_b.shape[0]))
+    for m in range(points_b.shape[0]):
+        for r in range(3):
+            target[r, m] = points_b[order[m], r]
+            target[3 + r, m] = normals_b[order[m], r]
+    return target, order, axis
+
+
+@_jit
+def _match(
+    p: np.ndarray, n: np.ndarray, target: np.ndarray, order: np.ndarray, axis: int, distance: float,
+    normal_cos: float, row_best: np.ndarray, row_index: np.ndarray, col_best: np.ndarray,
+    col_index: np.ndarray,
+) -> None:  # fmt: skip
+    """Nearest normal-compatible neighbours both ways, within ``distance``: for each point i of
+    (transformed) a the nearest point ``row_index[i]`` of b at squared distance ``row_best[i]``, and for
+    each point j of b the nearest point ``col_index[j]`` of a; a pair counts only if its normals' cosine
+    is at least ``normal_cos`` and it is nearer than ``distance`` (``inf``, index -1, where there is none).
+    That is the brute-force search's answer for every match ICP keeps (it keeps only matches nearer than
+    ``distance``), found by scanning only the slab ``|x_j - x_i| <= distance`` of b sorted along one axis
+    (:func:`_sorted_target`): a fifth to a tenth of the points of a unit-radius cloud."""
+    count_a = p.shape[0]
+    limit = distance * distance
+    keys = target[axis]
+    col_best[:] = np.inf
+    col_index[:] = -1
+    for i in range(count_a):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        key = p[i, axis]
+        low = np.searchsorted(keys, key - distance, side="left")
+        high = np.searchsorted(keys, key + distance, side="right")
+        best, best_j = np.inf, -1
+        for m in range(low, high):
+            dx, dy, dz = px - target[0, m], py - target[1, m], pz - target[2, m]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= limit or nx * target[3, m] + ny * target[4, m] + nz * target[5, m] < normal_cos:
+                continue
+            j = order[m]
+            if d2 < best or (d2 == best and j < best_j):  # ties: the lowest index, as numpy's argmin
+                best, best_j = d2, j
+            if d2 < col_best[j] or (d2 == col_best[j] and i < col_index[j]):
+                col_best[j] = d2
+                col_index[j] = i
+        row_best[i], row_index[i] = best, best_j
+
+
+@_jit
+def _set_row(rows: np.ndarray, r: int, lever: np.ndarray, normal: np.ndarray, residual: float) -> None:
+    """Row ``r`` of the stacked system ``[J | r]``: ``J = [lever x normal, normal]``."""
+    rows[r, 0] = lever[1] * normal[2] - lever[2] * normal[1]
+    rows[r, 1] = lever[2] * normal[0] - lever[0] * normal[2]
+    rows[r, 2] = lever[0] * normal[1] - lever[1] * normal[0]
+    rows[r, 3], rows[r, 4], rows[r, 5] = normal[0], normal[1], normal[2]
+    rows[r, 6] = residual
+
+
+@_jit
+def _point_to_plane(p: np.ndarray, q: np.ndarray, normal: np.ndarray) -> float:
+    return (p[0] - q[0]) * normal[0] + (p[1] - q[1]) * normal[1] + (p[2] - q[2]) * normal[2]
+
+
+@_jit
+def symmetric_icp_kernel(
+    points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
+    init: np.ndarray, stages: np.ndarray, max_iterations: int, tolerance: float,
+) -> tuple[np.ndarray, np.ndarray, float, float]:  # fmt: skip
+    """Symmetric, normal-compatible point-to-plane ICP of one pair (float64 throughout), the algorithm of
+    :func:`sb3_cher.perception.icp.symmetric_icp_register`: per stage ``(distance, normal_cos)`` of
+    ``stages`` (``(S, 2)``) at most ``max_iterations`` Gauss-Newton steps on the residuals
+    ``(p_i - q_j) . n_j`` (a to b, lever ``p_i``) and ``(p_i - q_j) . n_i`` (b to a, lever ``q_j``) of the
+    matches nearer than ``distance``; a stage ends when the update is below ``tolerance`` or fewer than 6
+    matches remain. Returns ``(rotation, translation, fitness, inlier_rmse)``, scored at the coarsest
+    stage (share of a's points with a compatible match, RMS point-to-plane residual of those)."""
+    count_a, count_b = points_a.shape[0], points_b.shape[0]
+    rotation = init.copy()
+    mean_a, mean_b = np.zeros(3), np.zeros(3)
+    for i in range(count_a):
+        mean_a += points_a[i]
+    for j in range(count_b):
+        mean_b += points_b[j]
+    translation = mean_b / count_b - rotation @ (mean_a / count_a)
+    target, order, axis = _sorted_target(points_b, normals_b)
+    p, n = np.empty((count_a, 3)), np.empty((count_a, 3))
+    row_best, row_index = np.empty(count_a), np.empty(count_a, dtype=np.int64)
+    col_best, col_index = np.empty(count_b), np.empty(count_b, dtype=np.int64)
+    # One row per possible match (a -> b, then b -> a); unmatched rows stay zero.
+    rows = np.empty((count_a + count_b, 7))
+    ridge = 1e-9 * np.eye(6)
+    for stage in range(stages.shape[0]):
+        distance, normal_cos = stages[stage, 0], stages[stage, 1]
+        for _ in range(max_iterations):
+            _transform(points_a, normals_a, rotation, translation, p, n)
+            _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
+            rows[:] = 0.0
+            matches = 0
+            for i in range(count_a):
+                if row_index[i] >= 0:
+                    j = row_index[i]
+                    _set_row(rows, i, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
+                    matches += 1
+            for j in range(count_b):
+                if col_index[j] >= 0:
+                    i = col_index[j]
+                    _set_row(rows, count_a + j, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
+                    matches += 1
+            if matches < 6:
+                break
+            system = rows.T @ rows
+            update = -np.linalg.solve(system[:6, :6] + ridge, system[:6, 6:].copy())[:, 0]
+            _rodrigues_left(update, rotation, translation)
+            if math.sqrt(update @ update) < tolerance:
+                break
+    coarsest = 0
+    for stage in range(stages.shape[0]):
+        if stages[stage, 0] > stages[coarsest, 0]:
+            coarsest = stage
+    distance, normal_cos = stages[coarsest, 0], stages[coarsest, 1]
+    _transform(points_a, normals_a, rotation, translation, p, n)
+    _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
+    kept, squares = 0, 0.0
+    for i in range(count_a):
+        if row_index[i] >= 0:
+            j = row_index[i]
+            squares += _point_to_plane(p[i], points_b[j], normals_b[j]) ** 2
+            kept += 1
+    if kept == 0:
+        return rotation, translation, 0.0, np.inf
+    return rotation, translation, kept / count_a, math.sqrt(squares / kept)
+
+
+@_jit
+def batched_symmetric_icp_kernel(
+    points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
+    init: np.ndarray, stages: np.ndarray, max_iterations: int, tolerance: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """:func:`symmetric_icp_kernel` for ``B`` equally sized pairs (``(B, N, 3)`` arrays, ``init``
+    ``(B, 3, 3)``), one after the other: ``(rotations, translations, fitness, inlier_rmse)``."""
+    batch = points_a.shape[0]
+    rotations, translations = np.empty((batch, 3, 3)), np.empty((batch, 3))
+    fitness, rmse = np.empty(batch), np.empty(batch)
+    for k in range(batch):
+        rotation, translation, fit, error = symmetric_icp_kernel(
+            points_a[k], normals_a[k], points_b[k], normals_b[k], init[k], stages, max_iterations, tolerance
+        )
+        rotations[k], translations[k], fitness[k], rmse[k] = rotation, translation, fit, error
+    return rotations, translations, fitness, rmse
+
+
+@_jit
+def _nearest_neighbors(points: np.ndarray, k: int, out: np.ndarray) -> None:
+    """The ``k`` nearest other points of every point of ``points`` ``(N, 3)`` (exact squared distances),
+    into ``out`` ``(N, k)``, unordered: per point one (vectorised) row of distances, then one pass that
+    keeps the ``k`` smallest in a sorted list. (Measured here on 128-point clouds: faster than a sweep
+    along a sorted axis, whose unpredictable branches cost more than the distances it skips.)"""
+    count = points.shape[0]
+    xs, ys, zs = points[:, 0].copy(), points[:, 1].copy(), points[:, 2].copy()
+    distances = np.empty(count)
+    best = np.empty(k)
+    index = np.empty(k, dtype=np.int64)
+    for i in range(count):
+        px, py, pz = xs[i], ys[i], zs[i]
+        for j in range(count):
+            dx, dy, dz = xs[j] - px, ys[j] - py, zs[j] - pz
+            distances[j] = dx * dx + dy * dy + dz * dz
+        distances[i] = np.inf  # a point is not its own neighbour
+        for m in range(k):  # seed the sorted list with the first k (insertion sort)
+            d2, slot = distances[m], m
+            while slot > 0 and best[slot - 1] > d2:
+                best[slot], index[slot] = best[slot - 1], index[slot - 1]
+                slot -= 1
+            best[slot], index[slot] = d2, m
+        bound = best[k - 1]
+        for j in range(k, count):
+            d2 = distances[j]
+            if d2 < bound:
+                slot = k - 1
+                while slot > 0 and best[slot - 1] > d2:
+                    best[slot], index[slot] = best[slot - 1], index[slot - 1]
+                    slot -= 1
+                best[slot], index[slot] = d2, j
+                bound = best[k - 1]
+        out[i] = index
+
+
+@_jit
+def point_pair_features_kernel(cloud: np.ndarray, neighbors: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation-invariant features of centred ``(B, N, 6)`` float32 clouds (points and unit normals), as
+    :func:`sb3_cher.perception.pointnet.invariant_point_features`: for each of the ``k`` nearest other
+    points ``j`` of point ``i`` (:func:`_nearest_neighbors`; ``k = min(neighbors, N - 1)``, unordered),
+    the point-pair feature ``(|d|, n_i . d^, n_j . d^, n_i . n_j)`` with ``d = p_j - p_i``,
+    ``(B, N, k, 4)``; and per point ``(|p_i|, n_i . p_i^)``, ``(B, N, 2)``."""
+    batch, count = cloud.shape[0], cloud.shape[1]
+    k = min(neighbors, count - 1)
+    pair = np.empty((batch, count, k, 4), dtype=np.float32)
+    point = np.empty((batch, count, 2), dtype=np.float32)
+    index = np.empty((count, k), dtype=np.int64)
+    for b in range(batch):
+        c = cloud[b]
+        _nearest_neighbors(c[:, :3].astype(np.float64), k, index)
+        for i in range(count):
+            px, py, pz = np.float64(c[i, 0]), np.float64(c[i, 1]), np.float64(c[i, 2])
+            nx, ny, nz = c[i, 3], c[i, 4], c[i, 5]
+            for m in range(k):
+                j = index[i, m]
+                dx, dy, dz = c[j, 0] - px, c[j, 1] - py, c[j, 2] - pz
+                length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+                mx, my, mz = c[j, 3], c[j, 4], c[j, 5]
+                pair[b, i, m, 0] = length
+                pair[b, i, m, 1] = (nx * dx + ny * dy + nz * dz) / length
+                pair[b, i, m, 2] = (mx * dx + my * dy + mz * dz) / length
+                pair[b, i, m, 3] = nx * mx + ny * my + nz * mz
+            radius = math.sqrt(px * px + py * py + pz * pz)
+            point[b, i, 0] = radius
+            point[b, i, 1] = (nx * px + ny * py + nz * pz) / max(radius, 1e-9)
+    return pair, point
+
+
+#: Codes of :func:`cloud_status_kernel`.
+CLOUD_OK, CLOUD_NOT_FINITE, CLOUD_DEGENERATE, CLOUD_ZERO_NORMAL = 0, 1, 2, 3
+
+
+@_jit
+def cloud_status_kernel(cloud: np.ndarray) -> int:
+    """What is wrong with an ``(N, 3|6)`` float64 cloud, in one pass: :data:`CLOUD_NOT_FINITE` (a NaN or
+    inf anywhere), :data:`CLOUD_DEGENERATE` (largest extent of the points at most ``1e-9`` of their
+    largest magnitude, or of 1), :data:`CLOUD_ZERO_NORMAL` (a normal shorter than ``1e-9``), else
+    :data:`CLOUD_OK`."""
+    count, channels = cloud.shape
+    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    magnitude = 1.0
+    zero_normal = False
+    for i in range(count):
+        for c in range(channels):
+            if not math.isfinite(cloud[i, c]):
+                return CLOUD_NOT_FINITE
+        for r in range(3):
+            value = cloud[i, r]
+            low[r], high[r] = min(low[r], value), max(high[r], value)
+            magnitude = max(magnitude, abs(value))
+        if channels == 6:
+            norm2 = cloud[i, 3] ** 2 + cloud[i, 4] ** 2 + cloud[i, 5] ** 2
+            zero_normal |= norm2 < 1e-18
+    if (high - low).max() <= 1e-9 * magnitude:
+        return CLOUD_DEGENERATE
+    return CLOUD_ZERO_NORMAL if zero_normal else CLOUD_OK
+
+
+@_jit
+def normalize_pair_kernel(
+    cloud_a: np.ndarray, cloud_b: np.ndarray, unit_normals: bool
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`sb3_cher.perception.sampling.normalize_pair` of two float64 clouds in one pass each: copies
+    centred on their own centroids and divided by the common RMS radius (``scale``, returned; 0 when all
+    points coincide); with ``unit_normals`` the normals (columns 3-5) are also made unit length."""
+    out = (cloud_a.copy(), cloud_b.copy())
+    squares = 0.0
+    for cloud in out:
+        count = cloud.shape[0]
+        mean = np.zeros(3)
+        for i in range(count):
+            mean += cloud[i, :3]
+        mean /= count
+        total = 0.0
+        for i in range(count):
+            for r in range(3):
+                cloud[i, r] -= mean[r]
+                total += cloud[i, r] ** 2
+            if unit_normals:
+                norm = math.sqrt(cloud[i, 3] ** 2 + cloud[i, 4] ** 2 + cloud[i, 5] ** 2)
+                for r in range(3, 6):
+                    cloud[i, r] /= norm
+        squares += 0.5 * total / count
+    scale = math.sqrt(squares)
+    if scale > 1e-12:
+        for cloud in out:
+            cloud[:, :3] /= scale
+    return out[0], out[1], scale
