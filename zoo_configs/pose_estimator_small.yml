@@ -1,0 +1,31 @@
+# Smaller PointNet relative-rotation estimator (Module II): encoder 64-128-256 and latent 256-256
+# instead of 64-128-512 and 512-256 (a third of the weights, for CPU latency), otherwise the same
+# training as pose_estimator.yml. Trained by
+#   python -m sb3_cher.perception.train --config zoo_configs/pose_estimator_small.yml --seed 0 --output runs/pose_small
+# Keys are sb3_cher.perception.train.TrainConfig fields.
+steps: 3000
+batch_size: 32
+learning_rate: 0.001
+final_learning_rate: 0.00001
+classification_weight: 0.1
+num_points: 128
+noise_std: [0.0, 0.02]          # point noise per pair, in object RMS radii
+# Half the pairs in the tracking regime (0.5-2.5 rad/s at dt = 0.05 s is 1.4-7.2 deg per frame).
+rotation_weights: [0.5, 0.25, 0.25]
+rotation_max_deg: [12.0, 60.0, 180.0]   # 180 = uniform over SO(3)
+n_random_train: 100
+n_random_test: 40
+named_test: [bunny, mug, stone]
+eval_pairs: 256
+eval_every: 250
+checkpoint_every: 250
+log_every: 50
+num_threads: 1
+model:
+  encoder_channels: [64, 128, 256]
+  latent_dims: [256, 256]
+  head_hidden: 128
+  dropout: 0.3
+  correspondence: true          # invariant soft-correspondence branch (false = the paper's branch only)
+  neighbors: 12
+  descriptor_channels: [32, 128, 64]
