@@ -95,14 +95,15 @@ class PoseEstimator:
 
     :param method: ``"network"`` (the PointNet); ``"icp"`` (open3d point-to-plane ICP from the identity,
         the classical baseline for small rotations); ``"symmetric_icp"`` (this package's symmetric,
-        normal-compatible point-to-plane ICP from the identity, :func:`symmetric_icp_register`);
+        normal-compatible point-to-plane ICP from the identity, :func:`symmetric_icp_register`'s algorithm
+        run compiled, :func:`batched_symmetric_icp`);
         ``"fpfh_ransac"`` (open3d global registration, then open3d ICP); ``"hybrid"`` (the network's
         estimate and the identity refined by symmetric ICP, :meth:`_refine`: the network finds the
-        basin, ICP the last degree), run on the fast inference path (:class:`InferenceRotationNet`,
-        :func:`batched_symmetric_icp`, whole batches at once); or ``"hybrid_reference"``, the same
-        hybrid on the original path (the ``nn.Module`` forward and one float64
-        :func:`symmetric_icp_register` call per candidate and pair), kept as the reference the fast path
-        is measured and tested against.
+        basin, ICP the last degree), run on the fast inference path (:class:`InferenceRotationNet` with
+        compiled k-NN features, compiled :func:`batched_symmetric_icp`, whole batches at once); or
+        ``"hybrid_reference"``, the same hybrid on the original path (the ``nn.Module`` forward and one
+        numpy :func:`symmetric_icp_register` call per candidate and pair), kept as the reference the fast
+        path is measured and tested against.
     :param model: the network for ``"network"``/``"hybrid"``; the shipped weights when ``None``.
     :param class_names: class names of the model's classification head.
     :param num_points: clouds with more points are thinned to this many (farthest-point sampling) before
@@ -228,10 +229,14 @@ class PoseEstimator:
         return best.rotation
 
     def _symmetric_icp(
-        self, pairs: list[tuple[np.ndarray, np.ndarray]], init: np.ndarray | None
+        self,
+        pairs: list[tuple[np.ndarray, np.ndarray]],
+        init: np.ndarray | None,
+        config: SymmetricICPConfig | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The fast refinement of every pair from ``init`` ``(B, 3, 3)`` (identity if ``None``):
-        ``(rotations (B, 3, 3), fitness (B,), inlier RMSE (B,))``, each group of equally sized pairs in one
+        """Compiled symmetric ICP of every pair from ``init`` ``(B, 3, 3)`` (identity if ``None``) with
+        ``config`` (the hybrid's fast :attr:`refinement_config` if ``None``): ``(rotations (B, 3, 3),
+        fitness (B,), inlier RMSE (B,))``, each group of equally sized pairs in one
         :func:`batched_symmetric_icp` call."""
         rotation = np.empty((len(pairs), 3, 3))
         fitness, rmse = np.empty(len(pairs)), np.empty(len(pairs))
@@ -242,7 +247,7 @@ class PoseEstimator:
             a = np.stack([pairs[i][0] for i in indices])
             b = np.stack([pairs[i][1] for i in indices])
             start = None if init is None else init[indices]
-            r, _, f, e = batched_symmetric_icp(a, b, start, self.refinement_config)
+            r, _, f, e = batched_symmetric_icp(a, b, start, config or self.refinement_config)
             rotation[indices], fitness[indices], rmse[indices] = r, f, e
         return rotation, fitness, rmse
 
@@ -305,9 +310,7 @@ class PoseEstimator:
         if self.method == "icp":
             return np.stack([icp_register(a, b, config=self.icp_config).rotation for a, b in pairs])
         if self.method == "symmetric_icp":
-            return np.stack(
-                [symmetric_icp_register(a, b, None, self.symmetric_icp_config).rotation for a, b in pairs]
-            )
+            return self._symmetric_icp(pairs, None, self.symmetric_icp_config)[0]
         return np.stack(
             [fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config).rotation for a, b in pairs]
         )
