@@ -229,37 +229,52 @@ def batched_symmetric_icp_kernel(
 @_jit
 def _nearest_neighbors(points: np.ndarray, k: int, out: np.ndarray) -> None:
     """The ``k`` nearest other points of every point of ``points`` ``(N, 3)`` (exact squared distances),
-    into ``out`` ``(N, k)``, unordered: per point one (vectorised) row of distances, then one pass that
-    keeps the ``k`` smallest in a sorted list. (Measured here on 128-point clouds: faster than a sweep
-    along a sorted axis, whose unpredictable branches cost more than the distances it skips.)"""
+    into ``out`` ``(N, k)``, nearest first.
+
+    Per point: one vectorised row of distances; the candidates within a bound (1.5 times the previous
+    point's k-th distance, doubled until at least ``k`` fall inside: on a sampled surface neighbouring
+    radii are alike) are compacted without branches; only those go through the sorted list of the ``k``
+    nearest. Measured on 128-point clouds: 43 us against 120 us for the sorted list over every point and
+    157-357 us for a sweep along a sorted axis, whose unpredictable branches cost more than the distances
+    it skips."""
     count = points.shape[0]
     xs, ys, zs = points[:, 0].copy(), points[:, 1].copy(), points[:, 2].copy()
     distances = np.empty(count)
+    candidates = np.empty(count, dtype=np.int64)
     best = np.empty(k)
     index = np.empty(k, dtype=np.int64)
+    bound = np.inf
     for i in range(count):
         px, py, pz = xs[i], ys[i], zs[i]
         for j in range(count):
             dx, dy, dz = xs[j] - px, ys[j] - py, zs[j] - pz
             distances[j] = dx * dx + dy * dy + dz * dz
         distances[i] = np.inf  # a point is not its own neighbour
-        for m in range(k):  # seed the sorted list with the first k (insertion sort)
-            d2, slot = distances[m], m
-            while slot > 0 and best[slot - 1] > d2:
+        while True:
+            found = 0
+            for j in range(count):  # write every index, advance only for those inside the bound
+                candidates[found] = j
+                found += distances[j] <= bound
+            if found >= k:
+                break
+            bound *= 2.0
+        filled = 0
+        for c in range(found):
+            j = candidates[c]
+            d2 = distances[j]
+            if filled < k:
+                slot = filled
+                filled += 1
+            elif d2 < best[k - 1]:
+                slot = k - 1
+            else:
+                continue
+            while slot > 0 and best[slot - 1] > d2:  # insertion into the sorted list
                 best[slot], index[slot] = best[slot - 1], index[slot - 1]
                 slot -= 1
-            best[slot], index[slot] = d2, m
-        bound = best[k - 1]
-        for j in range(k, count):
-            d2 = distances[j]
-            if d2 < bound:
-                slot = k - 1
-                while slot > 0 and best[slot - 1] > d2:
-                    best[slot], index[slot] = best[slot - 1], index[slot - 1]
-                    slot -= 1
-                best[slot], index[slot] = d2, j
-                bound = best[k - 1]
+            best[slot], index[slot] = d2, j
         out[i] = index
+        bound = 1.5 * best[k - 1]
 
 
 @_jit
