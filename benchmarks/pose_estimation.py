@@ -17,9 +17,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
+import shlex
+import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -35,7 +38,7 @@ from sb3_cher.perception import (
     random_satellite_mesh,
     render_partial_view,
 )
-from sb3_cher.perception.estimator import CASCADE_FITNESS
+from sb3_cher.perception.estimator import CASCADE_FITNESS, pretrained_weights_path
 from sb3_cher.perception.objects import default_object_split
 from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle, rotation_angle
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, sample_pair
@@ -301,6 +304,23 @@ def measure_latency(
     }
 
 
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def invocation() -> str:
+    """The command line this run was started with (what reproduces the report)."""
+    return "OMP_NUM_THREADS=1 python " + " ".join(shlex.quote(arg) for arg in sys.argv)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped ones)")
@@ -332,7 +352,8 @@ def main() -> None:
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
 
-    network = PoseEstimator.pretrained(method="network", path=args.weights)
+    weights = args.weights or pretrained_weights_path()
+    network = PoseEstimator.pretrained(method="network", path=weights)
     estimators = {
         m: (
             network
@@ -353,9 +374,8 @@ def main() -> None:
         results["latency_ms"] = measure_latency(
             estimators, network, test_meshes, args.noise, rng, repeats=args.latency_repeats
         )
-        results["meta"]["latency_command"] = (
-            "OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --latency-only "
-            + datetime.now(timezone.utc).strftime("(%Y-%m-%d %H:%M UTC)")
+        results["meta"]["latency_command"] = f"{invocation()} " + datetime.now(timezone.utc).strftime(
+            "(%Y-%m-%d %H:%M UTC)"
         )
         print("latency", json.dumps(results["latency_ms"]))
         write_report(results, args.output)
@@ -445,8 +465,8 @@ def main() -> None:
     print("classification", json.dumps(results["classification"]))
 
     results["meta"] = {
-        "command": "OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py "
-        + f"--pairs-per-bin {args.pairs_per_bin} --noise {args.noise} --seed {args.seed}",
+        "command": invocation(),
+        "weights": f"{_shown_path(weights)} (SHA-256 {_sha256(weights)[:16]})",
         "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M"),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, "
         f"torch {torch.__version__}, 1 torch thread",
@@ -547,7 +567,8 @@ def write_report(results: dict, output: Path) -> None:
         "",
         f"Command: `{meta['command']}`  ",
         f"Date (UTC): {meta['date_utc']}; machine: {meta['machine']} "
-        f"(1-min load average at the end: {meta['load_average_1min_at_end']:.1f}).",
+        f"(1-min load average at the end: {meta['load_average_1min_at_end']:.1f}).  ",
+        f"Weights: {meta.get('weights', 'the shipped ones')}.",
         "",
         f"Clouds: {meta['points_per_frame']} points per frame, each frame its own surface samples, "
         f"Gaussian point noise {meta['noise_std']} (object RMS radius = 1). Angular error = geodesic angle "

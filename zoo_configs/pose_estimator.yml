@@ -1,5 +1,8 @@
-# PointNet relative-rotation estimator (Module II), trained by
+# The shipped PointNet relative-rotation estimator (Module II): encoder 64-128-256 and latent 256-256
+# instead of the 64-128-512 and 512-256 of ablations/pose_estimator_wide (44 % of the weights, for CPU
+# latency), otherwise the same training. Trained by
 #   python -m sb3_cher.perception.train --config zoo_configs/pose_estimator.yml --seed 0 --output runs/pose
+# (the shipped weights were trained from this file under its first name, pose_estimator_small.yml).
 # Keys are sb3_cher.perception.train.TrainConfig fields.
 steps: 3000
 batch_size: 32
@@ -20,8 +23,8 @@ checkpoint_every: 250
 log_every: 50
 num_threads: 1
 model:
-  encoder_channels: [64, 128, 512]
-  latent_dims: [512, 256]
+  encoder_channels: [64, 128, 256]
+  latent_dims: [256, 256]
   head_hidden: 128
   dropout: 0.3
   correspondence: true          # invariant soft-correspondence branch (false = the paper's branch only)

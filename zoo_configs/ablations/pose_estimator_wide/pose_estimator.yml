@@ -1,7 +1,8 @@
-# Smaller PointNet relative-rotation estimator (Module II): encoder 64-128-256 and latent 256-256
-# instead of 64-128-512 and 512-256 (a third of the weights, for CPU latency), otherwise the same
-# training as pose_estimator.yml. Trained by
-#   python -m sb3_cher.perception.train --config zoo_configs/pose_estimator_small.yml --seed 0 --output runs/pose_small
+# The previously shipped, wider PointNet relative-rotation estimator (Module II; replaced by the narrower
+# zoo_configs/pose_estimator.yml on 2026-12-13, see sb3_cher/pretrained/pose_estimator.md; until then this
+# file was zoo_configs/pose_estimator.yml). Trained by
+#   python -m sb3_cher.perception.train --config zoo_configs/ablations/pose_estimator_wide/pose_estimator.yml \
+#     --seed 0 --output runs/pose_wide
 # Keys are sb3_cher.perception.train.TrainConfig fields.
 steps: 3000
 batch_size: 32
@@ -22,8 +23,8 @@ checkpoint_every: 250
 log_every: 50
 num_threads: 1
 model:
-  encoder_channels: [64, 128, 256]
-  latent_dims: [256, 256]
+  encoder_channels: [64, 128, 512]
+  latent_dims: [512, 256]
   head_hidden: 128
   dropout: 0.3
   correspondence: true          # invariant soft-correspondence branch (false = the paper's branch only)
