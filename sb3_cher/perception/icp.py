@@ -153,7 +153,8 @@ def fpfh_ransac_register(
 
 @dataclass
 class SymmetricICPConfig:
-    """Symmetric point-to-plane ICP with normal-compatible correspondences (numpy, for small clouds).
+    """Symmetric point-to-plane ICP with normal-compatible correspondences, for small clouds (the numpy
+    reference :func:`symmetric_icp_register`; compiled: :func:`batched_symmetric_icp`).
 
     Each stage is ``(max correspondence distance, minimum cosine between matched normals)``, coarse to
     fine, in normalised units. Rejecting matches whose normals disagree is what removes the bias of
