@@ -1,13 +1,16 @@
-"""Compiled (numba) inner loops of the perception stack: symmetric ICP and the PointNet's k-NN features.
+"""Compiled (numba) inner loops of the perception stack: symmetric ICP, the PointNet's k-NN features,
+and the input checks and normalisation every estimator call makes.
 
-Both work on clouds of about a hundred points, where numpy's cost is the number of array operations
-(dozens per ICP iteration, each a few microseconds) rather than arithmetic. One compiled loop over the
-``N x M`` point pairs does the nearest-neighbour search in both directions and accumulates the 6x6
-Gauss-Newton system without forming a Jacobian. Compiled functions are cached on disk (numba's
-``cache=True``), so only the first import on a machine pays the compilation (a few seconds).
+All work on clouds of about a hundred points, where numpy's cost is the number of array operations
+(dozens per ICP iteration, each a few microseconds) rather than arithmetic. The ICP's nearest-neighbour
+search scans, for each point, only the slab of the other cloud (sorted along its longest axis) within
+the match distance, in both directions at once; the 6x6 Gauss-Newton system comes from one product of
+the stacked residual rows. Compiled functions are cached on disk (numba's ``cache=True``), so only the
+first run on a machine pays the compilation (about 30 s on the development machine).
 
 The Python-facing wrappers with argument checks are :func:`sb3_cher.perception.icp.symmetric_icp_pair`,
-:func:`sb3_cher.perception.icp.batched_symmetric_icp` and the PointNet's inference twin
+:func:`sb3_cher.perception.icp.batched_symmetric_icp`, :func:`sb3_cher.perception.preprocess.validate_cloud`,
+:func:`sb3_cher.perception.sampling.normalize_pair` and the PointNet's inference twin
 (:class:`sb3_cher.perception.pointnet.InferenceRotationNet`).
 """
 
@@ -53,6 +56,7 @@ def _transform(
     points: np.ndarray, normals: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
     out_points: np.ndarray, out_normals: np.ndarray,
 ) -> None:  # fmt: skip
+    """``out_points = points R^T + t`` and ``out_normals = normals R^T``, in place."""
     for i in range(points.shape[0]):
         for r in range(3):
             out_points[i, r] = (
