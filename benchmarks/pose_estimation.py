@@ -374,9 +374,8 @@ def main() -> None:
         results["latency_ms"] = measure_latency(
             estimators, network, test_meshes, args.noise, rng, repeats=args.latency_repeats
         )
-        results["meta"]["latency_command"] = f"{invocation()} " + datetime.now(timezone.utc).strftime(
-            "(%Y-%m-%d %H:%M UTC)"
-        )
+        results["meta"]["latency_command"] = invocation()
+        results["meta"]["latency_date_utc"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M")
         print("latency", json.dumps(results["latency_ms"]))
         write_report(results, args.output)
         return
@@ -612,7 +611,11 @@ def write_report(results: dict, output: Path) -> None:
         ]
     lines += latency_lines(results["latency_ms"])
     if "latency_command" in results["meta"]:
-        lines.append(f"Latency re-measured with `{results['meta']['latency_command']}`.")
+        when = results["meta"].get("latency_date_utc")
+        lines.append(
+            f"Latency re-measured with `{results['meta']['latency_command']}`"
+            + (f" ({when} UTC)." if when else ".")
+        )
     cls = results["classification"]
     lines += [
         "",
