@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_cher.perception.kernels import batched_symmetric_icp_kernel, symmetric_icp_kernel
+from sb3_cher.perception.kernels import batched_symmetric_icp_kernel
 from sb3_cher.perception.preprocess import estimate_normals, to_open3d
 
 
@@ -277,9 +277,9 @@ def batched_symmetric_icp(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`symmetric_icp_register` for a batch of equally sized pairs, compiled
     (:func:`sb3_cher.perception.kernels.batched_symmetric_icp_kernel`): the same algorithm, stopping
-    rules and score, pair by pair, with brute-force nearest normal-compatible neighbours in both
-    directions in one loop over the ``N x M`` point pairs and the 6x6 Gauss-Newton system accumulated
-    directly.
+    rules, precision (float64) and score, pair by pair; the nearest-neighbour search scans only the
+    points within the match distance along one sorted axis, which finds the same matches. What
+    ``"symmetric_icp"`` and ``"hybrid"`` run.
 
     :param clouds_a: ``(B, N, 6)`` normalised source clouds with unit normals.
     :param clouds_b: ``(B, M, 6)`` normalised target clouds with unit normals.
@@ -311,21 +311,16 @@ def symmetric_icp_pair(
     init: np.ndarray | None = None,
     config: SymmetricICPConfig | None = None,
 ) -> RegistrationResult:
-    """:func:`symmetric_icp_register` for one pair, compiled
-    (:func:`sb3_cher.perception.kernels.symmetric_icp_kernel`): the same algorithm, stopping rules and
-    score. What ``"hybrid"`` runs.
+    """:func:`batched_symmetric_icp` for one pair, on 2-D arrays.
 
     :param cloud_a: ``(N, 6)`` normalised source cloud with unit normals.
     :param cloud_b: ``(M, 6)`` normalised target cloud with unit normals.
     :param init: ``(3, 3)`` initial rotation (identity if ``None``).
     :param config: stages, iterations and tolerance (:class:`SymmetricICPConfig`).
     """
-    config = config or SymmetricICPConfig()
     a, b = np.asarray(cloud_a), np.asarray(cloud_b)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
         raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
-    rotation = np.eye(3) if init is None else np.ascontiguousarray(np.asarray(init, dtype=np.float64)[:3, :3])
-    result = symmetric_icp_kernel(
-        *_split_clouds(a, b), rotation, _stages(config), int(config.max_iterations), float(config.tolerance)
-    )
-    return RegistrationResult(*result)
+    start = None if init is None else np.asarray(init, dtype=np.float64)[None, :3, :3]
+    rotation, translation, fitness, rmse = batched_symmetric_icp(a[None], b[None], start, config)
+    return RegistrationResult(rotation[0], translation[0], float(fitness[0]), float(rmse[0]))

@@ -8,8 +8,9 @@ the match distance, in both directions at once; the 6x6 Gauss-Newton system come
 the stacked residual rows. Compiled functions are cached on disk (numba's ``cache=True``), so only the
 first run on a machine pays the compilation (about 30 s on the development machine).
 
-The Python-facing wrappers with argument checks are :func:`sb3_cher.perception.icp.symmetric_icp_pair`,
-:func:`sb3_cher.perception.icp.batched_symmetric_icp`, :func:`sb3_cher.perception.preprocess.validate_cloud`,
+The Python-facing wrappers with argument checks are :func:`sb3_cher.perception.icp.batched_symmetric_icp`
+(and its one-pair form :func:`sb3_cher.perception.icp.symmetric_icp_pair`),
+:func:`sb3_cher.perception.preprocess.validate_cloud`,
 :func:`sb3_cher.perception.sampling.normalize_pair` and the PointNet's inference twin
 (:class:`sb3_cher.perception.pointnet.InferenceRotationNet`).
 """
