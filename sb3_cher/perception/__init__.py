@@ -13,6 +13,7 @@ open3d is imported lazily (only by the functions that need it).
 
 from sb3_cher.perception.estimator import (
     METHODS,
+    PoseEstimate,
     PoseEstimator,
     load_weights,
     pretrained_weights_path,
@@ -75,6 +76,7 @@ __all__ = [
     "PairGenerator",
     "PointNetConfig",
     "PointNetEncoder",
+    "PoseEstimate",
     "PoseEstimator",
     "RegistrationResult",
     "RelativeRotationNet",

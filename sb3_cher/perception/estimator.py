@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -32,10 +33,17 @@ from sb3_cher.perception.icp import (
     batched_symmetric_icp,
     fpfh_ransac_register,
     icp_register,
+    symmetric_icp_pair,
     symmetric_icp_register,
 )
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
-from sb3_cher.perception.preprocess import MIN_POINTS, estimate_normals, farthest_point_indices, validate_pair
+from sb3_cher.perception.preprocess import (
+    MIN_POINTS,
+    check_not_degenerate,
+    estimate_normals,
+    farthest_point_indices,
+    validate_pair,
+)
 from sb3_cher.perception.rotations import rotation_axis_angle
 from sb3_cher.perception.sampling import normalize_pair
 
@@ -54,6 +62,28 @@ CASCADE_FITNESS = 0.8
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
 PRETRAINED_FILE = "pose_estimator.pt"
+
+
+@dataclass
+class PoseEstimate:
+    """One registration of cloud a to cloud b: ``cloud_b ~ rotation @ cloud_a + translation``.
+
+    :param rotation: ``(3, 3)`` rotation taking a to b.
+    :param translation: ``(3,)`` translation, in the clouds' own (unnormalised) coordinates.
+    :param fitness: share of a's points with a normal-compatible match in b after the alignment, at the
+        refinement's coarsest match distance (0-1; :func:`~sb3_cher.perception.icp.symmetric_icp_register`).
+        ``nan`` for methods that do not score their fit.
+    :param source: ``"icp"`` (refined from ``init`` or the identity, the network not called),
+        ``"network"`` (the network's estimate, refined by ICP for the hybrid), or the method's name for
+        the classical baselines.
+    :param network_calls: forward passes of the network this estimate took (0 or 1).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    fitness: float
+    source: str
+    network_calls: int
 
 
 def pretrained_weights_path() -> Path:
@@ -124,6 +154,8 @@ class PoseEstimator:
         candidates when symmetric ICP matches at least this share of the points (a converged fit
         measured 0.65-0.86 on test objects, a diverged one about 0.45).
     :param switch_margin: how much better another candidate's fit must be to replace it.
+    :param max_input_points: every input cloud is first thinned to at most this many points (uniformly,
+        fixed seed), before normal estimation, ICP and the network.
     """
 
     def __init__(
@@ -140,11 +172,17 @@ class PoseEstimator:
         switch_margin: float = 0.1,
         cascade_fitness: float | None = CASCADE_FITNESS,
         cascade_rmse: float | None = None,
+        max_input_points: int = 1024,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
         if num_points < MIN_POINTS:
             raise ValueError(f"num_points must be at least {MIN_POINTS}, got {num_points}")
+        if int(max_input_points) != max_input_points or max_input_points < num_points:
+            raise ValueError(
+                f"max_input_points must be an integer >= num_points ({num_points}), got {max_input_points}"
+            )
+        self.max_input_points = int(max_input_points)
         self.method = method
         self.num_points = int(num_points)
         self.icp_config = icp_config or ICPConfig()
@@ -175,12 +213,36 @@ class PoseEstimator:
         return cls(method=method, model=model, class_names=names, **kwargs)
 
     # ------------------------------------------------------------------ preparation
-    def _prepare(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _thin_input(self, cloud: np.ndarray) -> np.ndarray:
+        """At most :attr:`max_input_points` points, drawn uniformly (fixed seed), before any other stage:
+        normal estimation, ICP and the network all cost at least linear, ICP quadratic, time in the
+        points, and a few hundred points already pin a rotation down."""
+        if len(cloud) <= self.max_input_points:
+            return cloud
+        keep = np.random.default_rng(0).choice(len(cloud), size=self.max_input_points, replace=False)
+        return cloud[np.sort(keep)]
+
+    def _prepare_scaled(
+        self, cloud_a: np.ndarray, cloud_b: np.ndarray, viewpoint: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """Validated, thinned, normalised pair and how to undo the normalisation:
+        ``(a, b, centroid_a, centroid_b, scale)`` with ``a = (cloud_a - centroid_a) / scale``."""
         a, b = validate_pair(cloud_a, cloud_b)
+        a, b = self._thin_input(a), self._thin_input(b)
         if a.shape[1] == 3:
-            a, b = estimate_normals(a.astype(np.float64)), estimate_normals(b.astype(np.float64))
-        a, b, _ = normalize_pair(a, b, unit_normals=True)
-        return a, b
+            a = estimate_normals(a.astype(np.float64), viewpoint=viewpoint)
+            b = estimate_normals(b.astype(np.float64), viewpoint=viewpoint)
+        check_not_degenerate(a, "cloud_a")
+        check_not_degenerate(b, "cloud_b")
+        centroid_a = a[:, :3].astype(np.float64).mean(axis=0)
+        centroid_b = b[:, :3].astype(np.float64).mean(axis=0)
+        a, b, scale = normalize_pair(a, b, unit_normals=True)
+        return a, b, centroid_a, centroid_b, scale
+
+    def _prepare(
+        self, cloud_a: np.ndarray, cloud_b: np.ndarray, viewpoint: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        return self._prepare_scaled(cloud_a, cloud_b, viewpoint)[:2]
 
     def _thin(self, cloud: np.ndarray) -> np.ndarray:
         if len(cloud) <= self.num_points:
@@ -315,13 +377,84 @@ class PoseEstimator:
             [fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config).rotation for a, b in pairs]
         )
 
-    def relative_rotation(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> np.ndarray:
+    def _refine_one(self, a: np.ndarray, b: np.ndarray, start: np.ndarray | None) -> tuple:
+        """Fast symmetric ICP of one normalised pair from ``start``: ``(rotation, translation, fitness)``."""
+        result = symmetric_icp_pair(a, b, start, self.refinement_config)
+        return result.rotation, result.translation, result.fitness
+
+    def estimate(
+        self,
+        cloud_a: np.ndarray,
+        cloud_b: np.ndarray,
+        init: np.ndarray | None = None,
+        viewpoint: np.ndarray | None = None,
+    ) -> PoseEstimate:
+        """Register cloud a to cloud b: rotation, translation, fit score and which stage produced it.
+
+        For ``"hybrid"``, symmetric ICP first refines ``init`` (a guess of the rotation, e.g. a tracker's
+        prediction; the identity if ``None``); a fit matching at least ``cascade_fitness`` of the points
+        is accepted without the network (``source="icp"``). Otherwise the network's estimate is refined
+        too and kept unless the first fit is ``switch_margin`` better (``source="network"``). Without a
+        cascade (``cascade_fitness=None``) the network always runs. ``"symmetric_icp"`` and ``"icp"``
+        refine ``init``; ``"network"`` ignores it (a global estimate).
+
+        :param cloud_a: ``(N, 3)`` or ``(N, 6)`` float array, frame a (any frame, position and scale).
+        :param cloud_b: ``(M, 3)`` or ``(M, 6)`` float array of the same dtype and width, frame b.
+        :param init: ``(3, 3)`` rotation guess taking a to b.
+        :param viewpoint: the sensor's position (3,), to orient estimated normals of ``(N, 3)`` clouds
+            towards it (a partial scan has no inside to point away from).
+        :raises ValueError: on empty, too small, non-finite, degenerate or mismatched clouds or a bad
+            ``init``.
+        """
+        start = None
+        if init is not None:
+            start = np.asarray(init, dtype=np.float64)
+            if start.shape != (3, 3) or not np.all(np.isfinite(start)):
+                raise ValueError(f"init must be a finite (3, 3) rotation, got shape {start.shape}")
+            if np.abs(start @ start.T - np.eye(3)).max() > 1e-4 or np.linalg.det(start) < 0:
+                raise ValueError("init is not a rotation matrix (orthonormal with determinant +1)")
+        if viewpoint is not None:
+            viewpoint = np.asarray(viewpoint, dtype=np.float64)
+            if viewpoint.shape != (3,) or not np.all(np.isfinite(viewpoint)):
+                raise ValueError(f"viewpoint must be a finite (3,) position, got {viewpoint!r}")
+        a, b, centroid_a, centroid_b, scale = self._prepare_scaled(cloud_a, cloud_b, viewpoint)
+        calls, source = 0, self.method
+        if self.method in ("hybrid", "hybrid_reference", "symmetric_icp"):
+            rotation, translation, fitness = self._refine_one(a, b, start)
+            source = "icp"
+            if self.method != "symmetric_icp" and (
+                self.cascade_fitness is None or fitness < self.cascade_fitness
+            ):
+                calls = 1
+                r_net, t_net, f_net = self._refine_one(a, b, self._network([(a, b)])[0])
+                if f_net >= self.accept_fitness or not fitness > f_net + self.switch_margin:
+                    rotation, translation, fitness, source = r_net, t_net, f_net, "network"
+        elif self.method == "network":
+            calls, source = 1, "network"
+            rotation, translation, fitness = self._network([(a, b)])[0], np.zeros(3), float("nan")
+        elif self.method == "icp":
+            result = icp_register(a, b, init=start, config=self.icp_config)
+            rotation, translation, fitness = result.rotation, result.translation, result.fitness
+        else:
+            result = fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config)
+            rotation, translation, fitness = result.rotation, result.translation, result.fitness
+        # Undo the normalisation: b = scale * b' + c_b and b' = R a' + t' with a' = (a - c_a) / scale.
+        translation = centroid_b - rotation @ centroid_a + scale * np.asarray(translation, dtype=np.float64)
+        return PoseEstimate(np.asarray(rotation), translation, float(fitness), source, calls)
+
+    def relative_rotation(
+        self, cloud_a: np.ndarray, cloud_b: np.ndarray, init: np.ndarray | None = None
+    ) -> np.ndarray:
         """Rotation ``(3, 3)`` taking cloud a to cloud b (see the module docstring for the convention).
 
         :param cloud_a: ``(N, 3)`` or ``(N, 6)`` float array, frame a.
         :param cloud_b: ``(M, 3)`` or ``(M, 6)`` float array of the same dtype and width, frame b.
+        :param init: a rotation guess to refine first (see :meth:`estimate`); ``None``: the batched path
+            of :meth:`relative_rotations` for one pair.
         :raises ValueError: on empty, too small, non-finite, degenerate or mismatched clouds.
         """
+        if init is not None:
+            return self.estimate(cloud_a, cloud_b, init=init).rotation
         return self._estimate([self._prepare(cloud_a, cloud_b)])[0]
 
     def relative_rotations(

@@ -61,6 +61,37 @@ def validate_pair(
     return a, b
 
 
+#: Below this ratio of a cloud's smallest to largest principal spread (standard deviations), that
+#: direction counts as flat: a ratio of 1e-3 is a 1 mm thick slab on a 1 m object, far below LiDAR noise.
+FLAT_RATIO = 1e-3
+#: A flat cloud whose two in-plane spreads agree within this ratio is treated as a disc: its rotation
+#: about the plane's normal is not observable from the points (a square gives a 4-fold ambiguity, a
+#: disc none at all), so an estimate would be a confident guess.
+DISC_RATIO = 0.9
+
+
+def check_not_degenerate(cloud: np.ndarray, name: str = "cloud") -> None:
+    """Refuse clouds from which a relative rotation cannot be determined.
+
+    :raises ValueError: if the points lie on a line (the rotation about it is free) or on a flat disc
+        (the rotation about its normal is free); see :data:`FLAT_RATIO` and :data:`DISC_RATIO`.
+    """
+    points = np.asarray(cloud, dtype=np.float64)[:, :3]
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(points.T)), 0.0))[::-1]  # descending
+    if spread[0] <= 0:
+        raise ValueError(f"{name} is degenerate: all points are (nearly) equal")
+    if spread[1] < FLAT_RATIO * spread[0]:
+        raise ValueError(
+            f"{name} is degenerate: its points are collinear (spreads {spread[0]:.3g}, {spread[1]:.3g}), "
+            "so the rotation about that line cannot be estimated"
+        )
+    if spread[2] < FLAT_RATIO * spread[0] and spread[1] >= DISC_RATIO * spread[0]:
+        raise ValueError(
+            f"{name} is degenerate: its points form a flat, round disc (spreads {spread[0]:.3g}, "
+            f"{spread[1]:.3g}, {spread[2]:.3g}), so the rotation about its normal cannot be estimated"
+        )
+
+
 def to_open3d(cloud: np.ndarray):
     """An ``open3d.geometry.PointCloud`` from an ``(N, 3|6)`` array (columns 3-5 as normals)."""
     import open3d as o3d
@@ -166,6 +197,7 @@ def preprocess_scan(
 
 __all__ = [
     "MIN_POINTS",
+    "check_not_degenerate",
     "estimate_normals",
     "farthest_point_indices",
     "from_open3d",
