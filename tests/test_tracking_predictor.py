@@ -37,6 +37,9 @@ def _run(predictor: TargetPredictor, obj: SpinningObject, steps: int, noise_deg:
         if noise_deg > 0:
             rot = rot @ exp_map(_unit(rng) * np.deg2rad(noise_deg))
         predictor.update(rot)
+        if not predictor.ready:  # the first estimates wait for the consensus
+            errors.append(np.nan)
+            continue
         future = obj.target_positions((k + predictor.horizon_steps) * DT)
         errors.append(np.linalg.norm(predictor.predict() - future, axis=1).max())
     return np.array(errors)
@@ -174,6 +177,8 @@ def test_predictor_uses_observed_points_when_given():
         truth = obj.target_positions(k * DT)
         noisy = truth + rng.normal(scale=0.005, size=truth.shape)
         predictor.update(obj.relative_rotation((k - 1) * DT, k * DT), observed_points=noisy)
+        if not predictor.ready:
+            continue
         raw.append(np.linalg.norm(noisy - truth, axis=1).mean())
         filtered.append(np.linalg.norm(predictor.predict(0) - truth, axis=1).mean())
     assert np.mean(filtered[30:]) < 0.8 * np.mean(raw[30:])
@@ -185,9 +190,10 @@ def test_predictor_accepts_axis_and_angle():
     for p in (a, b):
         p.reset(obj.target_positions(0.0), obj.center)
     rot = obj.relative_rotation(0.0, DT)
-    a.update(rot)
     n, kappa = axis_angle(rot)
-    b.update(axis=n, angle=kappa)
+    for _ in range(a.consensus):
+        a.update(rot)
+        b.update(axis=n, angle=kappa)
     np.testing.assert_allclose(a.predict(), b.predict(), atol=1e-9)
 
 
@@ -331,3 +337,94 @@ def test_theorem1_bound_and_convergence_time():
     assert measured_convergence_time(errors, 0.05, 0.1) == pytest.approx(0.4)
     assert measured_convergence_time(np.array([0.01, 0.2]), 0.05, 0.1) == float("inf")
     assert prediction_error_bound(np.zeros((4, 3)), np.array([[0.0, 0, 0.1]] * 4)) == pytest.approx(0.1)
+
+
+# ------------------------------------------------------------------------ flips: gate and consensus
+FLIP = np.diag([1.0, -1.0, -1.0])  # half a turn about x: what a nearly symmetric object makes estimators do
+
+
+def _flip_run(relative_to: str, flipped_steps: set[int], steps: int = 80, corrupt=FLIP, **kwargs):
+    """Feed exact rotations except ``corrupt`` (a 180-degree flip) times the truth at ``flipped_steps``;
+    return the predictor, the outcomes and the one-step prediction errors (NaN while the consensus
+    waits)."""
+    obj = _object(1.5)
+    predictor = TargetPredictor(DT, method="spin", **kwargs)
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    outcomes, errors = [], []
+    for k in range(1, steps + 1):
+        if relative_to == "reset":
+            rot = obj.relative_rotation(0.0, k * DT)
+        else:
+            rot = obj.relative_rotation((k - 1) * DT, k * DT)
+        if k in flipped_steps:
+            rot = corrupt @ rot
+        outcomes.append(predictor.update(rot, relative_to=relative_to))
+        if predictor.ready:
+            future = obj.target_positions((k + 1) * DT)
+            errors.append(np.linalg.norm(predictor.predict() - future, axis=1).max())
+        else:
+            errors.append(np.nan)
+    return predictor, outcomes, np.array(errors)
+
+
+@pytest.mark.parametrize("relative_to", ["reset", "previous"])
+@pytest.mark.parametrize(
+    "flipped", [{1}, {1, 2}, {40}, {40, 41}], ids=["first", "first two", "mid", "mid x2"]
+)
+def test_flipped_estimates_never_corrupt_the_prediction(relative_to, flipped):
+    predictor, outcomes, errors = _flip_run(relative_to, flipped)
+    statuses = [o.status for o in outcomes]
+    # Every flip is rejected (at once by the gate, or when the consensus outvotes it) and no good
+    # estimate is: the consensus waits for 3 agreeing estimates, then everything good is fused.
+    assert predictor.n_rejected == len(flipped)
+    assert predictor.n_updates == 80 - len(flipped)
+    assert all(s == "accepted" for k, s in enumerate(statuses, start=1) if k > max(flipped) + 3)
+    assert np.nanmax(errors[5:]) < 1e-3, np.nanmax(errors[5:])
+    assert predictor.spin_rate == pytest.approx(1.5, rel=1e-6)
+
+
+def test_a_wrong_first_estimate_without_consensus_is_relocked():
+    """``consensus=1`` trusts the first estimate: a wrong one (40 deg off) locks on a wrong spin, the
+    gate then rejects the good estimates, and after ``relock_after`` of them the predictor re-locks."""
+    wrong = exp_map(np.deg2rad(40.0) * np.array([1.0, 0.0, 0.0]))
+    kwargs = {"corrupt": wrong, "consensus": 1}
+    predictor, outcomes, errors = _flip_run("reset", {1}, relock_after=6, **kwargs)
+    assert predictor.n_relocks == 1
+    assert [o.status for o in outcomes[1:6]] == ["rejected"] * 5
+    assert "re-locked" in outcomes[6].reason
+    assert np.max(errors[10:]) < 1e-3
+    never = _flip_run("reset", {1}, relock_after=None, **kwargs)[2]
+    assert np.mean(never[10:]) > 0.1  # without the re-lock the episode is lost
+
+
+def test_consensus_waits_for_agreeing_estimates_and_reports_them():
+    predictor, outcomes, _ = _flip_run("reset", {1, 2}, steps=6)
+    assert [o.status for o in outcomes[:4]] == ["pending"] * 4
+    # Estimates 3, 4, 5 agree: 3 accepted, the two flips rejected, all decided by the fifth call.
+    assert outcomes[4].status == "accepted" and outcomes[4].resolved == (3, 2)
+    assert outcomes[5].status == "accepted" and outcomes[5].deviation_deg < 1e-6
+    with pytest.raises(ValueError, match="relative_to"):
+        predictor.update(np.eye(3), relative_to="previous")  # one episode, one kind of estimate
+
+
+def test_dropped_steps_before_the_consensus_keep_the_time_base():
+    """A coasted step before the spin is accepted still counts: absolute estimates after it imply the
+    right rate."""
+    obj = _object(2.0)
+    predictor = TargetPredictor(DT, method="spin")
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    predictor.update(obj.relative_rotation(0.0, DT), relative_to="reset")
+    predictor.coast()  # step 2 had no estimate
+    for k in (3, 4):
+        predictor.update(obj.relative_rotation(0.0, k * DT), relative_to="reset")
+    assert predictor.ready and predictor.spin_rate == pytest.approx(2.0, rel=1e-6)
+    np.testing.assert_allclose(predictor.predict(0), obj.target_positions(4 * DT), atol=1e-6)
+
+
+def test_bad_gate_and_consensus_settings_are_refused():
+    with pytest.raises(ValueError, match="gate_deg"):
+        TargetPredictor(DT, gate_deg=0.0)
+    with pytest.raises(ValueError, match="consensus"):
+        TargetPredictor(DT, consensus=0)
+    with pytest.raises(ValueError, match="relock_after"):
+        TargetPredictor(DT, consensus=3, relock_after=2)

@@ -26,10 +26,24 @@ or its axis ``n_t`` and angle ``kappa_t`` of Eq. 17) the :class:`TargetPredictor
 
 When a pose estimate fails (too few points), :meth:`TargetPredictor.coast` advances every filter
 on its own prediction. ``benchmarks/prediction_accuracy.py`` compares the two methods.
+
+**Outliers.** A pose estimator on a nearly symmetric object now and then returns a rotation flipped
+by about 180 deg. Fused, one such estimate corrupts every later prediction, so :meth:`update` guards
+itself twice (see :class:`TargetPredictor` for the parameters):
+
+- *consensus*: the first ``consensus`` estimates are held back until that many of them agree with one
+  constant-rate motion (from the identity at :meth:`reset` for absolute estimates, between themselves
+  for step rotations); only those are fused, the rest count as rejected. A flip at the first estimate,
+  or at the first two, therefore never becomes the spin estimate;
+- *gate*: once the spin is accepted, an estimate farther than ``gate_deg`` from the rotation the spin
+  filter predicts is rejected and the filters coast. If ``relock_after`` estimates in a row are
+  rejected and ``consensus`` of them agree with one constant-rate motion among themselves, the
+  predictor re-locks onto them: a wrong lock cannot shut good estimates out for the rest of the episode.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -38,6 +52,7 @@ from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 from sb3_cher.tracking.so3 import (
     ROTATION_ATOL,
     exp_map,
+    log_map,
     minimal_rotation,
     plane_basis,
     rotation_from_axis_angle,
@@ -59,6 +74,57 @@ DEFAULT_EKF_MEASUREMENT_NOISE = np.diag([5e-3**2, 5e-3**2])
 DEFAULT_SPIN_PROCESS_NOISE = np.diag([1e-3**2] * 3)
 #: Default measurement covariance of the ``"spin"`` method on the observed 3-D position (5 mm std).
 DEFAULT_SPIN_MEASUREMENT_NOISE = np.diag([5e-3**2] * 3)
+#: Default innovation gate (deg): between consecutive scans the satellite turns at most 8.6 deg at
+#: 3 rad/s, and a flipped estimate is off by about 180 deg, so 30 deg separates the two with room for
+#: a spin-rate error accumulated over several coasted steps.
+DEFAULT_GATE_DEG = 30.0
+#: Default number of first estimates that must agree before the spin is accepted.
+DEFAULT_CONSENSUS = 3
+#: Default number of rejections in a row after which the predictor tries to re-lock on them.
+DEFAULT_RELOCK_AFTER = 10
+
+#: Default fastest spin a consensus accepts (deg per step): the tracking env requires
+#: ``|spin_rate| * dt < pi / 4`` (beyond, a frame-to-frame rotation of a box is ambiguous).
+DEFAULT_MAX_STEP_DEG = 45.0
+
+UpdateStatus = Literal["accepted", "rejected", "pending"]
+
+
+@dataclass(frozen=True)
+class UpdateOutcome:
+    """What :meth:`TargetPredictor.update` did with an estimate.
+
+    :ivar status: ``"accepted"`` (fused), ``"rejected"`` (outside the gate, or outvoted by the
+        consensus: the filters coasted) or ``"pending"`` (held back until the first estimates agree).
+    :ivar deviation_deg: angle between the estimate and the predicted rotation (NaN while pending).
+    :ivar reason: why it was rejected (``""`` otherwise).
+    :ivar resolved: estimates held back before and decided by this call (the consensus), as
+        ``(accepted, rejected)`` counts.
+    """
+
+    status: UpdateStatus
+    deviation_deg: float = float("nan")
+    reason: str = ""
+    resolved: tuple[int, int] = (0, 0)
+
+
+@dataclass
+class _Measurement:
+    """One estimate given to :meth:`TargetPredictor.update`, kept until the consensus decides on it."""
+
+    step: int  #: control steps since reset
+    rotation: np.ndarray
+    observed: np.ndarray | None
+    center: np.ndarray | None
+
+
+def _is_anchor(measurement: _Measurement, anchor: tuple[int, np.ndarray] | None) -> bool:
+    return anchor is not None and measurement.step == anchor[0]
+
+
+def _angle_deg(rotation_a: np.ndarray, rotation_b: np.ndarray) -> float:
+    """Geodesic distance (deg) between two rotations."""
+    return float(np.degrees(np.linalg.norm(log_map(rotation_a.T @ rotation_b))))
 
 
 def _as_covariance(value: float | np.ndarray | None, dim: int, default: np.ndarray, name: str) -> np.ndarray:
@@ -166,6 +232,14 @@ class TargetPredictor:
         spin-axis/rate filter (:class:`~sb3_cher.tracking.SpinFilter`).
     :param spin_drift: standard deviation (rad/s) of the spin change per step in that filter.
     :param rotation_atol: tolerance for an input matrix to count as a rotation.
+    :param gate_deg: innovation gate (deg): once the spin is accepted, an estimate farther than this
+        from the predicted rotation is rejected and the filters coast (``None``: accept everything).
+    :param consensus: how many of the first estimates must agree with one constant-rate motion
+        (within ``gate_deg``) before any is fused (``1``: the first estimate is trusted as it is).
+    :param relock_after: after this many rejections in a row the predictor re-locks onto the
+        rejected estimates if ``consensus`` of them agree with one constant-rate motion (``None``:
+        never).
+    :param max_step_deg: the fastest spin a consensus may accept, as the rotation per step (deg).
     """
 
     def __init__(
@@ -178,6 +252,10 @@ class TargetPredictor:
         rotation_noise: float = 0.02,
         spin_drift: float = 1e-3,
         rotation_atol: float = ROTATION_ATOL,
+        gate_deg: float | None = DEFAULT_GATE_DEG,
+        consensus: int = DEFAULT_CONSENSUS,
+        relock_after: int | None = DEFAULT_RELOCK_AFTER,
+        max_step_deg: float = DEFAULT_MAX_STEP_DEG,
     ) -> None:
         if method not in PREDICTION_METHODS:
             raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(PREDICTION_METHODS)}")
@@ -198,10 +276,29 @@ class TargetPredictor:
         if np.min(np.linalg.eigvalsh(self.measurement_noise)) <= 0:
             raise ValueError("measurement_noise must be positive definite")
         self.rotation_atol = float(rotation_atol)
+        if gate_deg is not None and not (np.isfinite(gate_deg) and 0 < gate_deg <= 180):
+            raise ValueError(f"gate_deg must be in (0, 180] or None, got {gate_deg!r}")
+        self.gate_deg = None if gate_deg is None else float(gate_deg)
+        if isinstance(consensus, bool) or not isinstance(consensus, (int, np.integer)) or consensus < 1:
+            raise ValueError(f"consensus must be an integer >= 1, got {consensus!r}")
+        self.consensus = int(consensus)
+        if relock_after is not None and (
+            isinstance(relock_after, bool)
+            or not isinstance(relock_after, (int, np.integer))
+            or relock_after < self.consensus
+        ):
+            raise ValueError(f"relock_after must be an integer >= consensus ({consensus}) or None")
+        self.relock_after = None if relock_after is None else int(relock_after)
+        if not (np.isfinite(max_step_deg) and 0 < max_step_deg < 180):
+            raise ValueError(f"max_step_deg must be in (0, 180), got {max_step_deg!r}")
+        self.max_step = np.deg2rad(float(max_step_deg))
+        self._window = max(4 * self.consensus, self.relock_after or 0)  # estimates a consensus looks at
         self._center: np.ndarray | None = None
         self._points0: np.ndarray | None = None
         self.n_updates = 0
         self.n_coasts = 0
+        self.n_rejected = 0
+        self.n_relocks = 0
         self.consecutive_coasts = 0
 
     # ------------------------------------------------------------------ set-up
@@ -224,10 +321,19 @@ class TargetPredictor:
         self._points0 = validate_points(points, "points").copy()
         self._orientation = np.eye(3)
         self._observed = self._points0 - self._center  # latest observed offsets from the centre
-        self.spin_filter.reset()
         self.n_updates = 0
         self.n_coasts = 0
+        self.n_rejected = 0
+        self.n_relocks = 0
         self.consecutive_coasts = 0
+        self._step = 0  # control steps since reset: one per update() or coast()
+        self._mode: str | None = None  # relative_to of this episode's estimates
+        self._pending: list[_Measurement] = []  # held back until the consensus
+        self._rejected_run: list[_Measurement] = []  # rejected in a row since the last acceptance
+        self._clear_filters()
+
+    def _clear_filters(self) -> None:
+        self.spin_filter.reset()
         self._filters: list[_TurnEKF | KalmanFilter] = []
         self._basis: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._axial = np.zeros(len(self._points0))
@@ -239,8 +345,13 @@ class TargetPredictor:
 
     @property
     def ready(self) -> bool:
-        """Whether :meth:`predict` can be called (at least one rotation was measured)."""
+        """Whether :meth:`predict` can be called (the consensus accepted the spin)."""
         return self.n_updates > 0
+
+    @property
+    def num_pending(self) -> int:
+        """Estimates held back until the first ``consensus`` estimates agree."""
+        return len(self._pending)
 
     # ----------------------------------------------------------------- updates
     def update(
@@ -252,22 +363,25 @@ class TargetPredictor:
         observed_points: np.ndarray | None = None,
         center: np.ndarray | None = None,
         relative_to: Literal["previous", "reset"] = "previous",
-    ) -> None:
-        """Fuse the rotation of the object over the last control step.
+    ) -> UpdateOutcome:
+        """Fuse the rotation of the object over the last control step (one call per step).
 
         Give either ``rotation`` (a (3, 3) matrix, world frame) or its ``axis`` and ``angle`` (Eq. 17).
+        The estimate passes the consensus and the gate first (module docstring): a rejected one changes
+        nothing but advances the filters as :meth:`coast` does.
 
         :param relative_to: ``"previous"``: the rotation from the previous frame to this one (the
             paper's two-frame estimate; composing them lets estimation errors accumulate as a random
             walk). ``"reset"``: the rotation from the frame of :meth:`reset` to this one, e.g. from
             registering every cloud against the first (or a keyframe of known rotation); its errors
-            do not accumulate.
-
+            do not accumulate. One episode uses one of the two.
         :param observed_points: (k, 3) measured positions of the target points now; when omitted they
             are obtained by composing the rotation estimates onto the points given to :meth:`reset`.
-        :param center: (3,) new centre of rotation, if the object translates.
+        :param center: (3,) new centre of rotation, if the object translates (or a better estimate).
+        :return: whether the estimate was accepted, rejected or held back, and why.
         :raises RuntimeError: before :meth:`reset`.
-        :raises ValueError: for a matrix that is not a rotation, NaN/inf, or wrong shapes.
+        :raises ValueError: for a matrix that is not a rotation, NaN/inf, wrong shapes, or a
+            ``relative_to`` different from the episode's earlier estimates.
         """
         self._require_reset()
         if rotation is not None and (axis is not None or angle is not None):
@@ -285,18 +399,171 @@ class TargetPredictor:
                 )
         if relative_to not in ("previous", "reset"):
             raise ValueError(f"relative_to must be 'previous' or 'reset', got {relative_to!r}")
+        if self._mode is not None and relative_to != self._mode:
+            raise ValueError(
+                f"relative_to={relative_to!r}, but this episode's estimates are relative to {self._mode!r}"
+            )
         if center is not None:
-            self._move_center(validate_vector(center, "center"))
+            center = validate_vector(center, "center").copy()
+        self._mode = relative_to
+        self._step += 1
+        measurement = _Measurement(self._step, rot, observed_points, center)
+        if not self.ready:
+            return self._hold_back(measurement)
+        deviation = _angle_deg(self._expected_rotation(), rot)
+        if self.gate_deg is not None and deviation > self.gate_deg:
+            self._coast_filters()
+            self.n_rejected += 1
+            self._rejected_run.append(measurement)
+            reason = f"estimate rejected: {deviation:.1f} deg from the predicted rotation"
+            if self._try_relock():
+                reason += f"; {self.consensus} rejected estimates agreed, re-locked onto them"
+            return UpdateOutcome("rejected", deviation, reason)
+        self._fuse(measurement)
+        self._rejected_run.clear()
+        return UpdateOutcome("accepted", deviation)
 
-        if relative_to == "reset":
+    def coast(self) -> None:
+        """Advance one control step on the filters' own prediction (a pose estimate failed).
+
+        Before the spin is accepted it only records that this step had no estimate.
+
+        :raises RuntimeError: before :meth:`reset`, or before any estimate was given.
+        """
+        if self._step == len(self._pending) == 0:
+            self._require_ready("coast")
+        self._step += 1
+        if self.ready:
+            self._coast_filters()
+        self.n_coasts += 1
+        self.consecutive_coasts += 1
+
+    # ------------------------------------------------------- gate and consensus
+    def _expected_rotation(self) -> np.ndarray:
+        """What the next estimate should be: the absolute orientation or the step rotation."""
+        step = self.spin_filter.rotation_over(self.dt)
+        return step @ self._orientation if self._mode == "reset" else step
+
+    def _rate_from(self, measurement: _Measurement, anchor: tuple[int, np.ndarray] | None) -> np.ndarray:
+        """Angular velocity (rad/s) implied by one estimate: from the anchor (step, orientation) for
+        absolute estimates, from the step rotation itself for ``"previous"``."""
+        if self._mode == "previous":
+            return log_map(measurement.rotation) / self.dt
+        step0, orientation0 = anchor
+        return log_map(measurement.rotation @ orientation0.T) / ((measurement.step - step0) * self.dt)
+
+    def _agrees(self, measurement: _Measurement, omega: np.ndarray, anchor) -> bool:
+        if self._mode == "previous":
+            expected = exp_map(omega * self.dt)
+        else:
+            step0, orientation0 = anchor
+            expected = exp_map(omega * (measurement.step - step0) * self.dt) @ orientation0
+        gate = 180.0 if self.gate_deg is None else self.gate_deg
+        return _angle_deg(expected, measurement.rotation) <= gate
+
+    def _find_consensus(
+        self, candidates: list[_Measurement], anchors: list[tuple[int, np.ndarray] | None]
+    ) -> tuple[list[_Measurement], np.ndarray, tuple[int, np.ndarray] | None] | None:
+        """The largest set of ``candidates`` (at least ``consensus``) agreeing with one constant-rate
+        motion from one of ``anchors``: ``(supporters, angular velocity, anchor)``, or ``None``."""
+        best = None
+        for anchor in anchors:
+            for seed in candidates:
+                if anchor is not None and seed.step <= anchor[0]:
+                    continue
+                omega = self._rate_from(seed, anchor)
+                if np.linalg.norm(omega) * self.dt > self.max_step:
+                    # Faster than the predictor may assume: a flip seen as a rate (a half turn per step
+                    # repeats itself every other step and would gather aliased support).
+                    continue
+                support = [m for m in candidates if self._agrees(m, omega, anchor)]
+                if len(support) >= self.consensus and (best is None or len(support) > len(best[0])):
+                    # The supporters' mean rate is a better fit than the seed's alone.
+                    rates = [self._rate_from(m, anchor) for m in support if not _is_anchor(m, anchor)]
+                    best = (support, np.mean(rates, axis=0), anchor)
+        return best
+
+    def _anchors(self, measurements: list[_Measurement]) -> list[tuple[int, np.ndarray] | None]:
+        """Where a constant-rate motion may start: the reset's identity for absolute estimates, and each
+        estimate itself once there are enough of them (the rest may then be after a wrong lock, or
+        beyond half a turn, where the rotation from the reset is ambiguous); ``None`` for step rotations."""
+        if self._mode == "previous":
+            return [None]
+        anchors: list[tuple[int, np.ndarray] | None] = []
+        if self.n_updates == 0:
+            anchors.append((0, np.eye(3)))
+        if self.relock_after is not None and len(measurements) >= self.relock_after:
+            anchors += [(m.step, m.rotation) for m in measurements]
+        return anchors
+
+    def _hold_back(self, measurement: _Measurement) -> UpdateOutcome:
+        self._pending.append(measurement)
+        del self._pending[: -self._window]  # bounded work per step if the estimates never agree
+        found = self._find_consensus(self._pending, self._anchors(self._pending))
+        if found is None:
+            return UpdateOutcome("pending")
+        pending, self._pending = self._pending, []
+        self._lock(*found)
+        accepted = len(found[0])
+        self.n_rejected += len(pending) - accepted
+        status: UpdateStatus = "accepted" if any(measurement is m for m in found[0]) else "rejected"
+        reason = "" if status == "accepted" else "estimate outvoted by the consensus of the first estimates"
+        deviation = 0.0 if status == "accepted" else float("nan")
+        return UpdateOutcome(status, deviation, reason, (accepted, len(pending) - accepted))
+
+    def _try_relock(self) -> bool:
+        """Re-lock onto the rejected run if ``consensus`` of its estimates agree among themselves."""
+        if self.relock_after is None or len(self._rejected_run) < self.relock_after:
+            return False
+        run = self._rejected_run[-self.relock_after :]
+        found = self._find_consensus(run, self._anchors(run))
+        if found is None:
+            return False
+        self._lock(*found)
+        self._rejected_run = []
+        self.n_relocks += 1
+        return True
+
+    def _lock(
+        self, support: list[_Measurement], omega: np.ndarray, anchor: tuple[int, np.ndarray] | None
+    ) -> None:
+        """Rebuild the filters on the agreeing estimates ``support``: from one step before the first
+        of them (on the consensus motion ``omega`` from ``anchor``) to now, fusing ``support`` and
+        coasting every other step."""
+        first = min(m.step for m in support)
+        if anchor is None:
+            # Step rotations: the orientation before the first supporter is the composed one (the
+            # reset's identity before the spin is accepted, the coasted one after), carried to that
+            # step on the consensus rate.
+            known_step = self._step if self.ready else 0
+            orientation = exp_map(omega * (first - 1 - known_step) * self.dt) @ self._orientation
+        else:
+            step0, orientation0 = anchor
+            orientation = exp_map(omega * (first - 1 - step0) * self.dt) @ orientation0
+        by_step = {m.step: m for m in support}
+        self._clear_filters()
+        self._orientation = orientation
+        for step in range(first, self._step + 1):
+            if step in by_step:
+                self._fuse(by_step[step])
+            else:
+                self._coast_filters()
+        self.consecutive_coasts = 0
+
+    def _fuse(self, measurement: _Measurement) -> None:
+        """Fuse one estimate that passed the gate (the pre-gate update of the paper's chain)."""
+        rot = measurement.rotation
+        if measurement.center is not None:
+            self._move_center(measurement.center)
+        if self._mode == "reset":
             # The step rotation between two absolute estimates: consecutive errors cancel when summed,
             # so the spin filter's running mean does not drift either.
             rot, self._orientation = rot @ self._orientation.T, rot
         else:
             self._orientation = rot @ self._orientation
         self.spin_filter.update(rot)
-        if observed_points is not None:
-            self._observed = observed_points - self._center
+        if measurement.observed is not None:
+            self._observed = measurement.observed - self._center
         else:
             # Dead reckoning: the designated points turned about the (current estimate of the) centre.
             self._observed = (self._points0 - self._center) @ self._orientation.T
@@ -308,9 +575,8 @@ class TargetPredictor:
         self.n_updates += 1
         self.consecutive_coasts = 0
 
-    def coast(self) -> None:
-        """Advance one control step on the filters' own prediction (a pose estimate failed)."""
-        self._require_ready("coast")
+    def _coast_filters(self) -> None:
+        """Advance the spin filter, the orientation and every point filter one step on the prediction."""
         self.spin_filter.coast()
         step = self.spin_filter.rotation_over(self.dt)
         self._orientation = step @ self._orientation
@@ -321,8 +587,6 @@ class TargetPredictor:
             else:
                 filt.F = step
                 filt.predict()
-        self.n_coasts += 1
-        self.consecutive_coasts += 1
 
     def _update_ekf(self, observed: np.ndarray) -> None:
         rate = self.spin_filter.spin_rate
@@ -493,5 +757,6 @@ class TargetPredictor:
         self._require_reset()
         if self.n_updates == 0:
             raise RuntimeError(
-                f"TargetPredictor.{what} needs at least one rotation measurement: call update() first"
+                f"TargetPredictor.{what} needs at least one rotation measurement accepted (the first "
+                f"{self.consensus} estimates must agree): call update() first"
             )
