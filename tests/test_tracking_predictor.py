@@ -265,8 +265,8 @@ def test_predictor_refuses_to_predict_before_a_measurement():
     predictor.reset(np.zeros((2, 3)) + [0.15, 0, 0], np.zeros(3))
     with pytest.raises(RuntimeError, match="at least one rotation"):
         predictor.predict()
-    with pytest.raises(RuntimeError, match="at least one rotation"):
-        predictor.coast()
+    predictor.coast()  # a step without an estimate: recorded, nothing to predict with yet
+    assert predictor.n_coasts == 1 and not predictor.ready
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,13 @@
-"""Estimate the spin centre of an object from the centroids of its scans.
+"""Estimate the spin centre of an object: from rigid transforms between scans, or from scan centroids.
+
+:class:`TransformCenterEstimator` (what :class:`~sb3_cher.tracking.TargetTracker` uses) takes the
+rigid transforms ``b = R a + t`` a registration finds between two scans of an object turning about a
+fixed centre ``c``: then ``b - c = R (a - c)``, so ``t = (I - R) c``, a linear measurement of ``c``
+whatever part of the object each scan saw. Its component along the spin axis is not observable
+(``I - R`` has the axis in its null space) and does not matter.
+
+:class:`SpinCenterEstimator` uses the scans' centroids instead, which works only when every scan
+samples the whole surface: with a sensor's partial views the centroid moves with what is visible.
 
 The centroid of a scan is not the centre of mass: the surface is sampled, not the volume, and an
 asymmetric object (an antenna, unequal panels) puts the surface centroid off the centre. But that
@@ -64,3 +73,39 @@ class SpinCenterEstimator:
         if self.num_scans == 0:
             raise RuntimeError("SpinCenterEstimator.body_offset needs at least one scan: call add() first")
         return np.linalg.solve(self._normal, self._rhs)[3:]
+
+
+class TransformCenterEstimator:
+    """Running least-squares estimate of the rotation centre ``c`` from rigid transforms ``(R, t)``.
+
+    Minimises ``sum_i |(I - R_i) c - t_i|^2 + prior_weight |c - prior|^2``: the prior (e.g. the
+    first scan's centroid) fixes the unobservable axial component and holds ``c`` until the object has
+    turned enough to tell.
+
+    :param prior: (3,) first guess of the centre.
+    :param prior_weight: weight of the prior, in units of ``|I - R|^2`` (``2 - 2 cos(angle)`` per
+        direction): ``1e-3`` is the evidence of one transform of about 1.8 deg.
+    """
+
+    def __init__(self, prior: np.ndarray, prior_weight: float = 1e-3) -> None:
+        if not (np.isfinite(prior_weight) and prior_weight > 0):
+            raise ValueError(f"prior_weight must be positive, got {prior_weight}")
+        self.prior = validate_vector(prior, "prior").copy()
+        self.prior_weight = float(prior_weight)
+        self._normal = self.prior_weight * np.eye(3)
+        self._rhs = self.prior_weight * self.prior
+        self.num_transforms = 0
+
+    def add(self, rotation: np.ndarray, translation: np.ndarray) -> None:
+        """Add one transform: cloud b ``~ rotation @ a + translation`` (world frame)."""
+        rot = validate_rotation(rotation, "rotation")
+        t = validate_vector(translation, "translation")
+        design = np.eye(3) - rot
+        self._normal += design.T @ design
+        self._rhs += design.T @ t
+        self.num_transforms += 1
+
+    @property
+    def center(self) -> np.ndarray:
+        """Current estimate of the rotation centre (3,)."""
+        return np.linalg.solve(self._normal, self._rhs)

@@ -426,12 +426,12 @@ class TargetPredictor:
     def coast(self) -> None:
         """Advance one control step on the filters' own prediction (a pose estimate failed).
 
-        Before the spin is accepted it only records that this step had no estimate.
+        Before the spin is accepted it only records that this step had no estimate (the time base of
+        later estimates).
 
-        :raises RuntimeError: before :meth:`reset`, or before any estimate was given.
+        :raises RuntimeError: before :meth:`reset`.
         """
-        if self._step == len(self._pending) == 0:
-            self._require_ready("coast")
+        self._require_reset()
         self._step += 1
         if self.ready:
             self._coast_filters()
@@ -730,6 +730,21 @@ class TargetPredictor:
         """Composed rotation of the object since :meth:`reset` (dead reckoning of the estimates)."""
         self._require_reset()
         return self._orientation.copy()
+
+    def update_center(self, center: np.ndarray) -> None:
+        """Use a new estimate of the rotation centre (the filters' states are moved with it)."""
+        self._require_reset()
+        self._move_center(validate_vector(center, "center"))
+
+    def predicted_orientation(self, steps: int = 1) -> np.ndarray:
+        """Rotation since :meth:`reset` predicted ``steps`` control steps after the current one."""
+        self._require_ready("predicted_orientation")
+        return self.spin_filter.rotation_over(self._check_horizon(steps) * self.dt) @ self._orientation
+
+    @property
+    def steps(self) -> int:
+        """Control steps since :meth:`reset` (one per :meth:`update` or :meth:`coast`)."""
+        return self._step
 
     @property
     def observed_points(self) -> np.ndarray:

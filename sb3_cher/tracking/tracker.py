@@ -1,0 +1,406 @@
+"""One home for the chain from a scan to predicted target points: :class:`TargetTracker`.
+
+Each control step a sensor's scan of a spinning object goes in, the predicted target points come out::
+
+    tracker = TargetTracker(PoseEstimator.pretrained(method="hybrid"), dt=0.05, horizon_steps=2)
+    tracker.reset(first_scan, grasp_points, t=0.0)
+    for each control step:
+        step = tracker.update(scan, t, viewpoint=sensor_position)   # a TrackerStep
+        goals = step.predicted_targets                               # (k, 3)
+
+The tracker owns
+
+- the **pose estimator** (any object with ``estimate(cloud_a, cloud_b, init=None, viewpoint=None)``
+  returning ``rotation``, ``translation``, ``fitness``, ``source`` and ``network_calls``, such as
+  :class:`sb3_cher.perception.PoseEstimator`; :class:`GroundTruthEstimator` is the simulator's truth
+  behind the same interface);
+- the **keyframes**: scans whose orientation since :meth:`TargetTracker.reset` is known. Each scan is
+  registered against the keyframe whose orientation is nearest the predicted one (the same side of the
+  object faced the sensor then), with ICP started from the predicted rotation; when the fit degrades
+  (the visible side has changed) the scan becomes a new keyframe. Coming back to an orientation seen
+  before registers against the old keyframe again, so the orientation does not drift turn after turn;
+- the **spin centre** (:class:`~sb3_cher.tracking.center.TransformCenterEstimator`): from the rigid
+  transforms, ``t = (I - R) c``, not from centroids, which move with what a partial view shows;
+- the **predictor** (:class:`~sb3_cher.tracking.TargetPredictor`) with its gate and consensus;
+- **re-acquisition**: while the spin is not yet accepted, or after ``reacquire_after`` dropped scans
+  in a row, the prediction is not trusted to start ICP: the scan is registered against the last
+  keyframe with ``init=None``, the estimator's global (network) estimate, and the gate checks it.
+
+Grasp points are never observed after the reset: they are predicted from the estimated motion, so a
+point that turns out of the sensor's view is carried through.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from sb3_cher.tracking.center import TransformCenterEstimator
+from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
+from sb3_cher.tracking.so3 import exp_map, log_map, validate_points, validate_rotation, validate_vector
+
+#: Fewer points than this in a scan count as a dropout (the sensor saw almost nothing).
+MIN_SCAN_POINTS = 16
+
+StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
+
+
+@dataclass(frozen=True)
+class RegistrationEstimate:
+    """A rigid transform between two clouds, ``cloud_b ~ rotation @ cloud_a + translation``, with the
+    fields the tracker reads from any estimator's result."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    fitness: float = 1.0
+    source: str = "truth"
+    network_calls: int = 0
+
+
+class GroundTruthEstimator:
+    """The ``"true"`` rotation source as an estimator: the simulator's motion between the times the two
+    scans were taken, times a random rotation of ``noise_deg`` degrees.
+
+    The scans carry no time stamp, so whoever takes them records it with :meth:`stamp`; the estimator
+    looks both clouds up by identity. It isolates prediction and policy from perception.
+
+    :param noise_deg: angle (deg) of the random rotation multiplied onto every estimate.
+    """
+
+    def __init__(self, noise_deg: float = 0.0) -> None:
+        if not (np.isfinite(noise_deg) and noise_deg >= 0):
+            raise ValueError(f"noise_deg must be >= 0, got {noise_deg!r}")
+        self.noise = np.deg2rad(float(noise_deg))
+        self._motion: Callable[[float, float], np.ndarray] | None = None
+        self._center = np.zeros(3)
+        self._rng = np.random.default_rng()
+        self._times: dict[int, tuple[np.ndarray, float]] = {}
+
+    def bind(
+        self,
+        relative_rotation: Callable[[float, float], np.ndarray],
+        center: np.ndarray,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        """Start an episode: the object's ``relative_rotation(t0, t1)`` and its fixed centre."""
+        self._motion = relative_rotation
+        self._center = validate_vector(center, "center").copy()
+        self._rng = rng if rng is not None else np.random.default_rng()
+        self._times.clear()
+
+    def stamp(self, cloud: np.ndarray, t: float) -> None:
+        """Record that ``cloud`` was scanned at time ``t`` (s)."""
+        self._times[id(cloud)] = (cloud, float(t))  # the reference keeps the id from being reused
+        if len(self._times) > 4096:  # an episode is 200 scans; keep memory bounded on long runs
+            for key in list(self._times)[:2048]:
+                del self._times[key]
+
+    def _time_of(self, cloud: np.ndarray, name: str) -> float:
+        entry = self._times.get(id(cloud))
+        if entry is None or entry[0] is not cloud:
+            raise ValueError(f"{name} was not stamped: call GroundTruthEstimator.stamp(cloud, t) first")
+        return entry[1]
+
+    def estimate(
+        self, cloud_a: np.ndarray, cloud_b: np.ndarray, init: np.ndarray | None = None, viewpoint: Any = None
+    ) -> RegistrationEstimate:
+        """The true rotation from the time of ``cloud_a`` to that of ``cloud_b`` (``init`` and
+        ``viewpoint`` are ignored), with noise; the translation follows about the true centre."""
+        if self._motion is None:
+            raise RuntimeError("GroundTruthEstimator.bind(relative_rotation, center) must be called first")
+        rotation = self._motion(self._time_of(cloud_a, "cloud_a"), self._time_of(cloud_b, "cloud_b"))
+        if self.noise > 0:
+            direction = self._rng.normal(size=3)
+            rotation = exp_map(direction / np.linalg.norm(direction) * self.noise) @ rotation
+        return RegistrationEstimate(rotation, (np.eye(3) - rotation) @ self._center)
+
+    def relative_rotation(self, cloud_a: np.ndarray, cloud_b: np.ndarray, init: Any = None) -> np.ndarray:
+        """:meth:`estimate`'s rotation."""
+        return self.estimate(cloud_a, cloud_b, init).rotation
+
+
+@dataclass(frozen=True)
+class TrackerStep:
+    """What one :meth:`TargetTracker.update` did.
+
+    :ivar status: ``"accepted"`` (fused), ``"rejected"`` (a poor fit, the gate, or the consensus),
+        ``"pending"`` (held back until the first estimates agree), ``"coasted"`` (no estimate: a
+        dropout or an estimator error).
+    :ivar reason: why an estimate was rejected or missing (``""`` when accepted or pending).
+    :ivar source: where the estimate came from (the estimator's ``source``: ``"icp"``, ``"network"``,
+        ``"truth"``; ``""`` without one).
+    :ivar fitness: the registration's fitness (NaN without an estimate).
+    :ivar network_calls: network evaluations this step.
+    :ivar predicted_targets: (k, 3) target points ``horizon_steps`` ahead (the designated points
+        until the spin is accepted).
+    :ivar keyframe: index of the keyframe registered against (-1 without an estimate).
+    """
+
+    status: StepStatus
+    reason: str
+    source: str
+    fitness: float
+    network_calls: int
+    predicted_targets: np.ndarray
+    keyframe: int = -1
+
+
+@dataclass
+class _Keyframe:
+    cloud: np.ndarray
+    orientation: np.ndarray  #: rotation of the object from the reset to this scan
+    uses: int = field(default=0)
+
+
+def _angle(rotation_a: np.ndarray, rotation_b: np.ndarray) -> float:
+    return float(np.linalg.norm(log_map(rotation_a.T @ rotation_b)))
+
+
+class TargetTracker:
+    """Scans in, predicted target points out: estimator, keyframes, spin centre, predictor and gate.
+
+    See the module docstring for what each part does.
+
+    :param estimator: any object with ``estimate(cloud_a, cloud_b, init=None, viewpoint=None)`` (see
+        the module docstring).
+    :param dt: control cycle (s): one :meth:`update` per step.
+    :param horizon_steps: steps ahead the targets are predicted.
+    :param method: the predictor's method, ``"spin"`` or ``"ekf"``.
+    :param center: a known spin centre (3,), e.g. the simulator's; ``None`` estimates it from the
+        registrations' transforms, starting from the first scan's centroid.
+    :param predictor_kwargs: extra :class:`~sb3_cher.tracking.TargetPredictor` arguments (gate,
+        consensus, noise covariances).
+    :param min_points: scans with fewer points are dropouts.
+    :param min_fitness: a registration matching fewer than this share of the keyframe's points is
+        rejected (the filters coast).
+    :param keyframe_fitness: an accepted scan whose fit is below this becomes a new keyframe.
+    :param reacquire_after: dropped scans in a row after which the prediction no longer starts ICP and
+        the estimator's global estimate (``init=None``) is asked for.
+    :param max_keyframes: keyframes kept (the first is never dropped).
+    """
+
+    def __init__(
+        self,
+        estimator: Any,
+        dt: float,
+        horizon_steps: int = 1,
+        method: str = "spin",
+        center: np.ndarray | None = None,
+        predictor_kwargs: dict[str, Any] | None = None,
+        min_points: int = MIN_SCAN_POINTS,
+        min_fitness: float = 0.3,
+        keyframe_fitness: float = 0.6,
+        reacquire_after: int = 3,
+        max_keyframes: int = 64,
+    ) -> None:
+        if not callable(getattr(estimator, "estimate", None)):
+            raise TypeError(
+                "estimator must have an estimate(cloud_a, cloud_b, init=None, viewpoint=None) method, "
+                f"got {type(estimator).__name__}"
+            )
+        if method not in PREDICTION_METHODS:
+            raise ValueError(f"unknown method {method!r}; valid choices: {PREDICTION_METHODS}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if int(min_points) != min_points or min_points < 3:
+            raise ValueError(f"min_points must be an integer >= 3, got {min_points!r}")
+        for name, value in (("min_fitness", min_fitness), ("keyframe_fitness", keyframe_fitness)):
+            if not (np.isfinite(value) and 0 <= value <= 1):
+                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+        if int(reacquire_after) != reacquire_after or reacquire_after < 1:
+            raise ValueError(f"reacquire_after must be a positive integer, got {reacquire_after!r}")
+        if int(max_keyframes) != max_keyframes or max_keyframes < 1:
+            raise ValueError(f"max_keyframes must be a positive integer, got {max_keyframes!r}")
+        self.estimator = estimator
+        self.dt = float(dt)
+        self.known_center = None if center is None else validate_vector(center, "center").copy()
+        self.min_points = int(min_points)
+        self.min_fitness = float(min_fitness)
+        self.keyframe_fitness = float(keyframe_fitness)
+        self.reacquire_after = int(reacquire_after)
+        self.max_keyframes = int(max_keyframes)
+        # Built now, so that bad predictor settings fail at construction, not at the first scan.
+        self.predictor = TargetPredictor(self.dt, horizon_steps, method, **dict(predictor_kwargs or {}))
+        self._targets0: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self, scan: np.ndarray, target_points: np.ndarray, t: float = 0.0) -> None:
+        """Start tracking: the first scan (the first keyframe) and the target points designated on it.
+
+        :param scan: (N, 3) or (N, 6) cloud of the object at time ``t`` (world frame).
+        :param target_points: (k, 3) target points at time ``t`` (world frame).
+        :raises ValueError: if the scan has fewer than ``min_points`` points or bad shapes.
+        """
+        scan = self._check_scan(scan, "scan")
+        if scan is None:
+            raise ValueError(f"the first scan needs at least {self.min_points} points to start tracking")
+        self._targets0 = validate_points(target_points, "target_points").copy()
+        self._time = float(t)
+        centroid = scan[:, :3].mean(axis=0)
+        self._center_estimator = TransformCenterEstimator(centroid)
+        self.predictor.reset(self._targets0, self.center)
+        self._keyframes = [_Keyframe(scan, np.eye(3))]
+        self._last_keyframe = 0
+        self.network_calls = 0
+        self.icp_estimates = 0
+        self.network_estimates = 0
+        self.other_estimates = 0
+        self.rejected = 0
+        self.dropouts = 0
+        self.failed_estimates = 0
+        self.keyframes_added = 0
+
+    def _check_scan(self, scan: np.ndarray | None, name: str) -> np.ndarray | None:
+        """The scan as a float array, or ``None`` for a dropout (too few points)."""
+        if scan is None:
+            return None
+        cloud = np.asarray(scan)
+        if cloud.ndim != 2 or cloud.shape[1] not in (3, 6):
+            raise ValueError(f"{name} must have shape (N, 3) or (N, 6), got {cloud.shape}")
+        if len(cloud) < self.min_points:
+            return None
+        if not np.all(np.isfinite(cloud)):
+            raise ValueError(f"{name} contains NaN or inf")
+        return scan
+
+    # ----------------------------------------------------------------- queries
+    @property
+    def center(self) -> np.ndarray:
+        """The spin centre in use (the known one, or the current estimate)."""
+        if self.known_center is not None:
+            return self.known_center.copy()
+        return self._center_estimator.center
+
+    @property
+    def ready(self) -> bool:
+        """Whether the spin is accepted (before that the targets are not predicted)."""
+        return self.predictor.ready
+
+    @property
+    def orientation(self) -> np.ndarray:
+        """Estimated rotation of the object since :meth:`reset`."""
+        return self.predictor.orientation
+
+    @property
+    def num_keyframes(self) -> int:
+        return len(self._keyframes)
+
+    def predicted_targets(self) -> np.ndarray:
+        """(k, 3) target points ``horizon_steps`` ahead (the designated points until the spin is accepted)."""
+        if self._targets0 is None:
+            raise RuntimeError("TargetTracker.reset(scan, target_points, t) must be called first")
+        return self.predictor.predict() if self.predictor.ready else self._targets0.copy()
+
+    def counters(self) -> dict[str, int]:
+        """The episode's counts: estimates by source, network calls, rejections, dropouts, keyframes."""
+        return {
+            "network_calls": self.network_calls,
+            "icp_estimates": self.icp_estimates,
+            "network_estimates": self.network_estimates,
+            "other_estimates": self.other_estimates,
+            "rejected": self.rejected,
+            "dropouts": self.dropouts,
+            "failed_estimates": self.failed_estimates,
+            "keyframes": len(self._keyframes),
+        }
+
+    # ----------------------------------------------------------------- updates
+    def update(self, scan: np.ndarray | None, t: float, viewpoint: np.ndarray | None = None) -> TrackerStep:
+        """Fuse the scan taken at time ``t`` and predict the targets.
+
+        :param scan: (N, 3) or (N, 6) cloud (world frame); ``None`` or fewer than ``min_points``
+            points is a dropout (the filters coast).
+        :param t: time of the scan (s), one or more control steps after the previous one (missed
+            steps are coasted).
+        :param viewpoint: (3,) sensor position, passed to the estimator (orients estimated normals).
+        :raises RuntimeError: before :meth:`reset`.
+        :raises ValueError: on a scan of a wrong shape, or a time that does not advance.
+        """
+        if self._targets0 is None:
+            raise RuntimeError("TargetTracker.reset(scan, target_points, t) must be called first")
+        steps = int(round((float(t) - self._time) / self.dt))
+        if steps < 1:
+            raise ValueError(f"t must be at least one step (dt = {self.dt}) after {self._time}, got {t}")
+        for _ in range(steps - 1):  # steps without a scan
+            self.predictor.coast()
+        self._time = float(t)
+        cloud = self._check_scan(scan, "scan")
+        if cloud is None:
+            self.dropouts += 1
+            count = 0 if scan is None else len(scan)
+            return self._coast(f"dropout: the scan has {count} points, fewer than {self.min_points}")
+
+        index, init = self._registration_start()
+        key = self._keyframes[index]
+        try:
+            result = self.estimator.estimate(key.cloud, cloud, init=init, viewpoint=viewpoint)
+            relative = validate_rotation(result.rotation, "estimated rotation")
+            translation = validate_vector(np.asarray(result.translation, dtype=float), "translation")
+        except (ValueError, TypeError) as error:  # a failed estimate: coast on the prediction
+            self.failed_estimates += 1
+            return self._coast(f"estimate failed: {error}")
+        calls = int(getattr(result, "network_calls", 0))
+        source = str(getattr(result, "source", ""))
+        fitness = float(getattr(result, "fitness", 1.0))
+        self.network_calls += calls
+        if source == "icp":
+            self.icp_estimates += 1
+        elif source == "network":
+            self.network_estimates += 1
+        else:
+            self.other_estimates += 1
+        if fitness < self.min_fitness:
+            self.predictor.coast()
+            self.rejected += 1
+            reason = f"estimate rejected: fitness {fitness:.2f} < {self.min_fitness}"
+            return self._step("rejected", reason, source, fitness, calls, index)
+
+        orientation = relative @ key.orientation
+        center = None if self.known_center is None else self.known_center
+        outcome = self.predictor.update(orientation, center=center, relative_to="reset")
+        gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
+        self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
+        if outcome.status == "accepted":
+            key.uses += 1
+            self._last_keyframe = index
+            if self.known_center is None:
+                self._center_estimator.add(relative, translation)
+                self.predictor.update_center(self._center_estimator.center)
+            if fitness < self.keyframe_fitness:
+                self._add_keyframe(cloud, self.predictor.orientation)
+        return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
+
+    def _registration_start(self) -> tuple[int, np.ndarray | None]:
+        """Which keyframe to register against, and the rotation guess for ICP (``None``: global)."""
+        predictor = self.predictor
+        if not predictor.ready or predictor.consecutive_coasts >= self.reacquire_after:
+            return self._last_keyframe, None
+        predicted = predictor.predicted_orientation(1)
+        index = min(
+            range(len(self._keyframes)), key=lambda i: _angle(self._keyframes[i].orientation, predicted)
+        )
+        return index, predicted @ self._keyframes[index].orientation.T
+
+    def _add_keyframe(self, cloud: np.ndarray, orientation: np.ndarray) -> None:
+        self._keyframes.append(_Keyframe(cloud, orientation))
+        self.keyframes_added += 1
+        if len(self._keyframes) > self.max_keyframes:
+            # Drop the least used keyframe after the first (the reset's, which anchors everything).
+            drop = 1 + min(range(len(self._keyframes) - 2), key=lambda i: self._keyframes[1 + i].uses)
+            del self._keyframes[drop]
+        self._last_keyframe = len(self._keyframes) - 1
+
+    def _coast(self, reason: str) -> TrackerStep:
+        self.predictor.coast()
+        return self._step("coasted", reason, "", float("nan"), 0, -1)
+
+    def _step(
+        self, status: StepStatus, reason: str, source: str, fitness: float, calls: int, keyframe: int
+    ) -> TrackerStep:
+        return TrackerStep(status, reason, source, fitness, calls, self.predicted_targets(), keyframe)
+
+
+__all__ = ["GroundTruthEstimator", "RegistrationEstimate", "TargetTracker", "TrackerStep"]
