@@ -14,6 +14,7 @@ import numpy as np
 import pybullet
 from scipy.spatial.transform import Rotation
 
+from sb3_cher.envs.sensors.lidar import LidarConfig, LidarSensor, ScanDropout, check_returns
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from sb3_cher.tracking.center import SpinCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
@@ -22,6 +23,9 @@ from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObjec
 
 ROTATION_SOURCES = ("true", "estimator", "icp")
 CENTER_SOURCES = ("true", "centroid")
+#: ``"lidar"``: ray-cast partial views from the servicer's LiDAR; ``"full_surface"``: the paper's idealised
+#: uniform samples of the whole surface.
+SCAN_MODES = ("lidar", "full_surface")
 #: Fewer points than this in a scan count as a failed pose estimate (as in ``sb3_cher.perception``).
 MIN_CLOUD_POINTS = 16
 
@@ -135,6 +139,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         predictor_kwargs: dict[str, Any] | None = None,
         cloud_points: int = 256,
         cloud_noise: float = 0.002,
+        scan: str = "lidar",
+        lidar_config: LidarConfig | dict[str, Any] | None = None,
         frame_drop_probability: float = 0.0,
         target_observation_noise: float | None = None,
         center_source: str = "centroid",
@@ -170,6 +176,11 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             raise ValueError(f"cloud_points must be an integer >= {MIN_CLOUD_POINTS}, got {cloud_points}")
         if not (np.isfinite(cloud_noise) and cloud_noise >= 0):
             raise ValueError(f"cloud_noise must be >= 0, got {cloud_noise}")
+        if scan not in SCAN_MODES:
+            raise ValueError(f"unknown scan {scan!r}; valid choices: {SCAN_MODES}")
+        if scan != "lidar" and lidar_config is not None:
+            raise ValueError(f"lidar_config is used only with scan='lidar', got scan={scan!r}")
+        lidar_config = LidarConfig.coerce(lidar_config) if scan == "lidar" else None
         if not 0 <= frame_drop_probability <= 1:
             raise ValueError(f"frame_drop_probability must be in [0, 1], got {frame_drop_probability}")
         if target_observation_noise is not None and not target_observation_noise >= 0:
@@ -208,6 +219,13 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         # Shape only (the episode sets the motion): also validates radius against the plates.
         self.object: SpinningObject = self._make_object(self.nominal_axis, 1.0, 0.0)
         self._object_body = self._create_object_body(self.object)
+        self.scan_mode = scan
+        # The base starts at the origin with the world's axes, so the nominal centre is also its position
+        # in the base frame, where the sensor is aimed.
+        self.sensor: LidarSensor | None = (
+            None if lidar_config is None else LidarSensor(lidar_config, self.object.boxes, self.object_center)
+        )
+        self._last_scan_returns = 0
         self._prediction_markers: list[int] | None = None
         self.predictor: TargetPredictor | None = None
         self._predicted = np.zeros(6)
@@ -307,6 +325,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self._predicted = targets.reshape(6).copy()
         obs["desired_goal"] = self._predicted.astype(np.float32)
         info.update(self._tracking_info(0.0, failed=False, reason=""))
+        info.update(self._sensor_info())
         return obs, info
 
     def step(self, action: np.ndarray):
@@ -319,14 +338,53 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         failed, reason = self._perceive(t)
         obs["desired_goal"] = self._predicted.astype(np.float32)
         info.update(self._tracking_info(t, failed, reason))
+        info.update(self._sensor_info())
         return obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------- perception
     def _scan(self, t: float, allow_drop: bool = True) -> np.ndarray:
-        cloud = self.object.sample_surface(t, self.cloud_points, self.cloud_noise, self.np_random)
-        if allow_drop and self.np_random.random() < self.frame_drop_probability:
-            return cloud[: MIN_CLOUD_POINTS // 4]  # the LiDAR returned almost nothing
+        """The scan of the satellite at time ``t``: ``(N, 3)`` LiDAR points (``scan="lidar"``) or ``(N, 6)``
+        idealised surface samples with exact normals (``scan="full_surface"``), world frame.
+
+        :param allow_drop: apply ``frame_drop_probability`` (the first scan of an episode never drops).
+        :raises ScanDropout: if the scan is dropped or has too few points (the estimate fails).
+        """
+        rng = self.np_random
+        if self.sensor is None:
+            cloud = self.object.sample_surface(t, self.cloud_points, self.cloud_noise, rng)
+        else:
+            base_position, base_orientation = self.robot.get_base_pose()
+            cloud = self.sensor.cast(
+                base_position, base_orientation, self.object.center, self.object.orientation(t), rng
+            ).points
+        self._last_scan_returns = len(cloud)
+        if allow_drop and rng.random() < self.frame_drop_probability:
+            kept = MIN_CLOUD_POINTS // 4  # the sensor returned almost nothing
+            self._last_scan_returns = min(kept, len(cloud))
+            raise ScanDropout(
+                f"scan dropped (frame_drop_probability): {self._last_scan_returns} points returned, "
+                f"at least {MIN_CLOUD_POINTS} needed",
+                self._last_scan_returns,
+                MIN_CLOUD_POINTS,
+            )
+        if self.sensor is not None:
+            check_returns(len(cloud), self.sensor.config.min_returns, self.sensor.num_rays)
         return cloud
+
+    @property
+    def sensor_position(self) -> np.ndarray | None:
+        """(3,) world position of the LiDAR now (the viewpoint of its scans, e.g. to orient estimated
+        normals), or ``None`` with ``scan="full_surface"``."""
+        if self.sensor is None:
+            return None
+        return self.sensor.world_pose(*self.robot.get_base_pose())[0]
+
+    def _sensor_info(self) -> dict[str, Any]:
+        position = self.sensor_position
+        return {
+            "sensor_position": np.full(3, np.nan) if position is None else position,
+            "scan_points": self._last_scan_returns,
+        }
 
     def _center_estimate(self) -> np.ndarray:
         if self.center_source == "true":
@@ -370,9 +428,9 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         return result.rotation
 
     def _perceive(self, t: float) -> tuple[bool, str]:
-        cloud = self._scan(t)
         predictor = self.predictor
         try:
+            cloud = self._scan(t)
             # Validate once, so that a bad estimate changes neither the centre nor the predictor.
             orientation = validate_rotation(self._estimate_orientation(t, cloud), "estimated rotation")
             observed = None
@@ -438,3 +496,9 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             for marker, goal in zip(self._prediction_markers, self._predicted.reshape(2, 3)):
                 self.sim.set_marker_position(marker, goal)
         return super().render()
+
+    def close(self) -> None:
+        """Disconnect the PyBullet clients: the robot's and the LiDAR's private one."""
+        if getattr(self, "sensor", None) is not None:
+            self.sensor.close()
+        super().close()

@@ -1,4 +1,8 @@
-"""Tests of SpaceRobotDualArmTracking-v0 (envs/tracking_env.py)."""
+"""Tests of SpaceRobotDualArmTracking-v0 (envs/tracking_env.py).
+
+The tests of the tracking chain's figures scan with ``scan="full_surface"`` (the idealised setting whose
+behaviour they pin down); the LiDAR and the default ``scan="lidar"`` are tested in ``test_lidar.py``.
+"""
 
 from __future__ import annotations
 
@@ -16,7 +20,9 @@ ZERO = np.zeros(12)
 
 @pytest.fixture(scope="module")
 def env():
-    environment = SpaceRobotDualArmTrackingEnv(spin_rate=2.0, rotation_source="true", center_source="true")
+    environment = SpaceRobotDualArmTrackingEnv(
+        spin_rate=2.0, rotation_source="true", center_source="true", scan="full_surface"
+    )
     yield environment
     environment.close()
 
@@ -95,7 +101,9 @@ def test_desired_goal_is_the_prediction_and_rewards_use_the_truth(env):
 
 def test_spin_centre_is_estimated_from_the_scans():
     """The default centre_source estimates the centre from scan centroids (biased by the antenna)."""
-    environment = SpaceRobotDualArmTrackingEnv(spin_rate=2.0, rotation_source="true", max_episode_steps=80)
+    environment = SpaceRobotDualArmTrackingEnv(
+        spin_rate=2.0, rotation_source="true", max_episode_steps=80, scan="full_surface"
+    )
     history = _run(environment, 80, seed=6)
     centroid = environment.object.sample_surface(0.0, 4000, rng=np.random.default_rng(0))[:, :3].mean(axis=0)
     offset = centroid - environment.object.center
@@ -113,7 +121,11 @@ def test_spin_centre_is_estimated_from_the_scans():
 
 def test_failed_estimates_coast_and_are_reported():
     environment = SpaceRobotDualArmTrackingEnv(
-        spin_rate=1.5, rotation_source="true", frame_drop_probability=0.4, max_episode_steps=60
+        spin_rate=1.5,
+        rotation_source="true",
+        frame_drop_probability=0.4,
+        max_episode_steps=60,
+        scan="full_surface",
     )
     history = _run(environment, 60, seed=4)
     failed = [info["estimate_failed"] for _, info in history]
@@ -164,7 +176,12 @@ def test_perception_estimator_and_icp_sources_follow_the_spin():
     estimator = PoseEstimator(method="symmetric_icp")  # the perception module's interface, no weights
     for source, kwargs in (("icp", {}), ("estimator", {"pose_estimator": estimator})):
         environment = SpaceRobotDualArmTrackingEnv(
-            spin_rate=-2.0, rotation_source=source, center_source="true", max_episode_steps=40, **kwargs
+            spin_rate=-2.0,
+            rotation_source=source,
+            center_source="true",
+            max_episode_steps=40,
+            scan="full_surface",
+            **kwargs,
         )
         history = _run(environment, 40, seed=5)
         errors = [
@@ -264,6 +281,7 @@ def test_innovation_gate_rejects_flipped_estimates(gate, expect_tracking):
         estimate_gate_deg=gate,
         center_source="true",
         max_episode_steps=30,
+        scan="full_surface",
     )
     history = _run(environment, 30, seed=2)
     errors = [
