@@ -205,7 +205,8 @@ def render_partial_view(
     at ``sensor_position``, as a LiDAR would, with PyBullet's ``rayTestBatch``.
 
     Rays leave the sensor towards random points of the object's bounding sphere, so the returns cover
-    only the surface the sensor can see. Points lie in the world frame, normals face the sensor.
+    only the surface the sensor can see. Points lie in the world frame, normals face the sensor. The ray
+    test is :func:`sb3_cher.envs.sensors.cast_rays`, shared with the tracking env's LiDAR.
 
     :param num_rays: rays cast (hits are fewer: some rays miss).
     :param physics_client: an existing PyBullet client id to use; a private DIRECT client otherwise.
@@ -213,6 +214,8 @@ def render_partial_view(
     :raises ValueError: if the sensor is inside the object's bounding sphere or no ray hits.
     """
     import pybullet as pb
+
+    from sb3_cher.envs.sensors.raycast import cast_rays  # the ray test the servicer's LiDAR uses too
 
     rng = rng or np.random.default_rng()
     sensor = np.asarray(sensor_position, dtype=np.float64).reshape(3)
@@ -244,26 +247,15 @@ def render_partial_view(
         phi = 2 * np.pi * rng.random(num_rays)
         aims = (r * np.cos(phi))[:, None] * u + (r * np.sin(phi))[:, None] * v
         ends = sensor + (aims - sensor) * ((distance + radius) / distance) * 1.01
-        starts = np.broadcast_to(sensor, ends.shape)
-        hits = []
-        batch = (
-            pb.MAX_RAY_INTERSECTION_BATCH_SIZE if hasattr(pb, "MAX_RAY_INTERSECTION_BATCH_SIZE") else 16384
-        )
-        for first in range(0, num_rays, batch):
-            results = pb.rayTestBatch(
-                starts[first : first + batch].tolist(),
-                ends[first : first + batch].tolist(),
-                physicsClientId=client,
-            )
-            hits.extend((r[3], r[4]) for r in results if r[0] == body)
+        hits = cast_rays(np.broadcast_to(sensor, ends.shape), ends, client, body)
         pb.removeBody(body, physicsClientId=client)
     finally:
         if own_client:
             pb.disconnect(client)
-    if not hits:
+    if not hits.hit.any():
         raise ValueError("no ray hit the object: check sensor_position")
-    points = np.array([h[0] for h in hits], dtype=np.float64)
-    normals = np.array([h[1] for h in hits], dtype=np.float64)
+    points = hits.position[hits.hit]
+    normals = hits.normal[hits.hit]
     # Trimesh hit normals can point either way; a visible surface faces the sensor.
     flip = np.einsum("ij,ij->i", normals, sensor - points) < 0
     normals[flip] *= -1
