@@ -49,6 +49,10 @@ class PointNetConfig:
     :param correspondence: add the soft-correspondence branch (see the module docstring).
     :param neighbors: neighbours per point of the invariant local features.
     :param descriptor_channels: widths of the per-point descriptor layers (the last is the descriptor).
+    :param refine_iterations: learned alignment iterations after the first estimate
+        (:func:`refine_alignment`; 0: the first estimate is the output). Needs ``correspondence``.
+    :param refine_hypotheses: starting poses the iterations run from at inference (the first estimate,
+        the correspondence branch's own estimate, the identity; the best-scoring result is the output).
     """
 
     in_channels: int = 6
@@ -60,6 +64,8 @@ class PointNetConfig:
     correspondence: bool = True
     neighbors: int = 12
     descriptor_channels: tuple[int, ...] = (32, 128, 64)
+    refine_iterations: int = 0
+    refine_hypotheses: int = 3
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -218,6 +224,82 @@ def soft_correspondence_covariance(
     return torch.einsum("bni,bnj->bij", weights * (matched - matched_mean), source - source_mean)
 
 
+def weighted_procrustes(
+    source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rigid transform ``(R (B, 3, 3), t (B, 3))`` minimising ``sum_i w_i |R s_i + t - t_i|^2``.
+
+    :param source: ``(B, N, 3)`` points.
+    :param target: ``(B, N, 3)`` their (soft) matches.
+    :param weights: ``(B, N)`` non-negative weights, summing to 1 over the points.
+    """
+    w = weights.unsqueeze(-1)
+    source_mean = (w * source).sum(1, keepdim=True)
+    target_mean = (w * target).sum(1, keepdim=True)
+    covariance = torch.einsum("bni,bnj->bij", w * (target - target_mean), source - source_mean)
+    rotation = project_to_so3(covariance)
+    translation = target_mean.squeeze(1) - torch.einsum("bij,bj->bi", rotation, source_mean.squeeze(1))
+    return rotation, translation
+
+
+def refine_alignment(
+    cloud_a: torch.Tensor,
+    cloud_b: torch.Tensor,
+    similarity: torch.Tensor,
+    point_logits: torch.Tensor,
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    log_alpha: torch.Tensor,
+    log_beta: torch.Tensor,
+    log_gamma: torch.Tensor,
+    slack: torch.Tensor,
+) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
+    """Learned iterative alignment: soft correspondences from descriptors *and* the current pose.
+
+    Iteration ``k`` moves cloud a by the current ``(R, t)`` and matches each point ``i`` of it over the
+    points ``j`` of b and one slack entry (no match: points of a that b does not show, the normal case
+    between two partial views) with logits
+
+    ``alpha_k <d_i, d_j> - beta_k |R a_i + t - b_j|^2 + gamma_k <R n_i, n_j>``, slack logit ``slack_k``;
+
+    the matched points and each point's matched mass (times its learned weight) give the next pose by
+    weighted Procrustes. ``similarity`` (descriptor products ``<d_i, d_j>``) is rotation invariant, so it
+    is computed once; growing ``beta_k`` turn the early global matching into a local, ICP-like one (as
+    RPM-Net's annealed matching does). The pose fed to the next iteration is detached (gradients flow
+    through each iteration's own matching, not through the chain of poses).
+
+    :param similarity: ``(B, N, M)`` products of unit descriptors.
+    :param point_logits: ``(B, N)`` learned per-point weights (log scale).
+    :param rotation: ``(B, 3, 3)`` starting rotations; ``translation``: ``(B, 3)``.
+    :param log_alpha: ``(K,)``; ``log_beta``, ``log_gamma``, ``slack``: the same, per iteration.
+    :return: ``(rotations per iteration, translations per iteration, inlier mass (B,) of the last)``.
+    """
+    points_a, normals_a = cloud_a[..., :3], cloud_a[..., 3:6]
+    points_b, normals_b = cloud_b[..., :3], cloud_b[..., 3:6]
+    rotations, translations = [], []
+    mass = torch.ones(cloud_a.shape[:2], dtype=cloud_a.dtype, device=cloud_a.device)
+    for k in range(log_beta.shape[0]):
+        moved = torch.einsum("bij,bnj->bni", rotation, points_a) + translation.unsqueeze(1)
+        turned = torch.einsum("bij,bnj->bni", rotation, normals_a)
+        distance = torch.cdist(moved, points_b).square()
+        logits = (
+            log_alpha[k].exp() * similarity
+            - log_beta[k].exp() * distance
+            + log_gamma[k].exp() * (turned @ normals_b.transpose(1, 2))
+        )
+        logits = torch.cat([logits, slack[k].expand(*logits.shape[:2], 1)], dim=2)
+        assignment = torch.softmax(logits, dim=2)
+        mass = 1.0 - assignment[..., -1]  # (B, N): how much of point i found a match
+        matched = assignment[..., :-1] @ points_b / mass.clamp_min(1e-6).unsqueeze(-1)
+        weights = mass * torch.softmax(point_logits, dim=1)
+        weights = weights / weights.sum(1, keepdim=True).clamp_min(1e-9)
+        rotation, translation = weighted_procrustes(points_a, matched, weights)
+        rotations.append(rotation)
+        translations.append(translation)
+        rotation, translation = rotation.detach(), translation.detach()
+    return rotations, translations, mass.mean(dim=1)
+
+
 def _run_shared(fn: Callable[[torch.Tensor], Any], cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> Any:
     """Run a weight-shared stage on both clouds: one pass when their sizes agree, else one each.
 
@@ -232,6 +314,48 @@ def _run_shared(fn: Callable[[torch.Tensor], Any], cloud_a: torch.Tensor, cloud_
     if isinstance(out_a, tuple):
         return tuple(zip(out_a, out_b))
     return out_a, out_b
+
+
+def refine_from_starts(
+    cloud_a: torch.Tensor,
+    cloud_b: torch.Tensor,
+    matching: tuple[torch.Tensor, torch.Tensor],
+    starts: torch.Tensor,
+    parameters: tuple[torch.Tensor, ...],
+) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """:func:`refine_alignment` from each of ``H`` starting rotations ``starts`` ``(B, H, 3, 3)``, all
+    ``B * H`` runs in one batch: ``(rotations per iteration, each (B, H, 3, 3); inlier mass (B, H))``."""
+    similarity, point_logits = matching
+    batch, count = starts.shape[:2]
+
+    def tile(x: torch.Tensor) -> torch.Tensor:
+        return x.unsqueeze(1).expand(batch, count, *x.shape[1:]).reshape(batch * count, *x.shape[1:])
+
+    rotations, _, mass = refine_alignment(
+        tile(cloud_a), tile(cloud_b), tile(similarity), tile(point_logits),
+        starts.reshape(batch * count, 3, 3), starts.new_zeros(batch * count, 3), *parameters,
+    )  # fmt: skip
+    return [r.reshape(batch, count, 3, 3) for r in rotations], mass.reshape(batch, count)
+
+
+def _starts(head: torch.Tensor, covariance: torch.Tensor, count: int, project=None) -> torch.Tensor:
+    """The first ``count`` of (first estimate, correspondence branch alone, identity): ``(B, H, 3, 3)``."""
+    project = project or project_to_so3
+    first = project(head + covariance)
+    candidates = [first, project(covariance), torch.eye(3, dtype=head.dtype).expand_as(first)]
+    return torch.stack(candidates[:count], dim=1)
+
+
+def _best_refined(iterates: list[torch.Tensor], mass: torch.Tensor) -> torch.Tensor:
+    """The last iterate of the starting pose whose alignment matched the most of cloud a: ``(B, 3, 3)``."""
+    best = mass.argmax(dim=1)
+    return iterates[-1][torch.arange(len(best)), best]
+
+
+def _ranked_refined(iterates: list[torch.Tensor], mass: torch.Tensor) -> torch.Tensor:
+    """All last iterates ``(B, H, 3, 3)``, best-matching first."""
+    order = mass.argsort(dim=1, descending=True)
+    return iterates[-1][torch.arange(len(order))[:, None], order]
 
 
 class RelativeRotationNet(nn.Module):
@@ -252,6 +376,18 @@ class RelativeRotationNet(nn.Module):
             self.match_log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
             self.match_weight = nn.Linear(cfg.descriptor_channels[-1], 1)
             latent_in += 2 * self.descriptor.global_channels
+        if cfg.refine_iterations > 0:
+            if not cfg.correspondence:
+                raise ValueError(
+                    "refine_iterations > 0 needs the correspondence branch (correspondence=True)"
+                )
+            k = int(cfg.refine_iterations)
+            # Match distances in normalised units (RMS radius 1): beta from 2 (global, descriptors lead)
+            # to 2 * 4^(K-1) (a 0.1 offset then costs several logits: local, ICP-like).
+            self.refine_log_alpha = nn.Parameter(torch.full((k,), math.log(10.0)))
+            self.refine_log_beta = nn.Parameter(torch.log(2.0 * 4.0 ** torch.arange(k, dtype=torch.float32)))
+            self.refine_log_gamma = nn.Parameter(torch.zeros(k))
+            self.refine_slack = nn.Parameter(torch.zeros(k))
         self.latent = _mlp([latent_in, *cfg.latent_dims])
         latent_size = cfg.latent_dims[-1]
         self.rotation_head = nn.Sequential(
@@ -280,14 +416,14 @@ class RelativeRotationNet(nn.Module):
                 f"got {cloud_a.shape[-1]} and {cloud_b.shape[-1]}"
             )
 
-    def _matrices(
-        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-        """``(M_head (B, 3, 3), M_corr (B, 3, 3) or None, P_c (B, latent))``."""
+    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> tuple:
+        """``(M_head (B, 3, 3), M_corr (B, 3, 3) or None, P_c (B, latent), matching)`` where ``matching``
+        is ``(descriptor products (B, N, M), point weight logits (B, N))`` (``None`` without the
+        correspondence branch), what the refinement iterations reuse."""
         self._check(cloud_a, cloud_b)
         feature_a, feature_b = _run_shared(self.encoder, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
-        covariance = None
+        covariance = matching = None
         if self.descriptor is not None:
             descriptors, contexts = _run_shared(self.descriptor, cloud_a, cloud_b)
             (descriptor_a, descriptor_b), (context_a, context_b) = descriptors, contexts
@@ -296,8 +432,35 @@ class RelativeRotationNet(nn.Module):
             covariance = soft_correspondence_covariance(
                 cloud_a, cloud_b, descriptor_a, descriptor_b, self.match_log_scale, weight_logits
             )
+            # Kept for the refinement iterations (invariant: computed once per pair).
+            matching = (torch.einsum("bnd,bmd->bnm", descriptor_a, descriptor_b), weight_logits)
         latent = self.latent(torch.cat(parts, dim=1))
-        return self.rotation_head(latent).reshape(-1, 3, 3), covariance, latent
+        return self.rotation_head(latent).reshape(-1, 3, 3), covariance, latent, matching
+
+    def _refine(
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, matching: tuple, starts: torch.Tensor
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """Refinement iterations from each of ``H`` starting rotations ``(B, H, 3, 3)`` (batched as
+        ``B * H`` pairs): ``(rotations per iteration, each (B, H, 3, 3); inlier mass (B, H))``."""
+        return refine_from_starts(cloud_a, cloud_b, matching, starts, self.refinement_parameters())
+
+    def refinement_parameters(self) -> tuple[torch.Tensor, ...]:
+        """``(log_alpha, log_beta, log_gamma, slack)`` of the refinement iterations."""
+        return (self.refine_log_alpha, self.refine_log_beta, self.refine_log_gamma, self.refine_slack)
+
+    def iterates(
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, starts: int = 1
+    ) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor, torch.Tensor | None]:
+        """Everything training needs: ``(first estimate (B, 3, 3), refinement iterates (each
+        (B, H, 3, 3), from the first ``starts`` starting poses of :meth:`_starts`), inlier mass (B, H),
+        class logits or None)``. Without refinement the list is empty."""
+        head, covariance, latent, matching = self._matrices(cloud_a, cloud_b)
+        first = project_to_so3(head if covariance is None else head + covariance)
+        logits = self.classifier(latent) if self.classifier is not None else None
+        if self.config.refine_iterations == 0 or covariance is None:
+            return first, [], first.new_ones(first.shape[0], 1), logits
+        iterates, mass = self._refine(cloud_a, cloud_b, matching, _starts(head, covariance, starts))
+        return first, iterates, mass, logits
 
     def forward(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
@@ -306,8 +469,11 @@ class RelativeRotationNet(nn.Module):
         :param cloud_b: ``(B, M, C)`` clouds of frame b.
         :return: ``(rotation (B, 3, 3) taking a to b, class logits (B, K) or None, P_c (B, latent))``.
         """
-        head, covariance, latent = self._matrices(cloud_a, cloud_b)
+        head, covariance, latent, matching = self._matrices(cloud_a, cloud_b)
         rotation = project_to_so3(head if covariance is None else head + covariance)
+        if self.config.refine_iterations > 0 and covariance is not None:
+            starts = _starts(head, covariance, self.config.refine_hypotheses)
+            rotation = _best_refined(*self._refine(cloud_a, cloud_b, matching, starts))
         logits = self.classifier(latent) if self.classifier is not None else None
         return rotation, logits, latent
 
@@ -320,9 +486,12 @@ class RelativeRotationNet(nn.Module):
         the combined output erred by 5.7 deg, the branch alone by 132 deg. Neither is best everywhere, so
         the hybrid refines both and keeps the better fit.
         """
-        head, covariance, _ = self._matrices(cloud_a, cloud_b)
+        head, covariance, _, matching = self._matrices(cloud_a, cloud_b)
         if covariance is None:
             return project_to_so3(head).unsqueeze(1)
+        if self.config.refine_iterations > 0:
+            starts = _starts(head, covariance, self.config.refine_hypotheses)
+            return _ranked_refined(*self._refine(cloud_a, cloud_b, matching, starts))
         return torch.stack([project_to_so3(head + covariance), project_to_so3(covariance)], dim=1)
 
     def num_parameters(self) -> int:
@@ -436,6 +605,9 @@ class InferenceRotationNet:
                     model.match_weight.bias.detach().clone(),
                 ),
             }
+        self.refinement: tuple[torch.Tensor, ...] | None = None
+        if cfg.refine_iterations > 0:
+            self.refinement = tuple(p.detach().clone() for p in model.refinement_parameters())
         self.latent = _fold_layers(model.latent)
         self.rotation_head = _fold_layers(model.rotation_head)
         self.classifier = _fold_layers(model.classifier) if model.classifier is not None else None
@@ -477,7 +649,7 @@ class InferenceRotationNet:
             )
         feature_a, feature_b = _run_shared(self._encode, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
-        covariance = None
+        covariance = matching = None
         if self.descriptor is not None:
             (descriptor_a, descriptor_b), (context_a, context_b) = _run_shared(
                 self._describe, cloud_a, cloud_b
@@ -488,23 +660,35 @@ class InferenceRotationNet:
             covariance = soft_correspondence_covariance(
                 cloud_a, cloud_b, descriptor_a, descriptor_b, self.descriptor["log_scale"], weight_logits
             )
+            matching = (torch.einsum("bnd,bmd->bnm", descriptor_a, descriptor_b), weight_logits)
         latent = _apply(self.latent, torch.cat(parts, dim=1))
-        return _apply(self.rotation_head, latent).reshape(-1, 3, 3), covariance, latent
+        return _apply(self.rotation_head, latent).reshape(-1, 3, 3), covariance, latent, matching
+
+    def _refined(
+        self, cloud_a, cloud_b, head, covariance, matching
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        starts = _starts(head, covariance, self.config.refine_hypotheses, _project_so3_inference)
+        return refine_from_starts(cloud_a, cloud_b, matching, starts, self.refinement)
 
     def __call__(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Same as :meth:`RelativeRotationNet.forward`: ``(rotation, logits or None, P_c)``."""
         with torch.inference_mode():
-            head, covariance, latent = self._matrices(cloud_a, cloud_b)
-            rotation = _project_so3_inference(head if covariance is None else head + covariance)
+            head, covariance, latent, matching = self._matrices(cloud_a, cloud_b)
+            if self.refinement is not None and covariance is not None:
+                rotation = _best_refined(*self._refined(cloud_a, cloud_b, head, covariance, matching))
+            else:
+                rotation = _project_so3_inference(head if covariance is None else head + covariance)
             logits = _apply(self.classifier, latent) if self.classifier is not None else None
         return rotation, logits, latent
 
     def hypotheses(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
         """Same as :meth:`RelativeRotationNet.hypotheses`: ``(B, H, 3, 3)``."""
         with torch.inference_mode():
-            head, covariance, _ = self._matrices(cloud_a, cloud_b)
+            head, covariance, _, matching = self._matrices(cloud_a, cloud_b)
             if covariance is None:
                 return _project_so3_inference(head).unsqueeze(1)
+            if self.refinement is not None:
+                return _ranked_refined(*self._refined(cloud_a, cloud_b, head, covariance, matching))
             return _project_so3_inference(torch.stack([head + covariance, covariance], dim=1))

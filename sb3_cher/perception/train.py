@@ -33,6 +33,9 @@ from sb3_cher.perception.objects import ObjectSet, default_object_split
 from sb3_cher.perception.pointnet import PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.rotations import geodesic_loss
 from sb3_cher.perception.sampling import PairBatch, PairGenerator, RotationDistribution
+from sb3_cher.perception.views import ViewConfig, ViewPairGenerator
+
+VIEWS = ("full_surface", "partial")
 
 
 @dataclass
@@ -56,6 +59,19 @@ class TrainConfig:
     :param log_every: steps between training scalars.
     :param num_threads: torch CPU threads.
     :param model: :class:`PointNetConfig` fields.
+    :param views: ``"full_surface"`` (each frame samples the whole surface, the paper's setting) or
+        ``"partial"`` (self-occluded views from one sensor, :mod:`sb3_cher.perception.views`).
+    :param view: :class:`~sb3_cher.perception.views.ViewConfig` fields for ``"partial"``.
+    :param partial_fraction: with ``"partial"``, the share of pairs that are partial views; the rest
+        sample the whole surface (so the paper's setting stays covered).
+    :param init_weights: start from these weights: a path, ``"pretrained"`` (the shipped file) or
+        ``"pretrained:NAME"`` (file ``NAME`` among the shipped ones, which stays fixed when a newer
+        default is shipped);
+        parameters the file lacks (e.g. new refinement iterations) keep their initial values.
+    :param refine_loss_starts: starting poses whose refinement iterations enter the loss (1: the
+        first estimate; 2: also the correspondence branch alone; 3: also the identity).
+    :param first_loss_weight: weight of the first estimate's geodesic loss next to the iterations'
+        (iteration ``k`` of ``K`` weighs ``k / K``).
     """
 
     steps: int = 3000
@@ -77,6 +93,36 @@ class TrainConfig:
     log_every: int = 50
     num_threads: int = 1
     model: dict = field(default_factory=dict)
+    views: str = "full_surface"
+    view: dict = field(default_factory=dict)
+    partial_fraction: float = 1.0
+    init_weights: str | None = None
+    refine_loss_starts: int = 2
+    first_loss_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.views not in VIEWS:
+            raise ValueError(f"views must be one of {VIEWS}, got {self.views!r}")
+        if self.refine_loss_starts not in (1, 2, 3):
+            raise ValueError(f"refine_loss_starts must be 1, 2 or 3, got {self.refine_loss_starts}")
+        if not 0.0 <= self.partial_fraction <= 1.0:
+            raise ValueError(f"partial_fraction must be in [0, 1], got {self.partial_fraction}")
+        ViewConfig(**self.view)  # unknown or bad view keys fail here, not at the first batch
+
+    def pair_generator(self, objects: ObjectSet, noise_std, seed: int) -> PairGenerator | ViewPairGenerator:
+        """The generator of training (or evaluation) pairs these settings describe."""
+        rotations = RotationDistribution(self.rotation_weights, self.rotation_max_deg)
+        if self.views == "partial":
+            return ViewPairGenerator(
+                objects,
+                rotations,
+                self.num_points,
+                noise_std,
+                ViewConfig(**self.view),
+                seed=seed,
+                partial_fraction=self.partial_fraction,
+            )
+        return PairGenerator(objects, rotations, self.num_points, noise_std, seed=seed)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> TrainConfig:
@@ -95,14 +141,34 @@ class TrainConfig:
 
 
 def _evaluation_set(objects: ObjectSet, config: TrainConfig, seed: int) -> PairBatch:
-    generator = PairGenerator(
-        objects,
-        RotationDistribution(config.rotation_weights, config.rotation_max_deg),
-        config.num_points,
-        0.01,
-        seed=seed,
-    )
+    generator = config.pair_generator(objects, 0.01, seed)
+    if isinstance(generator, ViewPairGenerator):
+        generator.partial_fraction = 1.0  # evaluate on partial views only
     return generator.sample(config.eval_pairs)
+
+
+def rotation_loss(
+    model: RelativeRotationNet, batch: PairBatch, config: TrainConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """``(training loss of the rotation, the output's geodesic error (B,), class logits)``.
+
+    Without refinement iterations: the geodesic loss of the network's estimate (Eq. 16). With them:
+    ``first_loss_weight`` times the first estimate's loss plus, for each of ``refine_loss_starts``
+    starting poses, iteration ``k`` of ``K`` weighted ``k / K`` (later iterations matter more)."""
+    target = torch.from_numpy(batch.rotation)
+    first, iterates, _, logits = model.iterates(
+        torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b), starts=config.refine_loss_starts
+    )
+    if not iterates:
+        errors = geodesic_loss(first, target, reduction="none")
+        return errors.mean(), errors.detach(), logits
+    loss = config.first_loss_weight * geodesic_loss(first, target)
+    target_h = target.unsqueeze(1).expand(-1, iterates[0].shape[1], 3, 3)
+    count = len(iterates)
+    for k, rotation in enumerate(iterates, start=1):
+        loss = loss + (k / count) * geodesic_loss(rotation, target_h)
+    errors = geodesic_loss(iterates[-1][:, 0], target, reduction="none")
+    return loss, errors.detach(), logits
 
 
 @torch.no_grad()
@@ -139,19 +205,15 @@ def train(
     )
     model_config = PointNetConfig.from_dict({**config.model, "num_classes": train_objects.num_classes})
     model = RelativeRotationNet(model_config)
+    if config.init_weights is not None and resume is None:
+        _load_initial_weights(model, config.init_weights)
     optimizer = torch.optim.Adam(
         model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
     )
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
         optimizer, config.steps, eta_min=config.final_learning_rate
     )
-    generator = PairGenerator(
-        train_objects,
-        RotationDistribution(config.rotation_weights, config.rotation_max_deg),
-        config.num_points,
-        config.noise_std,
-        seed=seed,
-    )
+    generator = config.pair_generator(train_objects, config.noise_std, seed)
     # Fixed evaluation sets: unseen objects for rotation, fresh samples of the train objects for classes.
     eval_unseen = _evaluation_set(test_objects, config, seed=10_000 + seed)
     eval_classes = _evaluation_set(train_objects, config, seed=20_000 + seed)
@@ -193,9 +255,8 @@ def train(
     history: list[dict] = []
     while step < config.steps:
         batch = generator.sample(config.batch_size)
-        rotation, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
-        rotation_loss = geodesic_loss(rotation, torch.from_numpy(batch.rotation))
-        loss = rotation_loss
+        loss, errors, logits = rotation_loss(model, batch, config)
+        output_error = errors.mean()
         class_loss = torch.zeros(())
         if logits is not None and config.classification_weight > 0:
             class_loss = F.cross_entropy(logits, torch.from_numpy(batch.class_id))
@@ -206,7 +267,10 @@ def train(
         scheduler.step()
         step += 1
         if writer is not None and step % config.log_every == 0:
-            writer.add_scalar("train/geodesic_loss_deg", float(np.rad2deg(rotation_loss.item())), step)
+            writer.add_scalar("train/geodesic_loss_deg", float(np.rad2deg(output_error.item())), step)
+            writer.add_scalar(
+                "train/rotation_loss", loss.item() - config.classification_weight * class_loss.item(), step
+            )
             writer.add_scalar("train/classification_loss", class_loss.item(), step)
             writer.add_scalar("train/learning_rate", scheduler.get_last_lr()[0], step)
         if step % config.eval_every == 0 or step == config.steps:
@@ -246,6 +310,27 @@ def train(
     (output / "history.json").write_text(json.dumps(history, indent=1))
     print(f"saved {weights}")
     return weights
+
+
+def _load_initial_weights(model: RelativeRotationNet, source: str) -> None:
+    """Copy every parameter of ``source`` (a weights file, or ``"pretrained"``) whose name and shape
+    match; report what was left at its initial value."""
+    from sb3_cher.perception.estimator import pretrained_weights_path
+
+    if source == "pretrained":
+        path = pretrained_weights_path()
+    elif source.startswith("pretrained:"):
+        path = pretrained_weights_path().with_name(source.split(":", 1)[1])
+    else:
+        path = Path(source)
+    if not path.is_file():
+        raise ValueError(f"init_weights file {path} does not exist")
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    own = model.state_dict()
+    loaded = {k: v for k, v in payload["state_dict"].items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(loaded, strict=False)
+    fresh = sorted(set(own) - set(loaded))
+    print(json.dumps({"init_weights": str(path), "loaded": len(loaded), "initial": fresh}), flush=True)
 
 
 def _write_weights(output: Path, model, config, train_objects, test_objects, **record) -> Path:
