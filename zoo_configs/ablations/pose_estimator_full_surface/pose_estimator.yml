@@ -1,8 +1,12 @@
-# The shipped PointNet relative-rotation estimator (Module II): encoder 64-128-256 and latent 256-256
-# instead of the 64-128-512 and 512-256 of ablations/pose_estimator_wide (44 % of the weights, for CPU
-# latency), otherwise the same training. Trained by
-#   python -m sb3_cher.perception.train --config zoo_configs/pose_estimator.yml --seed 0 --output runs/pose
-# (the shipped weights were trained from this file under its first name, pose_estimator_small.yml).
+# The full-surface PointNet relative-rotation estimator (Module II) shipped until 2026-12-15 as
+# pose_estimator.pt and kept as sb3_cher/pretrained/pose_estimator_full_surface.pt: the initial network
+# that zoo_configs/pose_estimator.yml fine-tunes on partial views. Encoder 64-128-256 and latent 256-256
+# (instead of the 64-128-512 and 512-256 of ablations/pose_estimator_wide), every frame sampling the whole
+# surface (the paper's idealised setting), no alignment iterations. Trained by
+#   python -m sb3_cher.perception.train \
+#     --config zoo_configs/ablations/pose_estimator_full_surface/pose_estimator.yml --seed 0 --output runs/pose
+# (the weights were trained from this file under its first name, zoo_configs/pose_estimator_small.yml,
+# then zoo_configs/pose_estimator.yml; record: sb3_cher/pretrained/pose_estimator_full_surface.md).
 # Keys are sb3_cher.perception.train.TrainConfig fields.
 steps: 3000
 batch_size: 32
