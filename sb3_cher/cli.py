@@ -1,13 +1,8 @@
-"""The ``sb3-cher`` command line.
+"""The ``sb3-cher`` command line: ``sb3-cher --help`` lists the sub-commands, ``sb3-cher CMD --help``
+describes one.
 
-Sub-commands:
-
-- ``train``: rl-zoo training (``rl_zoo3.train``) with CHER registered; all rl_zoo3 options work.
-- ``eval``: the paper's Table 1 columns for a model file, a shipped model or a controller.
-- ``train-pose``: train the PointNet pose estimator.
-- ``experiment``: the paper's experiments.
-- ``demo``: the main job, the capture scenario with the shipped models.
-- ``list-pretrained``: what the package ships and how each model was made.
+Every sub-command checks its input before doing any work; :func:`main` turns a refused input
+(:data:`USER_ERRORS`) into one line naming the problem and exit status 2, instead of a traceback.
 """
 
 from __future__ import annotations
@@ -23,7 +18,7 @@ from typing import Any
 
 import gymnasium as gym
 
-import sb3_cher  # noqa: F401  (registers the envs)
+import sb3_cher  # registers the envs
 
 
 def parse_env_kwargs(items: Sequence[str] | None) -> dict[str, Any]:
@@ -50,23 +45,123 @@ def check_env_id(env_id: str) -> None:
         raise ValueError(f"unknown env ID {env_id!r}; close matches: {close}; sb3-cher envs: {ours}")
 
 
+def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> None:
+    """Refuse env options the env's constructor does not take, naming the ones it does.
+
+    Checked before any env is built, so a misspelt ``--env-kwargs`` key is one line, not a ``TypeError``
+    from deep inside ``gym.make``. The values themselves are checked by the env.
+    """
+    import inspect
+
+    from gymnasium.envs.registration import load_env_creator
+
+    spec = gym.spec(env_id)
+    creator = spec.entry_point if callable(spec.entry_point) else load_env_creator(spec.entry_point)
+    params = inspect.signature(creator).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return  # the env takes any option: nothing to check here
+    # gym.make's own keywords are accepted for every env
+    valid = set(params) | {"max_episode_steps", "disable_env_checker", "autoreset", "apply_api_compatibility"}
+    unknown = sorted(set(env_kwargs) - valid)
+    if unknown:
+        raise ValueError(
+            f"env {env_id!r} takes no option(s) {unknown}; its options: {sorted(set(params) - {'self'})}"
+        )
+
+
+def check_output_path(path: str | None, option: str) -> None:
+    """Refuse an output file whose folder does not exist, before hours of work are done for it."""
+    if path is None:
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{option} {path!r}: folder {folder!r} does not exist")
+    if os.path.isdir(path):
+        raise ValueError(f"{option} {path!r} is a folder, not a file name")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"{option} {path!r}: folder {folder!r} is not writable")
+
+
+def _option_value(argv: Sequence[str], names: tuple[str, ...]) -> tuple[int, int] | None:
+    """``(start, stop)`` of the last occurrence of an option among ``names`` in ``argv`` (with its value)."""
+    found = None
+    for i, arg in enumerate(argv):
+        if arg in names:
+            found = (i, i + 2)
+        elif any(arg.startswith(name + "=") for name in names):
+            found = (i, i + 1)
+    return found
+
+
+def resolve_conf_file(conf_file: str | None, algo: str) -> str | None:
+    """Return the config file ``sb3-cher train`` uses.
+
+    :param conf_file: ``--conf-file`` as given: a path; or, when there is no such file, the name of a
+        shipped config (``cher.yml``, ``zoo_configs/cher.yml``), so the commands of the docs and of the
+        model records work from a wheel install; or a Python module holding a ``hyperparams`` dict
+        (rl_zoo3's other format); ``None``: the shipped ``<algo>.yml`` when there is one (rl_zoo3's
+        own default, its ``hyperparams/<algo>.yml``, otherwise).
+    :raises ValueError: when neither a file nor a shipped config of that name exists.
+    """
+    from sb3_cher.zoo_configs import CONFIG_DIR, config_path, shipped_configs
+
+    if conf_file is None:
+        shipped = CONFIG_DIR / f"{algo}.yml"
+        return str(shipped) if shipped.is_file() else None
+    if os.path.isfile(conf_file):
+        return conf_file
+    if not conf_file.endswith((".yml", ".yaml")):
+        # rl_zoo3 also reads hyperparameters from a Python module (its ``hyperparams`` dict)
+        import importlib.util
+
+        try:
+            found = importlib.util.find_spec(conf_file) is not None
+        except (ImportError, ValueError):
+            found = False
+        if found:
+            return conf_file
+    try:
+        return str(config_path(conf_file))
+    except FileNotFoundError:
+        raise ValueError(
+            f"config file {conf_file!r} does not exist (neither a file nor a shipped config; shipped: "
+            f"{shipped_configs()})"
+        ) from None
+
+
 def train_main(argv: Sequence[str]) -> int:
-    """Validate the algorithm, env ID and config keys, then hand over to ``rl_zoo3.train``."""
+    """Validate the algorithm, env ID, config file and keys, then hand over to ``rl_zoo3.train``."""
     from sb3_cher.zoo import algorithm_class, register_with_zoo, validate_zoo_config
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--algo", default="cher")
     pre.add_argument("--env", default="SpaceRobotDualArm-v0")
     pre.add_argument("-conf", "--conf-file", default=None)
+    pre.add_argument("-i", "--trained-agent", default="")
+    pre.add_argument("-h", "--help", action="store_true")
     known, _ = pre.parse_known_args(argv)
     register_with_zoo()
+    argv = list(argv)
+    if known.help:
+        import rl_zoo3.train
+
+        sys.argv = ["sb3-cher train", *argv]
+        rl_zoo3.train.train()  # prints rl_zoo3's option list and exits
+        return 0
     algorithm_class(known.algo)
     check_env_id(known.env)
-    if known.conf_file is not None:
-        if not os.path.isfile(known.conf_file):
-            raise ValueError(f"config file {known.conf_file!r} does not exist")
-        validate_zoo_config(known.conf_file, known.algo, known.env)
-    argv = list(argv)
+    if known.trained_agent and not (
+        known.trained_agent.endswith(".zip") and os.path.isfile(known.trained_agent)
+    ):
+        raise ValueError(f"--trained-agent {known.trained_agent!r} is not a model .zip file")
+    conf_file = resolve_conf_file(known.conf_file, known.algo)
+    if conf_file is not None:
+        if conf_file.endswith((".yml", ".yaml")):
+            validate_zoo_config(conf_file, known.algo, known.env)
+        span = _option_value(argv, ("-conf", "--conf-file"))
+        if span is not None:
+            del argv[span[0] : span[1]]
+        argv += ["--conf-file", conf_file]
     if "--algo" not in argv:
         argv = ["--algo", known.algo, *argv]
     if "--env" not in argv:
@@ -79,19 +174,32 @@ def train_main(argv: Sequence[str]) -> int:
 
 
 def load_policy(model: str, algo: str, env_id: str, env_kwargs: dict[str, Any]):
-    """Return a ``predict``-able policy for a model path, a shipped model name or a controller name."""
-    from sb3_cher.pretrained import list_pretrained, load_pretrained
+    """Return a ``predict``-able policy for a model path, a shipped model name or a controller name.
+
+    :raises ValueError: naming what ``model`` is not, or what is wrong with the model file.
+    """
+    from sb3_cher.cher.cher import check_saved_model
+    from sb3_cher.pretrained import list_pretrained, load_pretrained, pretrained_metadata
     from sb3_cher.zoo import algorithm_class
 
+    check_env_kwargs(env_id, env_kwargs)
     if model in CONTROLLERS:
         return CONTROLLERS[model](gym.make(env_id, **env_kwargs))
-    env = gym.make(env_id, **env_kwargs)
+    policies = list_pretrained(kind="policy")
+    if model in policies:
+        return load_pretrained(model, env=gym.make(env_id, **env_kwargs))
     if model in list_pretrained():
-        return load_pretrained(model, env=env)
-    if os.path.isfile(model) or os.path.isfile(model + ".zip"):
-        return algorithm_class(algo).load(model, env=env)
+        raise ValueError(
+            f"--model {model!r} is a shipped model but not a policy (its kind: "
+            f"{pretrained_metadata(model).get('kind')!r}); shipped policies: {sorted(policies)}"
+        )
+    path = model if os.path.isfile(model) else model + ".zip"
+    if os.path.isfile(path):
+        algo_cls = algorithm_class(algo)
+        check_saved_model(path)  # a garbage or truncated file is refused here, whatever the algorithm
+        return algo_cls.load(path, env=gym.make(env_id, **env_kwargs))
     raise ValueError(
-        f"--model {model!r} is neither a model file, a shipped model {sorted(list_pretrained())} "
+        f"--model {model!r} is neither a model file, a shipped policy {sorted(policies)} "
         f"nor a controller {sorted(CONTROLLERS)}"
     )
 
@@ -106,21 +214,48 @@ def _jacobian_controller(env: gym.Env):
 CONTROLLERS: dict[str, Callable[[gym.Env], Any]] = {"jacobian": _jacobian_controller}
 
 
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+EVAL_DESCRIPTION = """\
+Test a policy on fresh episodes and print the paper's Table 1 columns: the final distance of each
+end-effector to its target (e1, e2 in metres, mean and standard deviation), the episodic cost and the
+success rate (both arms within 0.05 m). Episode i uses seed SEED + i and a deterministic policy.
+--model is a model .zip (of --algo), a shipped policy (sb3-cher list-pretrained) or a model-based
+controller. Inference runs on one torch thread (fastest for one observation at a time)."""
+
+
 def eval_main(argv: Sequence[str]) -> int:
     from sb3_cher.evaluation import evaluate
 
-    parser = argparse.ArgumentParser(prog="sb3-cher eval", description=__doc__)
-    parser.add_argument("--model", required=True, help="model .zip, shipped model name or controller name")
+    parser = argparse.ArgumentParser(prog="sb3-cher eval", description=EVAL_DESCRIPTION)
+    parser.add_argument(
+        "--model", required=True, help="model .zip, shipped policy name (e.g. cher-p) or controller name"
+    )
     parser.add_argument("--algo", default="cher", help="algorithm of a model file (zoo name)")
-    parser.add_argument("--env", default="SpaceRobotDualArm-v0")
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=10_000, help="seed of the first test episode")
+    parser.add_argument("--env", default="SpaceRobotDualArm-v0", help="env ID of the test episodes")
+    parser.add_argument("--episodes", type=_int_at_least(1), default=100, help="number of test episodes")
+    parser.add_argument(
+        "--seed", type=_int_at_least(0), default=10_000, help="seed of the first test episode"
+    )
     parser.add_argument("--env-kwargs", nargs="*", default=None, help="key:value env options")
     parser.add_argument("--json", default=None, help="write per-episode results and stats as JSON")
     parser.add_argument("--csv", default=None, help="write per-episode results as CSV")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     check_env_id(args.env)
+    check_output_path(args.json, "--json")
+    check_output_path(args.csv, "--csv")
     env_kwargs = parse_env_kwargs(args.env_kwargs)
     policy = load_policy(args.model, args.algo, args.env, env_kwargs)
     summary = evaluate(
@@ -143,7 +278,9 @@ def eval_main(argv: Sequence[str]) -> int:
 def list_main(argv: Sequence[str]) -> int:
     from sb3_cher.pretrained import list_pretrained
 
-    argparse.ArgumentParser(prog="sb3-cher list-pretrained").parse_args(argv)
+    argparse.ArgumentParser(
+        prog="sb3-cher list-pretrained", description="List the shipped models and how each was made."
+    ).parse_args(argv)
     shipped = list_pretrained()
     if not shipped:
         print("no pretrained models are shipped in this build")
@@ -159,21 +296,51 @@ def _delegate(module: str, function: str) -> Callable[[Sequence[str]], int]:
     return run
 
 
-COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
-    "train": train_main,
-    "eval": eval_main,
-    "list-pretrained": list_main,
-    "train-pose": _delegate("sb3_cher.perception.train", "train_pose_main"),
-    "experiment": _delegate("sb3_cher.experiments", "experiment_main"),
-    "demo": _delegate("sb3_cher.demo", "demo_main"),
+#: The sub-commands: name -> (function of the remaining arguments, one line for ``sb3-cher --help``).
+COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
+    "train": (train_main, "train with rl-zoo YAML files (rl_zoo3's train, CHER registered; its options)"),
+    "eval": (eval_main, "test a model, shipped policy or controller: the paper's Table 1 columns"),
+    "list-pretrained": (list_main, "list the shipped models and how each was made"),
+    "train-pose": (
+        _delegate("sb3_cher.perception.train", "train_pose_main"),
+        "train the point-cloud pose estimator",
+    ),
+    "experiment": (
+        _delegate("sb3_cher.experiments", "experiment_main"),
+        "run the paper's experiments (table1, fig3, fig4, tracking)",
+    ),
+    "demo": (_delegate("sb3_cher.demo", "demo_main"), "the capture scenario with the shipped models"),
 }
+
+#: Exceptions that mean "this input is refused": printed as one line naming the problem, exit status 2.
+#: Anything else is a bug and keeps its traceback.
+USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, TypeError, FileNotFoundError)
+
+
+def top_level_parser() -> argparse.ArgumentParser:
+    """The parser behind ``sb3-cher --help`` and ``--version`` (each sub-command parses its own options)."""
+    parser = argparse.ArgumentParser(
+        prog="sb3-cher",
+        description="Constrained Hindsight Experience Replay (CHER) and the free-floating dual-arm "
+        "space robot: training, evaluation, experiments and the demo.",
+        epilog="sb3-cher COMMAND --help describes a command's options.",
+    )
+    parser.add_argument("--version", action="version", version=f"sb3-cher {sb3_cher.__version__}")
+    commands = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for name, (_, summary) in COMMANDS.items():
+        commands.add_parser(name, help=summary, add_help=False)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
-        print("usage: sb3-cher {" + ",".join(COMMANDS) + "} [options]")
+    parser = top_level_parser()
+    if not argv or argv[0].startswith("-"):
+        try:
+            parser.parse_args(argv or ["--help"])
+        except SystemExit as exit_:  # --help and --version print and exit 0; a bad option exits 2
+            return int(exit_.code or 0)
+        parser.print_help()
         return 0
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
@@ -181,11 +348,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"sb3-cher: unknown command {command!r}; valid commands: {', '.join(COMMANDS)}", file=sys.stderr
         )
         return 2
+    run, _ = COMMANDS[command]
     try:
-        return COMMANDS[command](rest)
-    except ValueError as err:
+        return run(rest)
+    except USER_ERRORS as err:
         print(f"sb3-cher {command}: error: {err}", file=sys.stderr)
         return 2
+    except SystemExit as exit_:  # a sub-command's argparse: --help (0) or a refused option (2)
+        if isinstance(exit_.code, str):
+            print(exit_.code, file=sys.stderr)
+            return 1
+        return int(exit_.code or 0)
 
 
 if __name__ == "__main__":

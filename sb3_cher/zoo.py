@@ -2,15 +2,26 @@
 
 rl_zoo3 accepts only the algorithms in its ``ALGOS`` table and evaluates ``replay_buffer_class``
 strings in the namespace of ``rl_zoo3.exp_manager`` (where only ``HerReplayBuffer`` is imported).
-:func:`register_with_zoo` adds CHER to both, and replaces rl_zoo3's checkpoint callback by one that
-also writes the replay buffer next to the model, so ``--trained-agent`` resumes an interrupted run
-with its data (rl_zoo3 loads ``replay_buffer.pkl`` from the folder of the trained agent).
+:func:`register_with_zoo` adds CHER to both. With ``--save-replay-buffer`` it also replaces rl_zoo3's
+checkpoint callback by one that writes the replay buffer next to each checkpoint, so
+``--trained-agent`` resumes an interrupted run with its data (rl_zoo3 loads ``replay_buffer.pkl`` from
+the folder of the trained agent); without the option checkpoints hold the model only (a 1M-transition
+buffer of the dual-arm env is about half a gigabyte).
+
+``python -m rl_zoo3.train --algo cher`` cannot see CHER: rl_zoo3 fixes its ``--algo`` choices when
+its parser is built and offers no plugin hook for algorithms, so ``sb3-cher train`` (which registers
+CHER first, then runs rl_zoo3's ``train``) is the route. ``--gym-packages sb3_cher`` gives rl_zoo3
+the environments, for the algorithms it already has.
 """
 
 from __future__ import annotations
 
+import ast
 import inspect
 import os
+import sys
+import types
+import typing
 from typing import Any
 
 import yaml
@@ -37,6 +48,10 @@ ZOO_KEYS = frozenset(
 )
 
 
+#: Zoo names of the algorithms found without importing rl_zoo3 (whose import costs seconds).
+SB3_ALGORITHMS = ("a2c", "ddpg", "dqn", "ppo", "sac", "td3")
+
+
 def algorithm_table() -> dict[str, type[BaseAlgorithm]]:
     """Return rl_zoo3's algorithm table with CHER registered in it."""
     register_with_zoo()
@@ -48,8 +63,19 @@ def algorithm_table() -> dict[str, type[BaseAlgorithm]]:
 def algorithm_class(name: str) -> type[BaseAlgorithm]:
     """Return the algorithm class for a zoo name (``"cher"``, ``"td3"``, ``"sac"``, ...).
 
+    CHER and Stable-Baselines3's own algorithms are found directly; other names (sb3-contrib's) are
+    looked up in rl_zoo3's table.
+
     :raises ValueError: naming the valid choices when ``name`` is unknown.
     """
+    if name == "cher":
+        from sb3_cher.cher import CHER
+
+        return CHER
+    if name in SB3_ALGORITHMS:
+        import stable_baselines3
+
+        return getattr(stable_baselines3, name.upper())
     table = algorithm_table()
     if name not in table:
         raise ValueError(f"unknown algorithm {name!r}; valid choices: {sorted(table)}")
@@ -100,7 +126,8 @@ def register_with_zoo() -> None:
 
     def create_callbacks(self: Any) -> None:
         original_create_callbacks(self)
-        self.callbacks = [_with_replay_buffer(cb) for cb in self.callbacks]
+        if self.save_replay_buffer:  # --save-replay-buffer: the buffer goes with every checkpoint
+            self.callbacks = [_with_replay_buffer(cb) for cb in self.callbacks]
 
     exp_manager.ExperimentManager.create_callbacks = create_callbacks
     _REGISTERED = True
@@ -120,15 +147,105 @@ def _with_replay_buffer(callback: BaseCallback) -> BaseCallback:
 def load_zoo_config(conf_file: str, env_id: str) -> dict[str, Any]:
     """Read the hyperparameters of ``env_id`` from an rl-zoo YAML file.
 
-    :raises ValueError: when the file has no entry for ``env_id`` (naming the entries it has).
+    :raises ValueError: when the file is not valid YAML (naming the line), is not a mapping of env IDs
+        to mappings, or has no entry for ``env_id`` (naming the entries it has).
     """
     with open(conf_file) as f:
-        config = yaml.safe_load(f) or {}
-    if env_id in config:
-        return dict(config[env_id])
-    if "default" in config:
-        return dict(config["default"])
-    raise ValueError(f"{conf_file} has no hyperparameters for {env_id!r}; it has: {sorted(config)}")
+        try:
+            # rl_zoo3 reads the files with yaml.UnsafeLoader (for tags such as !!python/tuple)
+            config = yaml.load(f, Loader=yaml.UnsafeLoader) or {}
+        except yaml.YAMLError as err:
+            raise ValueError(f"{conf_file} is not valid YAML: {err}") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"{conf_file} must map env IDs to hyperparameters, got a {type(config).__name__}")
+    key = env_id if env_id in config else "default" if "default" in config else None
+    if key is None:
+        raise ValueError(f"{conf_file} has no hyperparameters for {env_id!r}; it has: {sorted(config)}")
+    entry = config[key]
+    if not isinstance(entry, dict):
+        raise ValueError(
+            f"{conf_file} [{key}] must be a mapping of hyperparameters, got {type(entry).__name__} {entry!r}"
+        )
+    return dict(entry)
+
+
+def _constructor_parameters(cls: type) -> dict[str, tuple[inspect.Parameter, Any]]:
+    """Keyword parameters a class accepts and their resolved annotations, along its MRO.
+
+    A constructor without ``**kwargs`` closes the list: its bases' extra names are not accepted.
+    """
+    accepted: dict[str, tuple[inspect.Parameter, Any]] = {}
+    for klass in cls.__mro__:
+        if klass is object or "__init__" not in klass.__dict__:
+            continue
+        init = klass.__dict__["__init__"]
+        params = inspect.signature(init).parameters
+        namespace = vars(sys.modules[init.__module__])
+        for name, param in params.items():
+            if param.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.VAR_POSITIONAL):
+                accepted.setdefault(name, (param, _resolve_annotation(param.annotation, namespace)))
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            break
+    accepted.pop("self", None)
+    return accepted
+
+
+def _resolve_annotation(annotation: Any, namespace: dict[str, Any]) -> Any:
+    """An annotation as an object (modules with ``from __future__ import annotations`` store strings);
+    ``inspect.Parameter.empty`` when it names something that exists only for type checkers."""
+    if not isinstance(annotation, str):
+        return annotation
+    try:
+        return eval(annotation, dict(namespace))  # the module's own annotation, in its own namespace
+    except Exception:
+        return inspect.Parameter.empty
+
+
+def _simple_types(annotation: Any) -> tuple[type, ...] | None:
+    """The value types a plain ``int`` / ``float`` / ``bool`` / ``str`` annotation (or a union of them,
+    ``None`` included) allows; ``None`` for any other annotation (not checked)."""
+    simple = {int: (int,), float: (int, float), bool: (bool,), str: (str,), type(None): (type(None),)}
+    if annotation in simple:
+        return simple[annotation]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        allowed: tuple[type, ...] = ()
+        for member in typing.get_args(annotation):
+            if member not in simple:
+                return None
+            allowed += simple[member]
+        return allowed
+    return None
+
+
+def _check_value_type(name: str, value: Any, annotation: Any, where: str) -> None:
+    allowed = _simple_types(annotation)
+    if allowed is None:
+        return
+    # bool is an int subclass: True is no batch size
+    ok = isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed)
+    if not ok:
+        names = " or ".join(sorted({t.__name__ if t is not type(None) else "null" for t in allowed}))
+        raise ValueError(f"{where}: {name} must be {names}, got {type(value).__name__} {value!r}")
+
+
+def _policy_kwargs(value: Any, where: str) -> dict[str, Any] | None:
+    """The ``policy_kwargs`` entry as rl_zoo3 will see it, or None when it cannot be read here."""
+    if isinstance(value, dict):
+        return value
+    if not isinstance(value, str):
+        raise ValueError(f'{where}: policy_kwargs must be a dict or a string like "dict(...)", got {value!r}')
+    try:
+        tree = ast.parse(value, mode="eval")
+    except SyntaxError as err:
+        raise ValueError(f"{where}: policy_kwargs {value!r} is not a Python expression: {err.msg}") from None
+    body = tree.body
+    if isinstance(body, ast.Call) and isinstance(body.func, ast.Name) and body.func.id == "dict":
+        if any(kw.arg is None for kw in body.keywords):
+            return None  # dict(**something): keys known only when rl_zoo3 evaluates it
+        return {kw.arg: None for kw in body.keywords}
+    if isinstance(body, ast.Dict) and all(isinstance(k, ast.Constant) for k in body.keys):
+        return {k.value: None for k in body.keys}  # type: ignore[union-attr]
+    return None  # another expression: rl_zoo3 evaluates it, its errors are its own
 
 
 def validate_zoo_config(conf_file: str, algo: str, env_id: str) -> dict[str, Any]:
@@ -139,20 +256,35 @@ def validate_zoo_config(conf_file: str, algo: str, env_id: str) -> dict[str, Any
     """
     hyperparams = load_zoo_config(conf_file, env_id)
     algo_cls = algorithm_class(algo)
-    valid = set(ZOO_KEYS)
-    for cls in algo_cls.__mro__:
-        if cls is object or "__init__" not in cls.__dict__:
-            continue
-        params = inspect.signature(cls.__init__).parameters
-        valid.update(name for name, p in params.items() if p.kind is not inspect.Parameter.VAR_KEYWORD)
-        # A constructor without **kwargs closes the list: its bases' extra names are not accepted.
-        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-            break
-    valid -= {"self", "env"}
+    where = f"{conf_file} [{env_id}]"
+    accepted = _constructor_parameters(algo_cls)
+    accepted.pop("env", None)
+    valid = set(ZOO_KEYS) | set(accepted)
     unknown = sorted(set(hyperparams) - valid)
     if unknown:
         raise ValueError(
-            f"unknown key(s) {unknown} for algorithm {algo!r} in {conf_file} [{env_id}]; "
-            f"valid keys: {sorted(valid)}"
+            f"unknown key(s) {unknown} for algorithm {algo!r} in {where}; valid keys: {sorted(valid)}"
         )
+    for name, value in hyperparams.items():
+        if name in accepted and name not in ZOO_KEYS:
+            _check_value_type(name, value, accepted[name][1], where)
+    if "policy_kwargs" in hyperparams:
+        _check_policy_kwargs(hyperparams, algo_cls, where)
     return hyperparams
+
+
+def _check_policy_kwargs(hyperparams: dict[str, Any], algo_cls: type[BaseAlgorithm], where: str) -> None:
+    """Refuse a ``policy_kwargs`` key the policy's constructor does not take, naming the ones it does."""
+    kwargs = _policy_kwargs(hyperparams["policy_kwargs"], where)
+    policy = hyperparams.get("policy")
+    policy_cls = getattr(algo_cls, "policy_aliases", {}).get(policy) if isinstance(policy, str) else policy
+    if kwargs is None or not isinstance(policy_cls, type):
+        return
+    accepted = set(_constructor_parameters(policy_cls))
+    accepted -= {"observation_space", "action_space", "lr_schedule"}  # given by the algorithm
+    unknown = sorted(set(kwargs) - accepted)
+    if unknown:
+        raise ValueError(
+            f"{where}: unknown policy_kwargs key(s) {unknown} for {policy_cls.__name__}; "
+            f"valid keys: {sorted(accepted)}"
+        )

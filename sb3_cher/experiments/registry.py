@@ -1,8 +1,9 @@
 """The algorithms of the paper's Table 1 and the tasks they are compared on.
 
 Every learned algorithm is a zoo algorithm name plus a committed rl-zoo config file in
-``zoo_configs/`` (one entry per env ID); dense-reward baselines train on the task's dense env and
-every algorithm is tested on the same episodes of the task's sparse env, which reports the final
+``zoo_configs/`` (installed as ``sb3_cher.zoo_configs``; one entry per env ID); dense-reward
+baselines train on the task's dense env and every algorithm is tested on the same episodes of the
+task's sparse env, which reports the final
 per-arm errors ``e1``, ``e2`` and the per-step cost ``c_t`` (Eq. 8) in its infos whatever the reward.
 Model-based rows (controllers from :data:`sb3_cher.cli.CONTROLLERS`) need no training.
 """
@@ -12,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-#: Folder of the committed configs (the repository's ``zoo_configs/``).
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "zoo_configs"
+from sb3_cher.zoo_configs import CONFIG_DIR
 
 #: Table 1 of the paper: (e1 mean, e1 std, e2 mean, e2 std, cost mean, cost std), by row label.
 PAPER_TABLE1: dict[str, tuple[float, float, float, float, float, float]] = {
