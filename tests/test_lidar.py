@@ -79,6 +79,23 @@ def test_satellite_scan_is_self_occluded(env):
     exact.close()
 
 
+def test_ray_culling_loses_no_hit(env):
+    """The scan casts only the rays that meet a box; casting every ray gives the same hits."""
+    exact = LidarSensor(replace(env.sensor.config, range_noise_std=0.0), env.object.boxes, env.object_center)
+    rng = np.random.default_rng(5)
+    origin, rotation = exact.world_pose(np.zeros(3), IDENTITY)
+    directions = exact.ray_directions @ rotation.T
+    for _ in range(20):
+        orientation = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+        centre = env.object_center + rng.normal(scale=0.1, size=3)
+        scan = exact.cast(np.zeros(3), IDENTITY, centre, orientation)
+        every = cast_rays(np.broadcast_to(origin, directions.shape), origin + 3.0 * directions, exact._client)
+        np.testing.assert_array_equal(scan.ray_indices, np.flatnonzero(every.hit))
+        np.testing.assert_allclose(scan.points, every.position[every.hit], atol=1e-9)
+        assert len(scan.points) < exact.num_rays  # the view is partial: culling has rays to skip
+    exact.close()
+
+
 def test_range_noise_is_gaussian_along_each_ray():
     sigma = 0.01
     boxes = np.array([[0.0, 0.0, 0.0, 0.05, 3.0, 3.0]])  # a wall filling the field of view

@@ -33,6 +33,9 @@ from sb3_cher.envs.sensors.raycast import cast_rays
 
 #: The fewest points the perception module accepts in a cloud (``sb3_cher.perception.preprocess``).
 DEFAULT_MIN_RETURNS = 16
+#: Rays are culled against the target's boxes enlarged by this much (m): Bullet's boxes reach slightly
+#: beyond their half extents at the edges (0.25 mm measured on a 1 m cube), so no ray it would hit is lost.
+CULL_MARGIN = 1e-3
 
 
 class ScanDropout(ValueError):
@@ -76,14 +79,45 @@ def as_rotation_matrix(value: Any, name: str) -> np.ndarray:
         norm = float(np.linalg.norm(array))
         if not (np.all(np.isfinite(array)) and abs(norm - 1.0) < 1e-3):
             raise ValueError(f"{name} must be a unit quaternion (x, y, z, w), got {array.tolist()}")
-        return Rotation.from_quat(array / norm).as_matrix()
+        x, y, z, w = array / norm
+        # The standard unit-quaternion formula: scipy's Rotation costs a noticeable share of a scan.
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
     if array.shape == (3, 3):
-        if not (np.all(np.isfinite(array)) and np.allclose(array @ array.T, np.eye(3), atol=1e-3)):
+        if not (np.all(np.isfinite(array)) and np.abs(array @ array.T - np.eye(3)).max() <= 1e-3):
             raise ValueError(f"{name} must be a rotation matrix, got {array.tolist()}")
         if np.linalg.det(array) < 0:
             raise ValueError(f"{name} must be a proper rotation (det +1), got a reflection")
         return array
     raise ValueError(f"{name} must be a (3, 3) rotation matrix or a quaternion (4,), got shape {array.shape}")
+
+
+def matrix_to_quaternion(rotation: np.ndarray) -> list[float]:
+    """Unit quaternion ``[x, y, z, w]`` of a rotation matrix (Shepperd's method: the largest of the four
+    squared components first, for accuracy); a few microseconds, where scipy's ``Rotation`` costs a
+    noticeable share of a scan."""
+    m = rotation
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    diagonal = (m[0, 0], m[1, 1], m[2, 2])
+    if trace >= max(diagonal):
+        w = math.sqrt(max(1.0 + trace, 0.0)) / 2
+        x, y, z = (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w)
+    elif diagonal[0] >= diagonal[1] and diagonal[0] >= diagonal[2]:
+        x = math.sqrt(max(1.0 + m[0, 0] - m[1, 1] - m[2, 2], 0.0)) / 2
+        w, y, z = (m[2, 1] - m[1, 2]) / (4 * x), (m[0, 1] + m[1, 0]) / (4 * x), (m[0, 2] + m[2, 0]) / (4 * x)
+    elif diagonal[1] >= diagonal[2]:
+        y = math.sqrt(max(1.0 - m[0, 0] + m[1, 1] - m[2, 2], 0.0)) / 2
+        w, x, z = (m[0, 2] - m[2, 0]) / (4 * y), (m[0, 1] + m[1, 0]) / (4 * y), (m[1, 2] + m[2, 1]) / (4 * y)
+    else:
+        z = math.sqrt(max(1.0 - m[0, 0] - m[1, 1] + m[2, 2], 0.0)) / 2
+        w, x, y = (m[1, 0] - m[0, 1]) / (4 * z), (m[0, 2] + m[2, 0]) / (4 * z), (m[1, 2] + m[2, 1]) / (4 * z)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    return [float(x / norm), float(y / norm), float(z / norm), float(w / norm)]
 
 
 def look_at_rotation(direction: np.ndarray, up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
@@ -296,7 +330,7 @@ class LidarSensor:
             axis=-1,
         ).reshape(-1, 3)
         self._box_centres = boxes[:, :3].copy()
-        self._box_radii = np.linalg.norm(boxes[:, 3:], axis=1)
+        self._box_halves = boxes[:, 3:] + CULL_MARGIN
         self._client = pybullet.connect(pybullet.DIRECT)
         self._finalizer = weakref.finalize(self, _disconnect, self._client)
         shape = pybullet.createCollisionShapeArray(
@@ -350,13 +384,12 @@ class LidarSensor:
         origin, rotation = self.world_pose(base_position, base_orientation)
         target_rotation = as_rotation_matrix(target_orientation, "target_orientation")
         target = _finite_vector(target_position, "target_position", 3)
-        quat = Rotation.from_matrix(target_rotation).as_quat()
         pybullet.resetBasePositionAndOrientation(
-            self._body, list(target), quat.tolist(), physicsClientId=self._client
+            self._body, list(target), matrix_to_quaternion(target_rotation), physicsClientId=self._client
         )
         directions = self.ray_directions @ rotation.T
-        # Cast only the rays that pass through some box's bounding sphere: the others cannot hit, and
-        # PyBullet's cost is per ray (the result is the same as casting all of them).
+        # Cast only the rays that pass through some (slightly enlarged) box: the others cannot hit, and
+        # PyBullet's cost is per ray, so this is the same scan at a fraction of the cost.
         candidates = np.flatnonzero(self._may_hit(origin, directions, target_rotation, np.asarray(target)))
         ends = origin + self.config.max_range * directions[candidates]
         hits = cast_rays(np.broadcast_to(origin, ends.shape), ends, self._client, self._body)
@@ -378,16 +411,21 @@ class LidarSensor:
     def _may_hit(
         self, origin: np.ndarray, directions: np.ndarray, rotation: np.ndarray, position: np.ndarray
     ) -> np.ndarray:
-        """``(R,)`` bool: the ray meets the bounding sphere of at least one box within ``max_range``."""
-        centres = position + self._box_centres @ rotation.T  # (m, 3) world frame
-        offsets = centres - origin
-        along = directions @ offsets.T  # (R, m): distance along each ray to the closest approach
-        miss_squared = np.sum(offsets * offsets, axis=1) - along * along
-        radii = self._box_radii
-        return np.any(
-            (miss_squared <= radii * radii) & (along >= -radii) & (along - radii <= self.config.max_range),
-            axis=1,
-        )
+        """``(R,)`` bool: the ray meets at least one box, enlarged by ``CULL_MARGIN``, within ``max_range``
+        (the slab test, in the target's body frame where the boxes are axis-aligned)."""
+        start = (origin - position) @ rotation - self._box_centres[:, None, :]  # (m, 1, 3) per box
+        heading = directions @ rotation  # (R, 3)
+        # A ray parallel to a slab gets a huge finite parameter of the right sign instead of 0 / 0.
+        inverse = 1.0 / np.where(heading == 0.0, 1e-12, heading)
+        half = self._box_halves[:, None, :]
+        near = (-half - start) * inverse  # (m, R, 3) ray parameters of the slab planes
+        far = (half - start) * inverse
+        low, high = np.minimum(near, far), np.maximum(near, far)
+        # Three-way max / min written out: a reduction over an axis of length 3 costs more than this.
+        entry = np.maximum(np.maximum(low[..., 0], low[..., 1]), low[..., 2])
+        leave = np.minimum(np.minimum(high[..., 0], high[..., 1]), high[..., 2])
+        meets = (leave >= np.maximum(entry, 0.0)) & (entry <= self.config.max_range)
+        return np.any(meets, axis=0)
 
     def scan(
         self,

@@ -1,0 +1,112 @@
+"""Measure the tracking env's LiDAR: returns per scan over episodes, and what a scan costs.
+
+Run ``python -m sb3_cher.envs.sensors.measure`` (``--help`` for the options); the figures in
+``docs/envs/space_robot_tracking.md`` come from it. Each episode resets the env with its own seed (a new
+spin axis, rate and initial angle) and scans the satellite at every control step of the episode with
+the base at rest; the costs are wall-clock (and the scanning thread's CPU) times of the sensor's ``cast``
+and wall-clock times of whole ``env.step`` calls in both scan modes (``rotation_source="true"``, so the
+steps differ by the scan only). On a shared machine the CPU time is the steadier figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+
+def _step_cost_ms(scan: str, steps: int, seed: int) -> float:
+    from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
+
+    env = SpaceRobotDualArmTrackingEnv(rotation_source="true", scan=scan, max_episode_steps=None)
+    try:
+        env.reset(seed=seed)
+        action = np.zeros(12)
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step(action)
+        return (time.perf_counter() - start) / steps * 1e3
+    finally:
+        env.close()
+
+
+def measure(episodes: int = 10, steps: int = 200, seed: int = 0) -> dict[str, Any]:
+    """Returns per scan and costs (ms) of the default LiDAR in ``SpaceRobotDualArmTracking-v0``.
+
+    :param episodes: episodes (seeds ``seed .. seed + episodes - 1``).
+    :param steps: scans per episode (one per control step).
+    :param seed: first seed.
+    """
+    from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
+
+    if episodes < 1 or steps < 1:
+        raise ValueError(f"episodes and steps must be positive, got {episodes} and {steps}")
+    env = SpaceRobotDualArmTrackingEnv(rotation_source="true")
+    returns, costs, cpu_costs = [], [], []
+    try:
+        sensor = env.sensor
+        for episode in range(episodes):
+            env.reset(seed=seed + episode)
+            base_position, base_orientation = env.robot.get_base_pose()
+            for k in range(steps):
+                orientation = env.object.orientation(k * env.dt)
+                start = time.perf_counter()
+                hits = sensor.cast(
+                    base_position, base_orientation, env.object.center, orientation, env.np_random
+                )
+                costs.append(time.perf_counter() - start)
+                returns.append(len(hits.points))
+        config = sensor.config
+        summary = {
+            "rays": sensor.num_rays,
+            "grid": sensor.grid_shape,
+            "resolution_deg": sensor.angular_resolution_deg,
+            "min_returns": config.min_returns,
+        }
+    finally:
+        env.close()
+    returns_array = np.array(returns)
+    costs_ms = np.array(costs) * 1e3
+    summary.update(
+        scans=len(returns),
+        returns_percentiles={q: float(np.percentile(returns_array, q)) for q in (0, 5, 50, 95, 100)},
+        dropouts=int(np.sum(returns_array < summary["min_returns"])),
+        scan_ms_median=float(np.median(costs_ms)),
+        scan_ms_mean=float(np.mean(costs_ms)),
+        scan_cpu_ms_median=float(np.median(cpu_costs) * 1e3),
+        step_ms_lidar=_step_cost_ms("lidar", steps, seed),
+        step_ms_full_surface=_step_cost_ms("full_surface", steps, seed),
+        load_average=os.getloadavg()[0],
+    )
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=10, help="episodes (one seed each)")
+    parser.add_argument("--steps", type=int, default=200, help="scans per episode")
+    parser.add_argument("--seed", type=int, default=0, help="first seed")
+    args = parser.parse_args(argv)
+    result = measure(args.episodes, args.steps, args.seed)
+    print(
+        f"rays per scan: {result['rays']} (grid {result['grid'][0]} x {result['grid'][1]}, "
+        f"{result['resolution_deg']:.2f} deg)"
+    )
+    percentiles = ", ".join(f"p{q} {v:.0f}" for q, v in result["returns_percentiles"].items())
+    print(f"returns per scan over {result['scans']} scans: {percentiles}")
+    print(f"dropouts (fewer than {result['min_returns']} returns): {result['dropouts']}")
+    print(
+        f"scan cost: median {result['scan_ms_median']:.2f} ms, mean {result['scan_ms_mean']:.2f} ms (wall); "
+        f"median {result['scan_cpu_ms_median']:.2f} ms of CPU time"
+    )
+    print(
+        f"env.step: {result['step_ms_lidar']:.2f} ms (lidar), {result['step_ms_full_surface']:.2f} ms "
+        f"(full_surface); 1-min load average {result['load_average']:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
