@@ -8,8 +8,10 @@ metres, mean ± std) and the episodic cost. Every evaluator here runs whole epis
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
@@ -119,6 +121,7 @@ def evaluate(
     seed: int = 10_000,
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
+    num_threads: int | None = 1,
 ) -> EvaluationSummary:
     """Evaluate ``policy`` on ``n_episodes`` fresh episodes of ``env_id``.
 
@@ -129,14 +132,40 @@ def evaluate(
         training seeds).
     :param env_kwargs: constructor options of the env (e.g. ``{"random_start": True}``).
     :param progress: show a progress bar.
+    :param num_threads: torch CPU threads while the episodes run (restored afterwards); ``None`` keeps
+        the current setting. One observation at a time is a matrix-vector product per layer: more
+        threads only add synchronisation, and on a busy machine they wait for each other (measured in
+        ``docs/guides/training.md``: one thread 4.6-7.7x the ``predict`` rate of two on a loaded
+        2-core machine).
     """
-    if n_episodes < 1:
-        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
+        raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
+        raise ValueError(f"num_threads must be None or an integer >= 1, got {num_threads!r}")
     env = gym.make(env_id, **(env_kwargs or {}))
     summary = EvaluationSummary(env_id=env_id)
-    try:
-        for i in tqdm(range(n_episodes), desc=f"eval {env_id}", disable=not progress):
-            summary.episodes.append(run_episode(policy, env, seed + i))
-    finally:
-        env.close()
+    with torch_threads(num_threads):
+        try:
+            for i in tqdm(range(n_episodes), desc=f"eval {env_id}", disable=not progress):
+                summary.episodes.append(run_episode(policy, env, seed + i))
+        finally:
+            env.close()
     return summary
+
+
+@contextlib.contextmanager
+def torch_threads(num_threads: int | None) -> Iterator[None]:
+    """Run the block with ``num_threads`` torch CPU threads (``None``: unchanged), then restore them."""
+    if num_threads is None:
+        yield
+        return
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)

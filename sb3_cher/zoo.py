@@ -48,6 +48,9 @@ ZOO_KEYS = frozenset(
 )
 
 
+#: Keys every zoo entry must have (rl_zoo3 reads them unconditionally).
+REQUIRED_KEYS = ("n_timesteps", "policy")
+
 #: Zoo names of the algorithms found without importing rl_zoo3 (whose import costs seconds).
 SB3_ALGORITHMS = ("a2c", "ddpg", "dqn", "ppo", "sac", "td3")
 
@@ -265,6 +268,9 @@ def validate_zoo_config(conf_file: str, algo: str, env_id: str) -> dict[str, Any
         raise ValueError(
             f"unknown key(s) {unknown} for algorithm {algo!r} in {where}; valid keys: {sorted(valid)}"
         )
+    missing = [key for key in REQUIRED_KEYS if key not in hyperparams]
+    if missing:
+        raise ValueError(f"{where} lacks the key(s) {missing}, which rl_zoo3 needs")
     for name, value in hyperparams.items():
         if name in accepted and name not in ZOO_KEYS:
             _check_value_type(name, value, accepted[name][1], where)

@@ -4,17 +4,28 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
 import sb3_cher
-from sb3_cher.cli import main, parse_env_kwargs
+from sb3_cher.cli import COMMANDS, main, parse_env_kwargs
 from sb3_cher.pretrained import list_pretrained, load_pretrained, pretrained_metadata
 from sb3_cher.zoo import algorithm_class, validate_zoo_config
+from sb3_cher.zoo_configs import CONFIG_DIR, config_path, shipped_configs
 
 REPO = Path(__file__).resolve().parents[1]
+
+#: zoo algorithm of each shipped config (the others are CHER's)
+CONFIG_ALGOS = {
+    "wu_ddpg_dense.yml": "ddpg",
+    "wang_ppo_dense.yml": "ppo",
+    "sac_dense.yml": "sac",
+    "td3_her.yml": "td3",
+}
 
 
 def test_parse_env_kwargs_literals_and_strings():
@@ -40,9 +51,74 @@ def test_unknown_config_key_is_refused(tmp_path):
         validate_zoo_config(str(conf), "cher", "ConstrainedPointGoal-v0")
 
 
-def test_committed_zoo_configs_are_valid():
-    for env_id in ("SpaceRobotDualArm-v0", "ConstrainedPointGoal-v0"):
-        validate_zoo_config(str(REPO / "zoo_configs" / "cher.yml"), "cher", env_id)
+@pytest.mark.parametrize("name", [c for c in shipped_configs() if "pose_estimator" not in c])
+def test_shipped_zoo_configs_are_valid(name):
+    """Every entry of every shipped RL config passes the checks (keys, value types, policy_kwargs)."""
+    path = config_path(name)
+    entries = yaml.load(path.read_text(), Loader=yaml.UnsafeLoader)
+    assert entries
+    for env_id in entries:
+        validate_zoo_config(str(path), CONFIG_ALGOS.get(Path(name).name, "cher"), env_id)
+
+
+def test_configs_are_found_inside_the_package():
+    """The configs are the repository's zoo_configs/ (one source), found through the package."""
+    assert CONFIG_DIR.resolve() == (REPO / "zoo_configs").resolve()
+    assert config_path("zoo_configs/cher.yml") == config_path("cher.yml") == CONFIG_DIR / "cher.yml"
+    with pytest.raises(FileNotFoundError, match="no shipped zoo config named 'nope.yml'.*cher.yml"):
+        config_path("nope.yml")
+    registry = (REPO / "sb3_cher" / "experiments" / "registry.py").read_text()
+    assert "parents[" not in registry
+
+
+def test_top_level_help_lists_the_commands_and_version(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: sb3-cher")
+    assert "``" not in out  # argparse text, not the module docstring's reST
+    for name in COMMANDS:
+        assert name in out
+    assert main([]) == 0 and "usage: sb3-cher" in capsys.readouterr().out
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"sb3-cher {sb3_cher.__version__}"
+    assert main(["--bogus"]) == 2
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err
+
+
+def test_eval_help_describes_eval(capsys):
+    assert main(["eval", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: sb3-cher eval")
+    assert "Table 1" in out and "--episodes" in out and "``" not in out
+
+
+def test_rl_zoo3_train_cannot_see_cher_but_gets_the_envs(tmp_path):
+    """The documented rl_zoo3 route: --algo cher is refused by rl_zoo3 itself; --gym-packages sb3_cher
+    gives its own algorithms the envs."""
+    base = [sys.executable, "-m", "rl_zoo3.train", "--env", "ConstrainedPointGoal-v0", "--gym-packages"]
+    refused = subprocess.run(
+        [*base, "sb3_cher", "--algo", "cher"], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert refused.returncode == 2 and "invalid choice: 'cher'" in refused.stderr
+    conf = tmp_path / "td3.yml"
+    conf.write_text(
+        yaml.safe_dump(
+            {
+                "ConstrainedPointGoal-v0": {
+                    "n_timesteps": 200,
+                    "policy": "MultiInputPolicy",
+                    "learning_starts": 100,
+                    "replay_buffer_class": "HerReplayBuffer",
+                    "policy_kwargs": "dict(net_arch=[16])",
+                }
+            }
+        )
+    )
+    args = ["sb3_cher", "--algo", "td3", "--conf-file", str(conf), "-n", "200", "-f", str(tmp_path / "logs")]
+    args += ["--eval-freq", "-1", "--num-threads", "1", "--seed", "0"]
+    run = subprocess.run([*base, *args], capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert (tmp_path / "logs" / "td3" / "ConstrainedPointGoal-v0_1" / "ConstrainedPointGoal-v0.zip").is_file()
 
 
 def test_cli_errors_name_the_problem(capsys):
@@ -67,22 +143,28 @@ def test_pretrained_registry_lists_and_refuses_unknown():
 
 
 def test_train_checkpoint_resume_and_eval(tmp_path, capsys):
-    """``sb3-cher train`` through rl_zoo3: checkpoints carry the replay buffer, a run resumes from them,
-    and ``sb3-cher eval`` reads the result."""
+    """``sb3-cher train`` through rl_zoo3: with --save-replay-buffer checkpoints carry the replay buffer,
+    a run resumes from them (with the shipped config when --conf-file is left out), checkpoints without
+    the option hold the model only, and ``sb3-cher eval`` reads the result."""
     logs = tmp_path / "logs"
-    conf = str(REPO / "zoo_configs" / "cher.yml")
-    common = ["--algo", "cher", "--env", "ConstrainedPointGoal-v0", "--conf-file", conf, "-f", str(logs)]
+    common = ["--algo", "cher", "--env", "ConstrainedPointGoal-v0", "-f", str(logs)]
     common += ["--eval-freq", "-1", "--num-threads", "1", "--seed", "3"]
-    assert main(["train", *common, "-n", "1000", "--save-freq", "600", "--save-replay-buffer"]) == 0
+    first = ["train", *common, "--conf-file", "zoo_configs/cher.yml", "-n", "1000", "--save-freq", "600"]
+    assert main([*first, "--save-replay-buffer"]) == 0
     run_dir = logs / "cher" / "ConstrainedPointGoal-v0_1"
     checkpoint = run_dir / "rl_model_600_steps.zip"
     assert checkpoint.is_file() and (run_dir / "replay_buffer.pkl").is_file()
     capsys.readouterr()
 
-    assert main(["train", *common, "-n", "200", "--trained-agent", str(checkpoint)]) == 0
-    assert "Loading replay buffer" in capsys.readouterr().out
-    final = logs / "cher" / "ConstrainedPointGoal-v0_2" / "ConstrainedPointGoal-v0.zip"
-    assert final.is_file()
+    resume = ["train", *common, "-n", "200", "--save-freq", "100", "--trained-agent", str(checkpoint)]
+    assert main(resume) == 0
+    printed = capsys.readouterr().out
+    assert "Loading replay buffer" in printed
+    assert str(CONFIG_DIR / "cher.yml") in printed  # rl_zoo3 names the config it loaded
+    second = logs / "cher" / "ConstrainedPointGoal-v0_2"
+    final = second / "ConstrainedPointGoal-v0.zip"
+    assert final.is_file() and (second / "rl_model_100_steps.zip").is_file()
+    assert not (second / "replay_buffer.pkl").exists()
 
     out_json = tmp_path / "eval.json"
     args = ["eval", "--model", str(final), "--env", "ConstrainedPointGoal-v0", "--episodes", "3"]
