@@ -17,7 +17,8 @@ The tracker owns
 - the **keyframes**: scans whose orientation since :meth:`TargetTracker.reset` is known. Each scan is
   registered against the keyframe whose orientation is nearest the predicted one (the same side of the
   object faced the sensor then), with ICP started from the predicted rotation; when the fit degrades
-  (the visible side has changed) the scan becomes a new keyframe. Coming back to an orientation seen
+  (the visible side has changed) or the object has turned ``keyframe_spacing_deg`` from every
+  keyframe, the scan becomes a new keyframe. Coming back to an orientation seen
   before registers against the old keyframe again, so the orientation does not drift turn after turn;
 - the **spin centre** (:class:`~sb3_cher.tracking.center.TransformCenterEstimator`): from the rigid
   transforms, ``t = (I - R) c``, not from centroids, which move with what a partial view shows;
@@ -46,6 +47,8 @@ from sb3_cher.tracking.so3 import exp_map, log_map, validate_points, validate_ro
 MIN_SCAN_POINTS = 16
 
 StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
+#: What each scan is registered against (see :class:`TargetTracker`).
+REFERENCES = ("model", "keyframes")
 
 
 @dataclass(frozen=True)
@@ -177,9 +180,20 @@ class TargetTracker:
     :param min_fitness: a registration matching fewer than this share of the keyframe's points is
         rejected (the filters coast).
     :param keyframe_fitness: an accepted scan whose fit is below this becomes a new keyframe.
+    :param keyframe_spacing_deg: an accepted scan farther than this (deg) from every keyframe becomes a
+        new keyframe too: the satellite's bus and plates are nearly symmetric under quarter turns, so
+        a registration across more than about 45 deg can fit a symmetric copy as well as the truth
+        (measured: 87 deg off with fitness 0.99 against a keyframe 60 deg away), and the fit alone
+        would never ask for a new keyframe.
     :param reacquire_after: dropped scans in a row after which the prediction no longer starts ICP and
         the estimator's global estimate (``init=None``) is asked for.
     :param max_keyframes: keyframes kept (the first is never dropped).
+    :param reference: what a scan is registered against: ``"keyframes"`` (above) or ``"model"``, an
+        accumulated body-frame model of the object (every registered scan mapped into the first scan's
+        frame, one point per ``model_voxel``, a new view every ``model_spacing_deg``, at most
+        ``max_model_points``). Measured at 3 rad/s on LiDAR views (seeds 0 and 1 of the synthetic check
+        in ``docs/modules/tracking.md``): keyframes 1.3-1.5 deg mean orientation error over the second
+        half, the model 4.9-5.1 deg (the first turn's registration bias is baked into the model).
     """
 
     def __init__(
@@ -193,8 +207,13 @@ class TargetTracker:
         min_points: int = MIN_SCAN_POINTS,
         min_fitness: float = 0.3,
         keyframe_fitness: float = 0.6,
+        keyframe_spacing_deg: float = 20.0,
         reacquire_after: int = 3,
         max_keyframes: int = 64,
+        reference: str = "keyframes",
+        model_voxel: float = 0.025,
+        model_spacing_deg: float = 5.0,
+        max_model_points: int = 2000,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -220,8 +239,23 @@ class TargetTracker:
         self.min_points = int(min_points)
         self.min_fitness = float(min_fitness)
         self.keyframe_fitness = float(keyframe_fitness)
+        if not (np.isfinite(keyframe_spacing_deg) and 0 < keyframe_spacing_deg < 180):
+            raise ValueError(f"keyframe_spacing_deg must be in (0, 180), got {keyframe_spacing_deg!r}")
+        self.keyframe_spacing = np.deg2rad(float(keyframe_spacing_deg))
         self.reacquire_after = int(reacquire_after)
         self.max_keyframes = int(max_keyframes)
+        if reference not in REFERENCES:
+            raise ValueError(f"unknown reference {reference!r}; valid choices: {REFERENCES}")
+        if not (np.isfinite(model_voxel) and model_voxel > 0):
+            raise ValueError(f"model_voxel must be a positive length (m), got {model_voxel!r}")
+        if not (np.isfinite(model_spacing_deg) and model_spacing_deg >= 0):
+            raise ValueError(f"model_spacing_deg must be >= 0, got {model_spacing_deg!r}")
+        if int(max_model_points) != max_model_points or max_model_points < self.min_points:
+            raise ValueError(f"max_model_points must be an integer >= min_points, got {max_model_points!r}")
+        self.reference = reference
+        self.model_voxel = float(model_voxel)
+        self.model_spacing = np.deg2rad(float(model_spacing_deg))
+        self.max_model_points = int(max_model_points)
         # Built now, so that bad predictor settings fail at construction, not at the first scan.
         self.predictor = TargetPredictor(self.dt, horizon_steps, method, **dict(predictor_kwargs or {}))
         self._targets0: np.ndarray | None = None
@@ -244,6 +278,10 @@ class TargetTracker:
         self.predictor.reset(self._targets0, self.center)
         self._keyframes = [_Keyframe(scan, np.eye(3))]
         self._last_keyframe = 0
+        self._viewpoint: np.ndarray | None = None
+        if self.reference == "model":
+            self._model = self._with_normals(scan, None)
+            self._model_orientations = [np.eye(3)]
         self.network_calls = 0
         self.icp_estimates = 0
         self.network_estimates = 0
@@ -336,9 +374,20 @@ class TargetTracker:
         index, init = self._registration_start()
         key = self._keyframes[index]
         try:
-            result = self.estimator.estimate(key.cloud, cloud, init=init, viewpoint=viewpoint)
-            relative = validate_rotation(result.rotation, "estimated rotation")
-            translation = validate_vector(np.asarray(result.translation, dtype=float), "translation")
+            if self.reference == "model":
+                # scan -> model (the reset's frame): the inverse of the object's rotation since then.
+                with_normals = self._with_normals(cloud, viewpoint)
+                result = self.estimator.estimate(
+                    with_normals, self._model, init=None if init is None else init.T, viewpoint=viewpoint
+                )
+                to_model = validate_rotation(result.rotation, "estimated rotation")
+                to_model_t = validate_vector(np.asarray(result.translation, dtype=float), "translation")
+                relative, translation = to_model, to_model_t  # t = (I - R) c holds for either direction
+                index = 0
+            else:
+                result = self.estimator.estimate(key.cloud, cloud, init=init, viewpoint=viewpoint)
+                relative = validate_rotation(result.rotation, "estimated rotation")
+                translation = validate_vector(np.asarray(result.translation, dtype=float), "translation")
         except (ValueError, TypeError) as error:  # a failed estimate: coast on the prediction
             self.failed_estimates += 1
             return self._coast(f"estimate failed: {error}")
@@ -358,7 +407,7 @@ class TargetTracker:
             reason = f"estimate rejected: fitness {fitness:.2f} < {self.min_fitness}"
             return self._step("rejected", reason, source, fitness, calls, index)
 
-        orientation = relative @ key.orientation
+        orientation = relative.T if self.reference == "model" else relative @ key.orientation
         center = None if self.known_center is None else self.known_center
         outcome = self.predictor.update(orientation, center=center, relative_to="reset")
         gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
@@ -369,9 +418,41 @@ class TargetTracker:
             if self.known_center is None:
                 self._center_estimator.add(relative, translation)
                 self.predictor.update_center(self._center_estimator.center)
-            if fitness < self.keyframe_fitness:
-                self._add_keyframe(cloud, self.predictor.orientation)
+            orientation = self.predictor.orientation
+            if self.reference == "model":
+                nearest = min(_angle(o, orientation) for o in self._model_orientations)
+                if nearest > self.model_spacing:
+                    self._add_to_model(with_normals, relative, translation, orientation)
+            else:
+                nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
+                if fitness < self.keyframe_fitness or nearest > self.keyframe_spacing:
+                    self._add_keyframe(cloud, orientation)
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
+
+    def _with_normals(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> np.ndarray:
+        """``(N, 6)`` points and normals: estimated (facing the sensor) for a ``(N, 3)`` scan."""
+        if cloud.shape[1] == 6:
+            return np.asarray(cloud, dtype=np.float64)
+        from sb3_cher.perception.preprocess import estimate_normals  # open3d only when needed
+
+        return estimate_normals(np.asarray(cloud, dtype=np.float64), viewpoint=viewpoint)
+
+    def _add_to_model(
+        self, cloud: np.ndarray, rotation: np.ndarray, translation: np.ndarray, orientation: np.ndarray
+    ) -> None:
+        """Map a registered scan into the model's frame and merge it: one point per voxel, the newest
+        (the model then follows the latest, best-registered views), at most ``max_model_points``."""
+        mapped = np.hstack([cloud[:, :3] @ rotation.T + translation, cloud[:, 3:] @ rotation.T])
+        merged = np.vstack([mapped, self._model])  # newest first: np.unique keeps the first of a voxel
+        voxels = np.floor(merged[:, :3] / self.model_voxel).astype(np.int64)
+        _, first = np.unique(voxels, axis=0, return_index=True)
+        self._model = merged[np.sort(first)][: self.max_model_points]
+        self._model_orientations.append(orientation)
+
+    @property
+    def model(self) -> np.ndarray | None:
+        """``(M, 6)`` accumulated model of the object in the first scan's frame (``reference="model"``)."""
+        return self._model.copy() if self.reference == "model" else None
 
     def _registration_start(self) -> tuple[int, np.ndarray | None]:
         """Which keyframe to register against, and the rotation guess for ICP (``None``: global)."""
@@ -379,6 +460,8 @@ class TargetTracker:
         if not predictor.ready or predictor.consecutive_coasts >= self.reacquire_after:
             return self._last_keyframe, None
         predicted = predictor.predicted_orientation(1)
+        if self.reference == "model":
+            return 0, predicted
         index = min(
             range(len(self._keyframes)), key=lambda i: _angle(self._keyframes[i].orientation, predicted)
         )
