@@ -377,9 +377,12 @@ class PoseEstimator:
             [fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config).rotation for a, b in pairs]
         )
 
-    def _refine_one(self, a: np.ndarray, b: np.ndarray, start: np.ndarray | None) -> tuple:
-        """Fast symmetric ICP of one normalised pair from ``start``: ``(rotation, translation, fitness)``."""
-        result = symmetric_icp_pair(a, b, start, self.refinement_config)
+    def _refine_one(
+        self, a: np.ndarray, b: np.ndarray, start: np.ndarray | None, shift: np.ndarray | None = None
+    ) -> tuple:
+        """Fast symmetric ICP of one normalised pair from rotation ``start`` and translation ``shift``
+        (centroids aligned if ``None``): ``(rotation, translation, fitness)``."""
+        result = symmetric_icp_pair(a, b, start, self.refinement_config, shift)
         return result.rotation, result.translation, result.fitness
 
     def estimate(
@@ -388,6 +391,7 @@ class PoseEstimator:
         cloud_b: np.ndarray,
         init: np.ndarray | None = None,
         viewpoint: np.ndarray | None = None,
+        init_translation: np.ndarray | None = None,
     ) -> PoseEstimate:
         """Register cloud a to cloud b: rotation, translation, fit score and which stage produced it.
 
@@ -403,6 +407,10 @@ class PoseEstimator:
         :param init: ``(3, 3)`` rotation guess taking a to b.
         :param viewpoint: the sensor's position (3,), to orient estimated normals of ``(N, 3)`` clouds
             towards it (a partial scan has no inside to point away from).
+        :param init_translation: ``(3,)`` translation guess with ``init`` (``cloud_b ~ init @ cloud_a +
+            init_translation``, the clouds' coordinates). Without it ICP starts by aligning the
+            centroids, which is wrong by the shift of the visible part between two partial views of a
+            turning object; a tracker that knows the spin centre ``c`` passes ``c - init @ c``.
         :raises ValueError: on empty, too small, non-finite, degenerate or mismatched clouds or a bad
             ``init``.
         """
@@ -417,10 +425,18 @@ class PoseEstimator:
             viewpoint = np.asarray(viewpoint, dtype=np.float64)
             if viewpoint.shape != (3,) or not np.all(np.isfinite(viewpoint)):
                 raise ValueError(f"viewpoint must be a finite (3,) position, got {viewpoint!r}")
+        if init_translation is not None:
+            init_translation = np.asarray(init_translation, dtype=np.float64)
+            if start is None or init_translation.shape != (3,) or not np.all(np.isfinite(init_translation)):
+                raise ValueError("init_translation must be a finite (3,) vector and needs init")
         a, b, centroid_a, centroid_b, scale = self._prepare_scaled(cloud_a, cloud_b, viewpoint)
+        shift = None
+        if init_translation is not None:
+            # b' = R a' + t' in normalised coordinates (a' = (a - c_a) / scale, the same for b).
+            shift = (start @ centroid_a + init_translation - centroid_b) / scale
         calls, source = 0, self.method
         if self.method in ("hybrid", "hybrid_reference", "symmetric_icp"):
-            rotation, translation, fitness = self._refine_one(a, b, start)
+            rotation, translation, fitness = self._refine_one(a, b, start, shift)
             source = "icp"
             if self.method != "symmetric_icp" and (
                 self.cascade_fitness is None or fitness < self.cascade_fitness

@@ -274,6 +274,7 @@ def batched_symmetric_icp(
     clouds_b: np.ndarray,
     init: np.ndarray | None = None,
     config: SymmetricICPConfig | None = None,
+    init_translation: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`symmetric_icp_register` for a batch of equally sized pairs, compiled
     (:func:`sb3_cher.perception.kernels.batched_symmetric_icp_kernel`): the same algorithm, stopping
@@ -285,6 +286,8 @@ def batched_symmetric_icp(
     :param clouds_b: ``(B, M, 6)`` normalised target clouds with unit normals.
     :param init: ``(B, 3, 3)`` initial rotations (identity if ``None``).
     :param config: stages, iterations and tolerance (:class:`SymmetricICPConfig`).
+    :param init_translation: ``(B, 3)`` initial translations; ``None`` (or NaN rows): the translation
+        aligning the centroids under the initial rotation.
     :return: ``(rotations (B, 3, 3), translations (B, 3), fitness (B,), inlier_rmse (B,))``, float64;
         fitness and RMSE as :func:`_symmetric_fit`.
     """
@@ -296,9 +299,14 @@ def batched_symmetric_icp(
         rotation = np.broadcast_to(np.eye(3), (len(a), 3, 3))
     else:
         rotation = np.asarray(init, dtype=np.float64)[:, :3, :3]
+    if init_translation is None:
+        translation = np.full((len(a), 3), np.nan)
+    else:
+        translation = np.asarray(init_translation, dtype=np.float64).reshape(len(a), 3)
     return batched_symmetric_icp_kernel(
         *_split_clouds(a, b),
         np.ascontiguousarray(rotation, dtype=np.float64),
+        np.ascontiguousarray(translation),
         _stages(config),
         int(config.max_iterations),
         float(config.tolerance),
@@ -310,6 +318,7 @@ def symmetric_icp_pair(
     cloud_b: np.ndarray,
     init: np.ndarray | None = None,
     config: SymmetricICPConfig | None = None,
+    init_translation: np.ndarray | None = None,
 ) -> RegistrationResult:
     """:func:`batched_symmetric_icp` for one pair, on 2-D arrays.
 
@@ -317,10 +326,12 @@ def symmetric_icp_pair(
     :param cloud_b: ``(M, 6)`` normalised target cloud with unit normals.
     :param init: ``(3, 3)`` initial rotation (identity if ``None``).
     :param config: stages, iterations and tolerance (:class:`SymmetricICPConfig`).
+    :param init_translation: ``(3,)`` initial translation (``None``: align the centroids).
     """
     a, b = np.asarray(cloud_a), np.asarray(cloud_b)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
         raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
     start = None if init is None else np.asarray(init, dtype=np.float64)[None, :3, :3]
-    rotation, translation, fitness, rmse = batched_symmetric_icp(a[None], b[None], start, config)
+    shift = None if init_translation is None else np.asarray(init_translation, dtype=np.float64)[None]
+    rotation, translation, fitness, rmse = batched_symmetric_icp(a[None], b[None], start, config, shift)
     return RegistrationResult(rotation[0], translation[0], float(fitness[0]), float(rmse[0]))

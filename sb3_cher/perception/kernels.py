@@ -147,7 +147,8 @@ def _point_to_plane(p: np.ndarray, q: np.ndarray, normal: np.ndarray) -> float:
 @_jit
 def symmetric_icp_kernel(
     points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
-    init: np.ndarray, stages: np.ndarray, max_iterations: int, tolerance: float,
+    init: np.ndarray, init_translation: np.ndarray, stages: np.ndarray, max_iterations: int,
+    tolerance: float,
 ) -> tuple[np.ndarray, np.ndarray, float, float]:  # fmt: skip
     """Symmetric, normal-compatible point-to-plane ICP of one pair (float64 throughout), the algorithm of
     :func:`sb3_cher.perception.icp.symmetric_icp_register`: per stage ``(distance, normal_cos)`` of
@@ -155,7 +156,9 @@ def symmetric_icp_kernel(
     ``(p_i - q_j) . n_j`` (a to b, lever ``p_i``) and ``(p_i - q_j) . n_i`` (b to a, lever ``q_j``) of the
     matches nearer than ``distance``; a stage ends when the update is below ``tolerance`` or fewer than 6
     matches remain. Returns ``(rotation, translation, fitness, inlier_rmse)``, scored at the coarsest
-    stage (share of a's points with a compatible match, RMS point-to-plane residual of those)."""
+    stage (share of a's points with a compatible match, RMS point-to-plane residual of those).
+    ``init_translation`` (3,) starts the translation; NaN entries start it at the one that aligns the
+    centroids (right when both clouds show the same surface, not between two partial views)."""
     count_a, count_b = points_a.shape[0], points_b.shape[0]
     rotation = init.copy()
     mean_a, mean_b = np.zeros(3), np.zeros(3)
@@ -164,6 +167,8 @@ def symmetric_icp_kernel(
     for j in range(count_b):
         mean_b += points_b[j]
     translation = mean_b / count_b - rotation @ (mean_a / count_a)
+    if np.all(np.isfinite(init_translation)):
+        translation = init_translation.copy()
     target, order, axis = _sorted_target(points_b, normals_b)
     p, n = np.empty((count_a, 3)), np.empty((count_a, 3))
     row_best, row_index = np.empty(count_a), np.empty(count_a, dtype=np.int64)
@@ -216,17 +221,20 @@ def symmetric_icp_kernel(
 @_jit
 def batched_symmetric_icp_kernel(
     points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
-    init: np.ndarray, stages: np.ndarray, max_iterations: int, tolerance: float,
+    init: np.ndarray, init_translation: np.ndarray, stages: np.ndarray, max_iterations: int,
+    tolerance: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """:func:`symmetric_icp_kernel` for ``B`` equally sized pairs (``(B, N, 3)`` arrays, ``init``
-    ``(B, 3, 3)``), one after the other: ``(rotations, translations, fitness, inlier_rmse)``."""
+    ``(B, 3, 3)``, ``init_translation`` ``(B, 3)``), one after the other: ``(rotations, translations,
+    fitness, inlier_rmse)``."""
     batch = points_a.shape[0]
     rotations, translations = np.empty((batch, 3, 3)), np.empty((batch, 3))
     fitness, rmse = np.empty(batch), np.empty(batch)
     for k in range(batch):
         rotation, translation, fit, error = symmetric_icp_kernel(
-            points_a[k], normals_a[k], points_b[k], normals_b[k], init[k], stages, max_iterations, tolerance
-        )
+            points_a[k], normals_a[k], points_b[k], normals_b[k], init[k], init_translation[k], stages,
+            max_iterations, tolerance,
+        )  # fmt: skip
         rotations[k], translations[k], fitness[k], rmse[k] = rotation, translation, fit, error
     return rotations, translations, fitness, rmse
 
