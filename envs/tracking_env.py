@@ -16,9 +16,10 @@ from scipy.spatial.transform import Rotation
 
 from sb3_cher.envs.sensors.lidar import LidarConfig, LidarSensor, ScanDropout, check_returns
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
+from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
 from sb3_cher.tracking.center import SpinCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
-from sb3_cher.tracking.so3 import exp_map, log_map, plane_basis, validate_rotation, validate_vector
+from sb3_cher.tracking.so3 import exp_map, log_map, validate_rotation
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
 
 ROTATION_SOURCES = ("true", "estimator", "icp")
@@ -163,13 +164,6 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             raise ValueError(
                 f"unknown prediction_method {prediction_method!r}; valid choices: {PREDICTION_METHODS}"
             )
-        low, high = (float(v) for v in spin_rate_range)
-        if not (np.isfinite(low) and np.isfinite(high) and 0 <= low <= high):
-            raise ValueError(f"spin_rate_range must be 0 <= low <= high, got {spin_rate_range}")
-        if spin_rate is not None:
-            self._check_spin_rate(spin_rate)
-        if not (np.isfinite(axis_tilt_deg) and 0 <= axis_tilt_deg <= 90):
-            raise ValueError(f"axis_tilt_deg must be in [0, 90], got {axis_tilt_deg}")
         if not (np.isfinite(rotation_noise_deg) and rotation_noise_deg >= 0):
             raise ValueError(f"rotation_noise_deg must be >= 0, got {rotation_noise_deg}")
         if int(cloud_points) != cloud_points or cloud_points < MIN_CLOUD_POINTS:
@@ -187,13 +181,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             raise ValueError(f"target_observation_noise must be >= 0 or None, got {target_observation_noise}")
         if pose_estimator is not None and not callable(getattr(pose_estimator, "relative_rotation", None)):
             raise TypeError("pose_estimator must have a relative_rotation(cloud_a, cloud_b) method")
-        if int(workspace_samples) != workspace_samples or workspace_samples < 1:
-            raise ValueError(f"workspace_samples must be a positive integer, got {workspace_samples}")
 
-        self.spin_rate = None if spin_rate is None else float(spin_rate)
-        self.spin_rate_range = (low, high)
-        self.axis_tilt = np.deg2rad(float(axis_tilt_deg))
-        self.target_radius = float(target_radius)
         self.rotation_source = rotation_source
         self.rotation_noise = np.deg2rad(float(rotation_noise_deg))
         self.pose_estimator = pose_estimator
@@ -211,13 +199,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         # Fail at construction, not at the first step, on bad predictor settings.
         TargetPredictor(self.dt, self.prediction_horizon, prediction_method, **self.predictor_kwargs)
 
-        self.circle_centers = self._workspace_circle_centers(int(workspace_samples))
-        self.object_center = self.circle_centers.mean(axis=0)
-        span = self.circle_centers[0] - self.circle_centers[1]
-        self.nominal_axis = span / np.linalg.norm(span)
-        self.target_axial_offset = 0.5 * float(np.linalg.norm(span))
-        # Shape only (the episode sets the motion): also validates radius against the plates.
-        self.object: SpinningObject = self._make_object(self.nominal_axis, 1.0, 0.0)
+        # The task: the satellite's placement, its motion each episode and its moving goal.
+        self.satellite = SpinningSatellite(
+            self.task, self.dt, spin_rate, spin_rate_range, axis_tilt_deg, target_radius, workspace_samples
+        )
         self._object_body = self._create_object_body(self.object)
         self.scan_mode = scan
         # The base starts at the origin with the world's axes, so the nominal centre is also its position
@@ -231,29 +216,30 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self._predicted = np.zeros(6)
 
     # ----------------------------------------------------------------- set-up
-    def _check_spin_rate(self, spin_rate: float) -> float:
-        rate = float(spin_rate)
-        # Beyond pi/4 per step a frame-to-frame rotation becomes ambiguous for a box (FACTS.md s. 5).
-        if not np.isfinite(rate) or abs(rate) * self.dt >= np.pi / 4:
-            raise ValueError(f"spin_rate must be finite with |spin_rate| * dt < pi/4, got {spin_rate}")
-        return rate
+    @property
+    def object(self) -> SpinningObject:
+        """The satellite's ground-truth motion in this episode (owned by the task, :attr:`satellite`)."""
+        return self.satellite.object
 
-    def _workspace_circle_centers(self, samples: int) -> np.ndarray:
-        """Mean goal of each arm over ``samples`` goals of the task's own sampler (fixed seed)."""
-        rng = np.random.default_rng(0)
-        goals = np.array([self.task.sample_goal(rng) for _ in range(samples)]).reshape(samples, 2, 3)
-        self.robot.set_joint_angles(self.nominal_joint_angles)  # sampling teleported the robot
-        return goals.mean(axis=0)
+    @property
+    def circle_centers(self) -> np.ndarray:
+        """(2, 3) centres of the nominal target circles (left arm first), in the trained workspace."""
+        return self.satellite.circle_centers
 
-    def _make_object(self, axis: np.ndarray, spin_rate: float, initial_angle: float) -> SpinningObject:
-        return SpinningObject.satellite(
-            center=self.object_center,
-            axis=axis,
-            spin_rate=spin_rate,
-            target_axial_offset=self.target_axial_offset,
-            radius=self.target_radius,
-            initial_angle=initial_angle,
-        )
+    @property
+    def object_center(self) -> np.ndarray:
+        """(3,) the satellite's centre (m, world frame)."""
+        return self.satellite.object_center
+
+    @property
+    def nominal_axis(self) -> np.ndarray:
+        """(3,) the spin axis before each episode's tilt."""
+        return self.satellite.nominal_axis
+
+    @property
+    def spin_rate(self) -> float | None:
+        """The fixed spin rate (rad/s, signed), or ``None`` if each episode draws one."""
+        return self.satellite.spin_rate
 
     def _create_object_body(self, obj: SpinningObject) -> int:
         client = self.bullet_client
@@ -277,28 +263,6 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             self._object_body, self.object.center.tolist(), quat.tolist()
         )
 
-    def _draw_episode_motion(self, options: dict[str, Any]) -> tuple[np.ndarray, float]:
-        rng = self.np_random
-        if "spin_rate" in options:
-            rate = self._check_spin_rate(options["spin_rate"])
-        elif self.spin_rate is not None:
-            rate = self.spin_rate
-        else:
-            rate = rng.uniform(*self.spin_rate_range) * rng.choice([-1.0, 1.0])
-        if "axis" in options:
-            axis = validate_vector(options["axis"], "options['axis']")
-            if np.linalg.norm(axis) < 1e-9:
-                raise ValueError("options['axis'] must be a non-zero vector")
-            axis = axis / np.linalg.norm(axis)
-        else:
-            # Uniform on the spherical cap of half-angle axis_tilt about the nominal axis.
-            cos_tilt = rng.uniform(np.cos(self.axis_tilt), 1.0)
-            e1, e2 = plane_basis(self.nominal_axis)
-            phi = rng.uniform(0.0, 2 * np.pi)
-            sin_tilt = np.sqrt(max(0.0, 1.0 - cos_tilt**2))
-            axis = cos_tilt * self.nominal_axis + sin_tilt * (np.cos(phi) * e1 + np.sin(phi) * e2)
-        return axis, float(rate)
-
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the robot, draw the satellite's spin and start a new predictor.
@@ -306,12 +270,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         :param options: optional ``"spin_rate"`` (rad/s, signed) and ``"axis"`` (3,) for this episode.
         """
         obs, info = super().reset(seed=seed, options=options)
-        options = dict(options or {})
-        axis, rate = self._draw_episode_motion(options)
-        self.object = self._make_object(axis, rate, self.np_random.uniform(0.0, 2 * np.pi))
+        self.satellite.reset(self.np_random, options)
         self._place_object(0.0)
         targets = self.object.target_positions(0.0)
-        self.task.goal = targets.reshape(6).copy()
+        self.task.goal = self.satellite.goal(0.0)
         self.predictor = TargetPredictor(
             self.dt, self.prediction_horizon, self.prediction_method, **self.predictor_kwargs
         )
@@ -332,7 +294,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         """One control step: the arms move, the satellite turns, the targets are re-predicted."""
         t = (self._step_index + 1) * self.dt
         # Rewards, e1, e2 and success of the base env are computed against the true targets at t.
-        self.task.goal = self.object.target_positions(t).reshape(6).copy()
+        self.task.goal = self.satellite.goal(t)
         obs, reward, terminated, truncated, info = super().step(action)
         self._place_object(t)
         failed, reason = self._perceive(t)
@@ -482,8 +444,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     @property
     def episode_circle_centers(self) -> np.ndarray:
         """(2, 3) centres of this episode's target circles (left arm first), e.g. for plots."""
-        offset = self.object.axis * self.target_axial_offset
-        return np.stack([self.object.center + offset, self.object.center - offset])
+        return self.satellite.episode_circle_centers
 
     # -------------------------------------------------------------- rendering
     def render(self) -> np.ndarray | None:

@@ -301,3 +301,48 @@ def test_innovation_gate_rejects_flipped_estimates(gate, expect_tracking):
 def test_bad_gate_is_refused():
     with pytest.raises(ValueError, match="estimate_gate_deg"):
         SpaceRobotDualArmTrackingEnv(estimate_gate_deg=0.0)
+
+
+def test_the_spinning_satellite_is_a_task_that_owns_the_moving_goal(env):
+    from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
+
+    task = env.satellite
+    assert isinstance(task, SpinningSatellite)
+    _, info = env.reset(seed=8)
+    assert env.object is task.object
+    np.testing.assert_allclose(task.goal(0.0), info["true_targets"])
+    _, _, _, _, info = env.step(ZERO)
+    np.testing.assert_allclose(env.task.goal, task.goal(env.dt))  # the reward's goal is the true target
+    # Drawn axes lie on the cap of half-angle axis_tilt about the nominal axis, and fill it.
+    rng = np.random.default_rng(0)
+    tilts = []
+    for _ in range(200):
+        motion = task.reset(rng)
+        assert motion.spin_rate == pytest.approx(2.0)  # the env fixes the rate
+        tilts.append(np.degrees(np.arccos(np.clip(motion.axis @ task.nominal_axis, -1.0, 1.0))))
+        np.testing.assert_allclose(task.goal(0.3), motion.target_positions(0.3).reshape(6))
+    assert max(tilts) <= 10.0 + 1e-9 and max(tilts) > 8.0
+    # Without a fixed rate each episode draws one in the range, in either direction.
+    free = SpinningSatellite(env.task, env.dt, spin_rate_range=(0.5, 1.0), workspace_samples=8)
+    rates = [free.reset(rng).spin_rate for _ in range(100)]
+    assert all(0.5 <= abs(r) <= 1.0 for r in rates) and min(rates) < 0 < max(rates)
+    assert free.reset(rng, {"spin_rate": -0.3}).spin_rate == pytest.approx(-0.3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"dt": 0.0}, "dt"),
+        ({"spin_rate": 100.0}, "spin_rate"),
+        ({"spin_rate": "fast"}, "spin_rate"),
+        ({"spin_rate_range": (2.0, 1.0)}, "spin_rate_range"),
+        ({"axis_tilt_deg": 120.0}, "axis_tilt_deg"),
+        ({"workspace_samples": 0}, "workspace_samples"),
+    ],
+)
+def test_bad_spinning_satellite_arguments_are_refused(env, kwargs, match):
+    from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
+
+    arguments = {"dt": env.dt, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        SpinningSatellite(env.task, workspace_samples=arguments.pop("workspace_samples", 8), **arguments)
