@@ -1,17 +1,28 @@
 """Benchmark of the relative-rotation estimators (Module II, paper Sec. 6.3 / Fig. 5a).
 
-Every method sees the same clouds: 128 points per frame, each frame with its own surface samples and
-Gaussian point noise, on objects never seen in training (the test split of ``default_object_split``) for
-the magnitude bins, and on the tracking targets (the cube and freshly drawn satellites) for the spin-speed
-bins at ``dt = 0.05 s``. Reports median and 90th-percentile angular error (degrees), the classification
-accuracy on held-out samples, and the latency per pair (batch 1 and batched, wall and CPU time) in the
-tracking regime and for uniform random rotations, with the old paths (``hybrid_reference``: the nn.Module
-forward and one float64 symmetric-ICP call per pair and candidate; the fast hybrid in the network-first
-order; the network's nn.Module path) timed round-robin with the new ones in the same run.
+Every method sees the same clouds, 128 points per frame. ``--views partial`` (the default): each pair is
+two LiDAR-like views of one object from one fixed sensor, the object turned by the relative rotation
+between them (:func:`sb3_cher.perception.views.view_pair`: self-occluded, normals estimated towards the
+sensor, range noise ``--noise``); each view is centred on the centroid of its *visible* part, as a real
+scan would be, so the methods must cope with ``b ~ R a + t``. ``--views full_surface``: the paper's
+idealised setting, every frame its own samples of the whole surface with Gaussian point noise.
+
+Sections: (1) rotation magnitude bins 0-10 / 10-45 / 45-180 deg on objects never seen in training (the
+test split of ``default_object_split``), with the views' overlap under the true alignment and, for the
+widest bin, the errors by overlap; (2) the tracking regime: the cube and freshly drawn satellites at
+0.5-3.0 rad/s, ``dt = 0.05 s``; (3) RPM-Net's partial, noisy protocol on the unseen objects
+(:mod:`sb3_cher.perception.benchmark_pairs`), next to published ModelNet40 results; (4) the class head's
+accuracy on held-out samples of the training objects, full-surface and partial; (5) the latency per pair
+at batch 1 and batched with one torch thread (set here), the old paths (``hybrid_reference``, the fast
+hybrid network-first, the network's ``nn.Module`` path) timed round-robin with the new ones; (6) the goals
+met or not. Statistics per case: median, 90th percentile, mean, share within 5 and 10 deg.
 
 Usage::
 
     OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --pairs-per-bin 100 --noise 0.01 --seed 123
+    OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --views full_surface \\
+        --weights sb3_cher/pretrained/pose_estimator_full_surface.pt --output OUT.md
+    OMP_NUM_THREADS=1 python benchmarks/pose_estimation.py --latency-only   # re-time, update the report
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ import platform
 import shlex
 import sys
 import time
+from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -34,79 +46,311 @@ from sb3_cher.perception import (
     PoseEstimator,
     angular_distance,
     cube_mesh,
-    preprocess_scan,
     random_satellite_mesh,
-    render_partial_view,
 )
-from sb3_cher.perception.estimator import CASCADE_FITNESS, pretrained_weights_path
-from sb3_cher.perception.objects import default_object_split
-from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle, rotation_angle
+from sb3_cher.perception.benchmark_pairs import (
+    RPMNetProtocol,
+    error_summary,
+    rotations_in_bin,
+    rpm_net_pair,
+    view_overlap,
+    view_pair_with_truth,
+)
+from sb3_cher.perception.estimator import CASCADE_FITNESS, load_weights, pretrained_weights_path
+from sb3_cher.perception.objects import Mesh, default_object_split
+from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, sample_pair
+from sb3_cher.perception.views import ViewConfig, ViewPairGenerator
 
+VIEWS = ("partial", "full_surface")
 MAGNITUDE_BINS_DEG = ((0.0, 10.0), (10.0, 45.0), (45.0, 180.0))
-SPIN_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5)  # rad/s, the paper's tracking range
+SPIN_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)  # rad/s: the paper's tracking range and 3.0 beyond it
 DT = 0.05  # s, the control step of the tracking task
+POINTS_PER_FRAME = 128
 NETWORK_FIRST = "hybrid (network first)"  # the fast hybrid with its identity-first cascade turned off
+DEFAULT_METHODS = (
+    "network",
+    "hybrid",
+    NETWORK_FIRST,
+    "icp",
+    "symmetric_icp",
+    "fpfh_ransac",
+    "hybrid_reference",
+)
+#: Strata of the 45-180 deg bin by the views' overlap under the true alignment: [low, high).
+OVERLAP_STRATA = ((0.0, 0.3), (0.3, 0.6), (0.6, 1.01))
+#: Settings of :func:`~sb3_cher.perception.benchmark_pairs.view_overlap`.
+OVERLAP_THRESHOLD = 0.05  # RMS radii off b's surface
+OVERLAP_REACH = 1.5  # return spacings
+OVERLAP_MIN_COSINE = 0.5  # normals within 60 deg
+#: Classification: chunks of held-out pairs (mean +- std over chunks), as the paper reports a spread.
+CLASSIFICATION_CHUNKS, CLASSIFICATION_PAIRS = 5, 256
+#: Mean isotropic rotation error on partial, noisy ModelNet40 in RPM-Net's protocol (unseen categories
+#: not implied; ModelNet40 is not available offline here, so these are a different data set).
+PUBLISHED_ANCHORS = (
+    {
+        "method": "DCP-v2",
+        "mean_deg": 12.6,
+        "ms_per_pair": None,
+        "source": "Wang & Solomon, Deep Closest Point, ICCV 2019; as evaluated in RPM-Net's table",
+    },
+    {
+        "method": "RPM-Net",
+        "mean_deg": 1.71,
+        "ms_per_pair": 58.0,
+        "source": "Yew & Lee, RPM-Net: Robust Point Matching using Learned Features, CVPR 2020",
+    },
+    {
+        "method": "cascading feature extraction",
+        "mean_deg": 1.23,
+        "ms_per_pair": 17.0,
+        "source": "Cascading Feature Extraction for Fast Point Cloud Registration, BMVC 2021",
+    },
+)
 
 
-def rotations_in_bin(low_deg: float, high_deg: float, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Rotations with angle in ``[low, high)`` degrees: uniform over SO(3) restricted to the bin (rejection)
-    for the widest bin, uniform angle about a uniform axis otherwise."""
-    if high_deg >= 180.0:
-        out = []
-        while len(out) < count:
-            candidates = random_rotations(4 * count, rng)
-            keep = np.rad2deg(rotation_angle(candidates)) >= low_deg
-            out.extend(candidates[keep])
-        return np.array(out[:count])
-    angles = np.deg2rad(rng.uniform(low_deg, high_deg, size=count))
-    return random_rotations_with_angle(angles, rng)
+# ---------------------------------------------------------------------------------------------- pairs
+class PairMaker:
+    """Builds the benchmark's pairs in one of :data:`VIEWS`, with the views' overlap when partial.
+
+    :param views: ``"partial"`` or ``"full_surface"``.
+    :param noise: range noise (partial) or point noise (full surface), RMS radii.
+    :param view_config: the sensor of the partial views.
+    """
+
+    def __init__(self, views: str, noise: float, view_config: ViewConfig | None = None) -> None:
+        if views not in VIEWS:
+            raise ValueError(f"views must be one of {VIEWS}, got {views!r}")
+        if not noise >= 0:
+            raise ValueError(f"noise must be non-negative, got {noise}")
+        self.views = views
+        self.noise = float(noise)
+        self.view_config = view_config or ViewConfig()
+        self.redrawn = 0  # partial views redrawn because 8 sensor directions gave too few returns
+
+    def pair(self, mesh: Mesh, rotation: np.ndarray, rng: np.random.Generator) -> tuple:
+        """``((cloud_a, cloud_b), overlap)``; the overlap is ``nan`` for full-surface pairs (whose
+        frames sample the same whole surface)."""
+        if self.views == "full_surface":
+            return sample_pair(mesh, rotation, rng, POINTS_PER_FRAME, self.noise), float("nan")
+        for attempt in range(3):
+            try:
+                truth = view_pair_with_truth(
+                    mesh, rotation, rng, POINTS_PER_FRAME, self.noise, self.view_config
+                )
+                break
+            except ValueError:
+                self.redrawn += 1
+                if attempt == 2:
+                    raise
+        overlap = view_overlap(
+            truth.cloud_a,
+            truth.returns_b,
+            rotation,
+            truth.translation,
+            OVERLAP_THRESHOLD,
+            OVERLAP_REACH,
+            OVERLAP_MIN_COSINE,
+        )
+        return (truth.cloud_a, truth.cloud_b), overlap
+
+    def pairs(
+        self, meshes: Sequence[Mesh], rotations: np.ndarray, rng: np.random.Generator
+    ) -> tuple[list, np.ndarray]:
+        """Pairs of ``meshes[i]`` turned by ``rotations[i]`` and their overlaps ``(len,)``."""
+        made = [self.pair(mesh, rotation, rng) for mesh, rotation in zip(meshes, rotations)]
+        return [pair for pair, _ in made], np.array([overlap for _, overlap in made])
 
 
-def partial_view_pair(
-    mesh, rotation: np.ndarray, rng: np.random.Generator, noise: float, sensor: np.ndarray, client: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Two ray-cast LiDAR views of ``mesh`` from a fixed sensor, the object turned by ``rotation`` in
-    between; points get Gaussian noise, then open3d preprocessing (outliers, normals towards the sensor,
-    farthest-point sampling to 128) as for a real scan. The hit normals are discarded."""
-    base = random_rotations(1, rng)[0]
-    clouds = []
-    for pose in (base, rotation @ base):
-        # Thin shapes (satellite panels seen edge-on) fill little of the ray disc: cast more rays until
-        # there are enough returns to preprocess.
-        rays = 2048
-        hits = render_partial_view(mesh, pose, sensor, num_rays=rays, rng=rng, physics_client=client)[:, :3]
-        while len(hits) < 512 and rays < 32768:
-            rays *= 2
-            hits = render_partial_view(mesh, pose, sensor, num_rays=rays, rng=rng, physics_client=client)[
-                :, :3
-            ]
-        hits += rng.normal(scale=noise, size=hits.shape)
-        clouds.append(preprocess_scan(hits, num_points=128, viewpoint=sensor))
-    return clouds[0], clouds[1]
-
-
-def error_stats(errors: np.ndarray) -> dict[str, float]:
-    return {
-        "median_deg": float(np.median(errors)),
-        "p90_deg": float(np.percentile(errors, 90)),
-        # Errors on large rotations are bimodal (right basin or a near-symmetric flip), so the share of
-        # pairs solved says more than a median there.
-        "within_5deg": float(np.mean(errors < 5.0)),
-    }
-
-
-def run_methods(estimators: dict[str, PoseEstimator], pairs: list, rotations: np.ndarray) -> dict[str, dict]:
-    results = {}
+# ---------------------------------------------------------------------------------------------- accuracy
+def run_methods(
+    estimators: dict[str, PoseEstimator], pairs: list, rotations: np.ndarray
+) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
+    """Every estimator on the same pairs, batched: ``(statistics and batched ms per pair per method,
+    per-pair errors in degrees per method)``."""
+    results, errors = {}, {}
     for name, estimator in estimators.items():
         start = time.perf_counter()
         estimates = estimator.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
         elapsed = time.perf_counter() - start
-        errors = np.rad2deg(angular_distance(estimates, rotations))
-        results[name] = {**error_stats(errors), "ms_per_pair": 1e3 * elapsed / len(pairs)}
-    return results
+        errors[name] = np.rad2deg(angular_distance(estimates, rotations))
+        results[name] = {**error_summary(errors[name]), "ms_per_pair": 1e3 * elapsed / len(pairs)}
+    return results, errors
 
 
+def overlap_strata(overlaps: np.ndarray, errors: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Statistics of every method in each :data:`OVERLAP_STRATA` stratum (``None`` for an empty one)."""
+    strata = {}
+    for low, high in OVERLAP_STRATA:
+        members = (overlaps >= low) & (overlaps < high)
+        label = f"overlap < {high:.1f}" if low == 0 else f"overlap >= {low:.1f}"
+        if 0 < low and high <= 1.0:
+            label = f"{low:.1f} <= overlap < {high:.1f}"
+        strata[label] = {
+            "pairs": int(members.sum()),
+            "mean_overlap": float(overlaps[members].mean()) if members.any() else None,
+            "methods": {m: error_summary(e[members]) if members.any() else None for m, e in errors.items()},
+        }
+    return strata
+
+
+def cascade_acceptance(estimator: PoseEstimator, pairs: list) -> float | None:
+    """Share of ``pairs`` the hybrid's identity-first cascade accepts without the network."""
+    if estimator.method != "hybrid" or estimator.cascade_fitness is None:
+        return None
+    calls = []
+    network = estimator._network
+
+    def counting(subset, *args, **kwargs):
+        calls.append(len(subset))
+        return network(subset, *args, **kwargs)
+
+    estimator._network = counting
+    try:
+        estimator.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
+    finally:
+        del estimator._network
+    return 1.0 - sum(calls) / len(pairs)
+
+
+def magnitude_section(
+    estimators: dict[str, PoseEstimator],
+    maker: PairMaker,
+    meshes: Sequence[Mesh],
+    count: int,
+    rng: np.random.Generator,
+) -> dict:
+    """Section 1: the magnitude bins on the unseen objects (cycled), with overlaps and strata."""
+    section: dict = {"magnitude": {}, "overlap": {}, "cascade_accepted": {}}
+    for low, high in MAGNITUDE_BINS_DEG:
+        rotations = rotations_in_bin(low, high, count, rng)
+        pairs, overlaps = maker.pairs([meshes[i % len(meshes)] for i in range(count)], rotations, rng)
+        key = f"{low:.0f}-{high:.0f} deg"
+        section["magnitude"][key], errors = run_methods(estimators, pairs, rotations)
+        if "hybrid" in estimators:
+            # How often the cascade accepts the refined identity (a wrong local minimum if it fits well).
+            section["cascade_accepted"][key] = cascade_acceptance(estimators["hybrid"], pairs)
+        if maker.views == "partial":
+            section["overlap"][key] = {
+                "mean": float(overlaps.mean()),
+                "median": float(np.median(overlaps)),
+                "min": float(overlaps.min()),
+                "max": float(overlaps.max()),
+            }
+            if high >= 180.0:
+                section["overlap_strata"] = {"bin": key, "strata": overlap_strata(overlaps, errors)}
+        print(key, json.dumps({m: round(r["median_deg"], 2) for m, r in section["magnitude"][key].items()}))
+    return section
+
+
+def spin_section(
+    estimators: dict[str, PoseEstimator], maker: PairMaker, count: int, rng: np.random.Generator
+) -> dict[str, dict]:
+    """Section 2: the tracking regime, the cube and a freshly drawn satellite per pair at each spin
+    speed, one frame interval :data:`DT` apart."""
+    rows = {}
+    for target in ("cube", "satellite"):
+        for speed in SPIN_SPEEDS:
+            angle = speed * DT
+            rotations = random_rotations_with_angle(np.full(count, angle), rng)
+            meshes = (
+                [cube_mesh().normalized()] * count
+                if target == "cube"
+                else [random_satellite_mesh(rng).normalized() for _ in range(count)]
+            )
+            pairs, _ = maker.pairs(meshes, rotations, rng)
+            key = f"{target} {speed:.1f} rad/s ({np.rad2deg(angle):.2f} deg/frame)"
+            rows[key] = run_methods(estimators, pairs, rotations)[0]
+            print(key, json.dumps({m: round(r["median_deg"], 2) for m, r in rows[key].items()}))
+    return rows
+
+
+def rpm_net_section(
+    estimators: dict[str, PoseEstimator], meshes: Sequence[Mesh], count: int, rng: np.random.Generator
+) -> dict:
+    """Section 3: RPM-Net's partial, noisy protocol on the unseen objects, in both rotation samplings
+    (the single-axis one and RPM-Net's Euler angles). Each method runs pair by pair (batch 1), so
+    its ms per pair compares with published per-pair timings; wall and this thread's CPU time."""
+    section: dict = {}
+    for sampling in ("axis_angle", "euler"):
+        protocol = RPMNetProtocol(rotation=sampling)
+        made = [rpm_net_pair(meshes[i % len(meshes)], rng, protocol) for i in range(count)]
+        rotations = np.stack([rotation for _, _, rotation in made])
+        methods = {}
+        for name, estimator in estimators.items():
+            estimates, wall, cpu = [], [], []
+            for a, b, _ in made:
+                start_wall, start_cpu = time.perf_counter(), time.thread_time()
+                estimates.append(estimator.relative_rotation(a, b))
+                cpu.append(1e3 * (time.thread_time() - start_cpu))
+                wall.append(1e3 * (time.perf_counter() - start_wall))
+            errors = np.rad2deg(angular_distance(np.stack(estimates), rotations))
+            methods[name] = {
+                **error_summary(errors),
+                "ms_per_pair_wall": float(np.mean(wall)),
+                "ms_per_pair_cpu": float(np.mean(cpu)),
+            }
+        section[sampling] = {
+            "protocol": protocol.to_dict(),
+            "pairs": count,
+            "points_per_frame": int(len(made[0][0])),
+            "true_angle_deg": {
+                "mean": float(np.rad2deg(angular_distance(rotations, np.eye(3)[None])).mean()),
+                "max": float(np.rad2deg(angular_distance(rotations, np.eye(3)[None])).max()),
+            },
+            "methods": methods,
+        }
+        print(
+            "RPM-Net protocol", sampling, json.dumps({m: round(r["mean_deg"], 2) for m, r in methods.items()})
+        )
+    return section
+
+
+def classification_section(
+    estimator: PoseEstimator, train_objects, noise: float, seed: int, view_config: ViewConfig
+) -> dict[str, dict]:
+    """Section 4: accuracy of the class head on fresh samples of the training objects (held-out
+    samples), full-surface pairs (the paper's setting; chunk ``k`` seeded ``seed + k``) and partial views
+    (seeded ``seed + 100 + k``)."""
+    model = estimator.model
+    out = {}
+    for views, offset in (("full_surface", 0), ("partial", 100)):
+        accuracies = []
+        for k in range(CLASSIFICATION_CHUNKS):
+            if views == "full_surface":
+                generator = PairGenerator(
+                    train_objects, RotationDistribution(), POINTS_PER_FRAME, noise, seed=seed + offset + k
+                )
+            else:
+                generator = ViewPairGenerator(
+                    train_objects,
+                    RotationDistribution(),
+                    POINTS_PER_FRAME,
+                    noise,
+                    config=view_config,
+                    seed=seed + offset + k,
+                    partial_fraction=1.0,
+                )
+            batch = generator.sample(CLASSIFICATION_PAIRS)
+            with torch.inference_mode():
+                _, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
+            accuracies.append(float((logits.argmax(1).numpy() == batch.class_id).mean()))
+        out[views] = {
+            "accuracy_mean": float(np.mean(accuracies)),
+            "accuracy_std": float(np.std(accuracies)),
+            "accuracies": accuracies,
+            "chunks": CLASSIFICATION_CHUNKS,
+            "pairs_per_chunk": CLASSIFICATION_PAIRS,
+            "seeds": [seed + offset + k for k in range(CLASSIFICATION_CHUNKS)],
+            "num_classes": train_objects.num_classes,
+        }
+        print(
+            "classification", views, json.dumps({k: out[views][k] for k in ("accuracy_mean", "accuracy_std")})
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- latency
 class _TimedCall:
     """One latency sample: wall time and this thread's CPU time (ms). On a shared machine the wall time
     includes waiting for the other jobs; the CPU time is what the call itself costs."""
@@ -115,7 +359,7 @@ class _TimedCall:
         self.wall: list[float] = []
         self.cpu: list[float] = []
 
-    def __call__(self, fn, *args) -> None:
+    def __call__(self, fn: Callable, *args) -> None:
         wall, cpu = time.perf_counter(), time.thread_time()
         fn(*args)
         self.cpu.append(1e3 * (time.thread_time() - cpu))
@@ -175,72 +419,46 @@ def interleaved_latency(
     }
 
 
-def classification_accuracy(
-    estimator: PoseEstimator, train_objects, sets: int, pairs: int, seed: int
-) -> list[float]:
-    """Accuracy of the class head on fresh samples of the training objects (held-out samples)."""
-    model = estimator.model
-    accuracies = []
-    for k in range(sets):
-        generator = PairGenerator(train_objects, RotationDistribution(), 128, 0.01, seed=seed + k)
-        batch = generator.sample(pairs)
-        with torch.inference_mode():
-            _, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
-        accuracies.append(float((logits.argmax(1).numpy() == batch.class_id).mean()))
-    return accuracies
-
-
-def latency_regimes(meshes, noise: float, rng: np.random.Generator, count: int = 64) -> dict[str, list]:
+def latency_regimes(
+    meshes: Sequence[Mesh],
+    noise: float,
+    rng: np.random.Generator,
+    count: int = 64,
+    views: str = "full_surface",
+    speeds: Sequence[float] = (1.0, 2.5),
+) -> dict[str, list]:
     """The pairs the latency is measured on: the tracking regime (a freshly drawn satellite per pair,
-    half at 1.0 and half at 2.5 rad/s, i.e. 2.9 and 7.2 deg per frame) and uniform random rotations on
-    the unseen test objects."""
-    angles = np.repeat(np.array([1.0, 2.5]) * DT, count // 2)
+    the spin ``speeds`` in rad/s in equal shares, one frame interval apart) and uniform random rotations
+    on the unseen test objects, in ``views``. The defaults are the full-surface regimes of the earlier
+    reports (``benchmarks/pose_weights_ab.py`` draws its pairs here)."""
+    maker = PairMaker(views, noise)
+    angles = np.repeat(np.asarray(speeds, dtype=np.float64) * DT, -(-count // len(speeds)))[:count]
     tracking = [
-        sample_pair(random_satellite_mesh(rng).normalized(), rotation, rng, 128, noise)
+        maker.pair(random_satellite_mesh(rng).normalized(), rotation, rng)[0]
         for rotation in random_rotations_with_angle(angles, rng)
     ]
     uniform = [
-        sample_pair(meshes[i % len(meshes)], rotation, rng, 128, noise)
+        maker.pair(meshes[i % len(meshes)], rotation, rng)[0]
         for i, rotation in enumerate(random_rotations(count, rng))
     ]
+    speed_text = ", ".join(f"{s:.1f}" for s in speeds)
     return {
-        "tracking regime (satellite, 1.0 and 2.5 rad/s)": tracking,
+        f"tracking regime (satellite, {speed_text} rad/s)": tracking,
         "uniform random rotations (unseen objects)": uniform,
     }
-
-
-def cascade_acceptance(estimator: PoseEstimator, pairs: list) -> float | None:
-    """Share of ``pairs`` the hybrid's identity-first cascade accepts without the network."""
-    if estimator.method != "hybrid" or estimator.cascade_fitness is None:
-        return None
-    calls = []
-    network = estimator._network
-
-    def counting(subset, *args, **kwargs):
-        calls.append(len(subset))
-        return network(subset, *args, **kwargs)
-
-    estimator._network = counting
-    try:
-        estimator.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
-    finally:
-        del estimator._network
-    return 1.0 - sum(calls) / len(pairs)
 
 
 def measure_latency(
     estimators: dict[str, PoseEstimator],
     network: PoseEstimator,
-    meshes,
-    noise: float,
-    rng: np.random.Generator,
+    regimes: dict[str, list],
     repeats: int = 64,
     batch_repeats: int = 5,
 ) -> dict:
-    """Per-pair latency (ms) of each method at batch 1 and batch 64 in two regimes
-    (:func:`latency_regimes`), the old paths interleaved with the new (``hybrid_reference``, the fast
-    hybrid in the network-first order, the network's ``nn.Module`` path), with the 1-min load average
-    before and after each regime; plus the bare model forward passes."""
+    """Per-pair latency (ms) of each method at batch 1 and batched in each of ``regimes``, the old paths
+    interleaved with the new (``hybrid_reference``, the fast hybrid in the network-first order, the
+    network's ``nn.Module`` path), with the 1-min load average before and after each regime; plus the
+    bare model forward passes."""
     timed = dict(estimators)
     if "hybrid" in timed and NETWORK_FIRST not in timed:
         timed[NETWORK_FIRST] = PoseEstimator(
@@ -248,8 +466,8 @@ def measure_latency(
         )
     if "network" in timed:
         timed["network (nn.Module path)"] = ModulePathNetwork(network)
-    regimes = {}
-    for name, pairs in latency_regimes(meshes, noise, rng).items():
+    results = {}
+    for name, pairs in regimes.items():
         load_before = os.getloadavg()[0]
         per_pair = interleaved_latency(timed, pairs, repeats, batch_repeats)
         ratios = {}
@@ -269,7 +487,7 @@ def measure_latency(
                         "batched_cpu",
                     )
                 }
-        regimes[name] = {
+        results[name] = {
             "per_pair": per_pair,
             "ratios_old_over_new": ratios,
             "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
@@ -279,9 +497,9 @@ def measure_latency(
             "pairs": len(pairs),
         }
         print("latency", name, json.dumps({k: round(v["batch_1_cpu"], 2) for k, v in per_pair.items()}))
-    pair = next(iter(latency_regimes(meshes, noise, rng, count=2).values()))[0]
-    a = torch.as_tensor(network._prepare(*pair)[0][None], dtype=torch.float32)
-    b = torch.as_tensor(network._prepare(*pair)[1][None], dtype=torch.float32)
+    a, b = network._prepare(*next(iter(regimes.values()))[0])
+    a = torch.as_tensor(network._thin(a)[None], dtype=torch.float32)
+    b = torch.as_tensor(network._thin(b)[None], dtype=torch.float32)
     forward = {"twin": _TimedCall(), "module": _TimedCall()}
     with torch.inference_mode():
         for _ in range(5):
@@ -298,12 +516,121 @@ def measure_latency(
         for key, label in (("twin", "inference twin"), ("module", "nn.Module"))
     }
     return {
-        "regimes": regimes,
+        "regimes": results,
         "network_forward_only": forward_only,
         "repeats": {"batch_1": repeats, "batched": batch_repeats},
+        "torch_threads": torch.get_num_threads(),
     }
 
 
+def regimes_for(views: str, meshes: Sequence[Mesh], noise: float, rng: np.random.Generator) -> dict:
+    """The latency regimes of a report in ``views``: partial views span the whole tracking range
+    (:data:`SPIN_SPEEDS`); the full-surface regimes are those of the earlier reports."""
+    if views == "partial":
+        return latency_regimes(meshes, noise, rng, views="partial", speeds=SPIN_SPEEDS)
+    return latency_regimes(meshes, noise, rng)
+
+
+# ---------------------------------------------------------------------------------------------- goals
+def _goal(goal: str, values: dict[str, float | None], test: Callable[..., bool], unit: str) -> dict:
+    """One goal: ``values`` (label -> measured value, ``None`` if its method was not run) shown with
+    ``unit`` (``"deg"``, ``"%"`` for shares, ``"ms"``), ``met = test(*values)`` (``None`` if any is
+    missing)."""
+
+    def shown(value: float | None) -> str:
+        if value is None:
+            return "not run"
+        return f"{100 * value:.1f} %" if unit == "%" else f"{value:.2f} {unit}"
+
+    measured = "; ".join(f"{label} {shown(value)}" for label, value in values.items())
+    met = None if any(v is None for v in values.values()) else bool(test(*values.values()))
+    return {"goal": goal, "measured": measured, "met": met}
+
+
+def evaluate_goals(results: dict) -> list[dict]:
+    """The goals on partial views of unseen objects, each ``{"goal", "measured", "met"}`` (``met`` is
+    ``None`` where a method was not run). Latency goals are judged on the hybrid's batch-1 median CPU
+    time (its wall time, which includes waiting for the other jobs of a shared machine, is shown)."""
+    bins = [f"{low:.0f}-{high:.0f} deg" for low, high in MAGNITUDE_BINS_DEG]
+
+    def stat(key: str, method: str, name: str) -> float | None:
+        row = results["magnitude"].get(key, {}).get(method)
+        return None if row is None else row[name]
+
+    goals = [
+        _goal(
+            f"network alone: median <= 3 deg at {key}",
+            {"median": stat(key, "network", "median_deg")},
+            lambda v: v <= 3.0,
+            "deg",
+        )
+        for key in bins[:2]
+    ]
+    goals.append(
+        _goal(
+            f"network alone: >= 90 % within 10 deg at {bins[2]}",
+            {"within 10 deg": stat(bins[2], "network", "within_10deg")},
+            lambda v: v >= 0.9,
+            "%",
+        )
+    )
+    for key in bins:
+        goals.append(
+            _goal(
+                f"network alone better than open3d ICP at {key} (lower median)",
+                {"network": stat(key, "network", "median_deg"), "icp": stat(key, "icp", "median_deg")},
+                lambda net, icp: net < icp,
+                "deg",
+            )
+        )
+    goals.append(
+        _goal(
+            "network + refinement (hybrid): median <= 1 deg in every bin",
+            {key: stat(key, "hybrid", "median_deg") for key in bins},
+            lambda *v: max(v) <= 1.0,
+            "deg",
+        )
+    )
+    goals.append(
+        _goal(
+            "network + refinement (hybrid): >= 95 % within 5 deg in every bin",
+            {key: stat(key, "hybrid", "within_5deg") for key in bins},
+            lambda *v: min(v) >= 0.95,
+            "%",
+        )
+    )
+    regimes = results.get("latency_ms", {}).get("regimes", {})
+    for prefix, limit in (("tracking regime", 2.0), ("uniform random rotations", 5.0)):
+        regime = next((data for name, data in regimes.items() if name.startswith(prefix)), None)
+        row = None if regime is None else regime["per_pair"].get("hybrid")
+        goals.append(
+            _goal(
+                f"hybrid at batch 1, {prefix}: <= {limit:.0f} ms per pair (1 torch thread)",
+                {
+                    "CPU": None if row is None else row["batch_1_cpu"],
+                    "wall": None if row is None else row["batch_1_wall"],
+                },
+                lambda cpu, wall, limit=limit: cpu <= limit,
+                "ms",
+            )
+        )
+    for views, label in (
+        ("full_surface", "full-surface pairs, the paper's setting"),
+        ("partial", "partial views"),
+    ):
+        cls = results.get("classification", {}).get(views)
+        goals.append(
+            _goal(
+                f"classification head >= 93.3 % ({label}; paper 93.34 +- 5.3 %)",
+                {"accuracy": None if cls is None else cls["accuracy_mean"]},
+                lambda v: v >= 0.933,
+                "%",
+            )
+        )
+    return goals
+
+
+# ---------------------------------------------------------------------------------------------- report
 def _shown_path(path: Path) -> str:
     """``path`` relative to the working directory when it lies inside it."""
     try:
@@ -321,164 +648,140 @@ def invocation() -> str:
     return "OMP_NUM_THREADS=1 python " + " ".join(shlex.quote(arg) for arg in sys.argv)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped ones)")
-    parser.add_argument("--pairs-per-bin", type=int, default=100)
-    parser.add_argument("--noise", type=float, default=0.01, help="point noise std in object RMS radii")
-    parser.add_argument("--seed", type=int, default=123)
-    parser.add_argument(
-        "--methods",
-        nargs="+",
-        default=[
-            "network",
-            "icp",
-            "symmetric_icp",
-            "fpfh_ransac",
-            "hybrid",
-            NETWORK_FIRST,
-            "hybrid_reference",
-        ],
-        help=f"PoseEstimator methods, and {NETWORK_FIRST!r}: the fast hybrid with the cascade off",
-    )
-    parser.add_argument("--output", type=Path, default=Path("benchmarks/results/pose_estimation.md"))
-    parser.add_argument(
-        "--latency-only",
-        action="store_true",
-        help="re-measure only the latency (e.g. when the machine is quieter) and update the existing report",
-    )
-    parser.add_argument("--latency-repeats", type=int, default=64, help="batch-1 rounds per latency regime")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    rng = np.random.default_rng(args.seed)
-
-    weights = args.weights or pretrained_weights_path()
-    network = PoseEstimator.pretrained(method="network", path=weights)
-    estimators = {
-        m: (
-            network
-            if m == "network"
-            else PoseEstimator(
-                method="hybrid" if m == NETWORK_FIRST else m,
-                model=network.model,
-                class_names=network.class_names,
-                cascade_fitness=None if m == NETWORK_FIRST else CASCADE_FITNESS,
-            )
-        )
-        for m in args.methods
-    }
-    train_objects, test_objects = default_object_split()
-    test_meshes = test_objects.meshes
-    if args.latency_only:
-        results = json.loads(args.output.with_suffix(".json").read_text())
-        results["latency_ms"] = measure_latency(
-            estimators, network, test_meshes, args.noise, rng, repeats=args.latency_repeats
-        )
-        results["meta"]["latency_command"] = invocation()
-        results["meta"]["latency_date_utc"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M")
-        print("latency", json.dumps(results["latency_ms"]))
-        write_report(results, args.output)
-        return
-    results: dict = {"magnitude": {}, "spin": {}}
-
-    # 1. Relative-rotation magnitude on unseen objects.
-    for low, high in MAGNITUDE_BINS_DEG:
-        rotations = rotations_in_bin(low, high, args.pairs_per_bin, rng)
-        pairs = [
-            sample_pair(test_meshes[i % len(test_meshes)], rotations[i], rng, 128, args.noise)
-            for i in range(args.pairs_per_bin)
-        ]
-        key = f"{low:.0f}-{high:.0f} deg"
-        results["magnitude"][key] = run_methods(estimators, pairs, rotations)
-        if "hybrid" in estimators:
-            # How often the cascade accepts the refined identity (a wrong local minimum if it fits well).
-            results.setdefault("cascade_accepted", {})[key] = cascade_acceptance(estimators["hybrid"], pairs)
-        print(
-            key,
-            json.dumps(
-                {m: {k: round(v, 2) for k, v in r.items()} for m, r in results["magnitude"][key].items()}
-            ),
-        )
-
-    # 2. Spin speeds of the tracking task (frame interval DT): the cube and unseen random satellites.
-    for target in ("cube", "satellite"):
-        for speed in SPIN_SPEEDS:
-            angle = speed * DT
-            rotations = random_rotations_with_angle(np.full(args.pairs_per_bin, angle), rng)
-            meshes = (
-                [cube_mesh().normalized()] * args.pairs_per_bin
-                if target == "cube"
-                else [random_satellite_mesh(rng).normalized() for _ in range(args.pairs_per_bin)]
-            )
-            pairs = [
-                sample_pair(meshes[i], rotations[i], rng, 128, args.noise) for i in range(args.pairs_per_bin)
-            ]
-            key = f"{target} {speed:.1f} rad/s ({np.rad2deg(angle):.2f} deg/frame)"
-            results["spin"][key] = run_methods(estimators, pairs, rotations)
-            print(key, json.dumps({m: round(r["median_deg"], 2) for m, r in results["spin"][key].items()}))
-
-    # 3. Partial, self-occluded views ray-cast from a fixed sensor 4 object radii away.
-    import pybullet as pb
-
-    client = pb.connect(pb.DIRECT)
-    sensor = np.array([4.0, 0.0, 0.0])
-    results["partial"] = {}
-    partial_cases = [
-        ("unseen objects, 0-10 deg", None, (0.0, 10.0)),
-        ("unseen objects, 10-45 deg", None, (10.0, 45.0)),
-    ]
-    partial_cases += [(f"satellite {w:.1f} rad/s", w, None) for w in (0.5, 2.5)]
-    for key, speed, bin_deg in partial_cases:
-        count = max(10, args.pairs_per_bin // 2)
-        if speed is None:
-            rotations = rotations_in_bin(*bin_deg, count, rng)
-            meshes = [test_meshes[i % len(test_meshes)] for i in range(count)]
-        else:
-            rotations = random_rotations_with_angle(np.full(count, speed * DT), rng)
-            meshes = [random_satellite_mesh(rng).normalized() for _ in range(count)]
-        pairs = [
-            partial_view_pair(meshes[i], rotations[i], rng, args.noise, sensor, client) for i in range(count)
-        ]
-        results["partial"][key] = run_methods(estimators, pairs, rotations)
-        print(
-            "partial",
-            key,
-            json.dumps({m: round(r["median_deg"], 2) for m, r in results["partial"][key].items()}),
-        )
-    pb.disconnect(client)
-
-    # 4. Latency per pair on this CPU (one torch thread).
-    results["latency_ms"] = measure_latency(
-        estimators, network, test_meshes, args.noise, rng, repeats=args.latency_repeats
-    )
-
-    # 5. Classification head on P_c, held-out samples of the training objects.
-    accuracies = classification_accuracy(network, train_objects, sets=5, pairs=256, seed=args.seed + 1)
-    results["classification"] = {
-        "accuracy_mean": float(np.mean(accuracies)),
-        "accuracy_std": float(np.std(accuracies)),
-        "sets": 5,
-        "pairs_per_set": 256,
-        "num_classes": train_objects.num_classes,
-    }
-    print("classification", json.dumps(results["classification"]))
-
-    results["meta"] = {
-        "command": invocation(),
-        "weights": f"{_shown_path(weights)} (SHA-256 {_sha256(weights)[:16]})",
-        "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M"),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, "
-        f"torch {torch.__version__}, 1 torch thread",
-        "load_average_1min_at_end": os.getloadavg()[0],
-        "noise_std": args.noise,
-        "points_per_frame": 128,
-        "test_objects": test_objects.class_names,
-    }
-    write_report(results, args.output)
-
-
-def _cell(stats: dict) -> str:
+def _cell(stats: dict | None) -> str:
+    if stats is None:
+        return "-"
     return f"{stats['median_deg']:.2f} / {stats['p90_deg']:.2f} ({100 * stats['within_5deg']:.0f} %)"
+
+
+def _method_table(first_column: str, rows: dict[str, dict], methods: list[str]) -> list[str]:
+    """Markdown table: one row per case, one :func:`_cell` per method."""
+    header = ["| " + first_column + " | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    return header + [
+        f"| {key} | " + " | ".join(_cell(row.get(m)) for m in methods) + " |" for key, row in rows.items()
+    ]
+
+
+def magnitude_lines(results: dict, methods: list[str]) -> list[str]:
+    """Section 1 of the report: one row per bin and method, then the overlap strata."""
+    partial = results["meta"]["views"] == "partial"
+    lines = [
+        "",
+        "## By relative-rotation magnitude (objects never seen in training)",
+        "",
+        "Errors in degrees. ms/pair: the whole bin in one batched call, wall time."
+        + (
+            " Overlap: share of a's points on b's visible surface after the true alignment (within "
+            f"{OVERLAP_THRESHOLD} RMS radii of the tangent plane of b's nearest return, that return within "
+            f"{OVERLAP_REACH} return spacings, normals agreeing to a cosine of {OVERLAP_MIN_COSINE}); "
+            "mean over the bin's pairs."
+            if partial
+            else ""
+        ),
+        "",
+        "| bin | method | median | p90 | mean | within 5 deg | within 10 deg | ms/pair |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for key, rows in results["magnitude"].items():
+        label = key
+        if partial:
+            label += f" (overlap {results['overlap'][key]['mean']:.2f})"
+        for m in methods:
+            r = rows[m]
+            lines.append(
+                f"| {label} | {m} | {r['median_deg']:.2f} | {r['p90_deg']:.2f} | {r['mean_deg']:.2f} | "
+                f"{100 * r['within_5deg']:.0f} % | {100 * r['within_10deg']:.0f} % | {r['ms_per_pair']:.2f} |"
+            )
+    accepted = {k: v for k, v in results.get("cascade_accepted", {}).items() if v is not None}
+    if accepted:
+        lines += [
+            "",
+            "Share of pairs the hybrid's identity-first cascade accepted without the network: "
+            + ", ".join(f"{key} {100 * share:.0f} %" for key, share in accepted.items())
+            + ".",
+        ]
+    if partial:
+        lines += [
+            "",
+            "Overlap per bin (min / median / max): "
+            + "; ".join(
+                f"{key} {o['min']:.2f} / {o['median']:.2f} / {o['max']:.2f}"
+                for key, o in results["overlap"].items()
+            )
+            + ".",
+        ]
+    strata = results.get("overlap_strata")
+    if strata:
+        lines += [
+            "",
+            f"### {strata['bin']} by overlap",
+            "",
+            "Median / p90 (share within 5 deg) per stratum of the views' overlap under the true alignment.",
+            "",
+            "| stratum | pairs | mean overlap | " + " | ".join(methods) + " |",
+            "|---|---|---|" + "---|" * len(methods),
+        ]
+        for label, s in strata["strata"].items():
+            mean = "-" if s["mean_overlap"] is None else f"{s['mean_overlap']:.2f}"
+            lines.append(
+                f"| {label} | {s['pairs']} | {mean} | "
+                + " | ".join(_cell(s["methods"][m]) for m in methods)
+                + " |"
+            )
+    return lines
+
+
+def rpm_net_lines(section: dict, methods: list[str]) -> list[str]:
+    """Section 3 of the report: the RPM-Net protocol and the published anchors."""
+    first = next(iter(section.values()))
+    p = first["protocol"]
+    lines = [
+        "",
+        "## RPM-Net's partial, noisy protocol on our unseen objects",
+        "",
+        f"Per pair: {p['surface_points']} surface samples (with face normals) copied to both frames, each "
+        f"copy cropped to the {100 * p['keep']:.0f} % of its points on one side of its own random plane, "
+        f"{p['num_points']} points kept per frame, frame b rotated by at most {p['max_angle_deg']:.0f} deg "
+        f"and translated uniformly in [-{p['max_translation']}, {p['max_translation']}] RMS radii per axis, "
+        f"Gaussian noise sigma {p['noise_std']} clipped at {p['noise_clip']} on each frame's points "
+        "(RPM-Net's `data_loader/transforms.py`: SplitSourceRef, RandomCrop, RandomTransformSE3, Resampler, "
+        "RandomJitter). Axis-angle: one angle uniform in [0, 45] deg about a random axis; Euler: RPM-Net's "
+        "own sampling, three angles each uniform in [0, 45] deg. Each method runs pair by pair (batch 1); "
+        "ms/pair is the mean wall time (CPU time in brackets). Errors: geodesic angle (RPM-Net's isotropic "
+        "rotation error), degrees.",
+        "",
+        "| method | " + " | ".join(f"{s}: mean | {s}: median | {s}: ms/pair" for s in section) + " |",
+        "|---|" + "---|---|---|" * len(section),
+    ]
+    for m in methods:
+        cells = []
+        for data in section.values():
+            r = data["methods"][m]
+            cells.append(
+                f"{r['mean_deg']:.2f} | {r['median_deg']:.2f} | {r['ms_per_pair_wall']:.2f} "
+                f"({r['ms_per_pair_cpu']:.2f})"
+            )
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    angles = "; ".join(
+        f"{s} mean {d['true_angle_deg']['mean']:.1f}, max {d['true_angle_deg']['max']:.1f}"
+        for s, d in section.items()
+    )
+    lines += [
+        "",
+        f"{first['pairs']} pairs per sampling (unseen objects cycled); true rotation angles (deg): {angles}.",
+        "",
+        "Published results, **a different data set** (partial, noisy ModelNet40 in RPM-Net's protocol with "
+        "its Euler sampling; ModelNet40 cannot be downloaded on this machine), mean isotropic rotation "
+        "error as reported in those papers (DCP-v2 as evaluated in RPM-Net's table), their timings on "
+        "their hardware:",
+        "",
+        "| method | mean error (deg) | ms/pair | source |",
+        "|---|---|---|---|",
+    ]
+    for anchor in PUBLISHED_ANCHORS:
+        ms = "-" if anchor["ms_per_pair"] is None else f"{anchor['ms_per_pair']:.0f}"
+        lines.append(f"| {anchor['method']} | {anchor['mean_deg']} | {ms} | {anchor['source']} |")
+    return lines
 
 
 def latency_lines(latency: dict) -> list[str]:
@@ -489,11 +792,13 @@ def latency_lines(latency: dict) -> list[str]:
 
     lines = [
         "",
-        "## Latency per pair (ms, this CPU, 1 torch thread)",
+        f"## Latency per pair (ms, this CPU, {latency.get('torch_threads', 1)} torch thread)",
         "",
-        "Old and new paths timed round-robin in the same run (each round calls every method once), so "
-        "they share the machine's load. Wall = elapsed time (includes waiting for the other jobs on "
-        "this shared machine); CPU = this thread's CPU time (what the call itself costs). Batch 1: "
+        "The benchmark sets `torch.set_num_threads(1)` itself before any timing (single-pair inference "
+        "gains nothing from more threads, and they contend on a shared machine). Old and new paths timed "
+        "round-robin in the same run (each round calls every method once), so they share the machine's "
+        "load. Wall = elapsed time (includes waiting for the other jobs on this shared machine); CPU = "
+        "this thread's CPU time (what the call itself costs). Batch 1: "
         f"median (and mean) over {latency['repeats']['batch_1']} rounds, round r on pair r of the regime; "
         f"batched: median over {latency['repeats']['batched']} rounds of the whole regime "
         "(FPFH + RANSAC: a quarter of the batch-1 rounds, one batched round). `hybrid` is the "
@@ -506,13 +811,7 @@ def latency_lines(latency: dict) -> list[str]:
         columns = (
             f"| batch 1 wall | batch 1 CPU | batch 1 CPU (mean) | batch {batch} wall | batch {batch} CPU |"
         )
-        lines += [
-            "",
-            f"### {regime}",
-            "",
-            f"| method {columns}",
-            "|---|---|---|---|---|---|",
-        ]
+        lines += ["", f"### {regime}", "", f"| method {columns}", "|---|---|---|---|---|---|"]
         for name, row in per_pair.items():
             lines.append(
                 f"| {name} | {ms(row['batch_1_wall'])} | {ms(row['batch_1_cpu'])} | "
@@ -520,8 +819,7 @@ def latency_lines(latency: dict) -> list[str]:
             )
         if data["ratios_old_over_new"]:
             lines += ["", "Speed-up of the new path (old / new, same run):", ""]
-            lines += [f"| ratio {columns}"]
-            lines += ["|---|---|---|---|---|---|"]
+            lines += [f"| ratio {columns}", "|---|---|---|---|---|---|"]
             for name, row in data["ratios_old_over_new"].items():
                 lines.append(
                     f"| {name} | {row['batch_1_wall']:.2f} | {row['batch_1_cpu']:.2f} | "
@@ -548,12 +846,40 @@ def latency_lines(latency: dict) -> list[str]:
     return lines
 
 
-def _method_table(first_column: str, rows: dict[str, dict], methods: list[str]) -> list[str]:
-    """Markdown table: one row per case, one :func:`_cell` per method."""
-    header = ["| " + first_column + " | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
-    return header + [
-        f"| {key} | " + " | ".join(_cell(row[m]) for m in methods) + " |" for key, row in rows.items()
+def classification_lines(classification: dict) -> list[str]:
+    lines = ["", "## Classification head on P_c", ""]
+    for views, label in (
+        ("full_surface", "full-surface pairs (the paper's setting)"),
+        ("partial", "partial views"),
+    ):
+        cls = classification.get(views)
+        if cls is None:
+            continue
+        lines.append(
+            f"- {label}: {100 * cls['accuracy_mean']:.2f} +- {100 * cls['accuracy_std']:.2f} % on held-out "
+            f"samples of the {cls['num_classes']} training objects (mean +- std over {cls['chunks']} chunks "
+            f"of {cls['pairs_per_chunk']} pairs, generator seeds {cls['seeds'][0]}-{cls['seeds'][-1]})."
+        )
+    lines.append("- paper: 93.34 +- 5.3 %.")
+    return lines
+
+
+def goal_lines(goals: list[dict]) -> list[str]:
+    verdict = {True: "met", False: "not met", None: "not measured"}
+    lines = [
+        "",
+        "## Goals (partial views of unseen objects, noise as above)",
+        "",
+        "| goal | measured | |",
+        "|---|---|---|",
     ]
+    lines += [f"| {g['goal']} | {g['measured']} | {verdict[g['met']]} |" for g in goals]
+    lines += [
+        "",
+        "Latency goals are judged on the batch-1 median CPU time (the wall time includes waiting for the "
+        "other jobs on this shared 2-core machine).",
+    ]
+    return lines
 
 
 def write_report(results: dict, output: Path) -> None:
@@ -561,75 +887,223 @@ def write_report(results: dict, output: Path) -> None:
     output.with_suffix(".json").write_text(json.dumps(results, indent=1))
     meta = results["meta"]
     methods = list(next(iter(results["magnitude"].values())))
+    partial = meta["views"] == "partial"
+    if partial:
+        v = meta["view_config"]
+        clouds = (
+            f"Clouds: partial views (`--views partial`), {meta['points_per_frame']} points per frame. "
+            "Each pair: one object, one sensor at a random direction "
+            f"{v['distance']} bounding radii from its centre, a {v['grid']} x {v['grid']} ray grid over the "
+            f"object's bounding cone (`sb3_cher.perception.views.view_pair`, {v['surface_samples']} "
+            "surface samples in the depth buffer), the object at a random pose in frame a and turned by the "
+            f"relative rotation in frame b; range noise {meta['noise_std']} RMS radii along each ray; "
+            "normals estimated from the returns and oriented to the sensor; each view thinned to the points "
+            "per frame and centred on its own (visible) centroid, so the two centroids differ. "
+            f"Views redrawn for too few returns: {meta.get('views_redrawn', 0)}."
+        )
+    else:
+        clouds = (
+            f"Clouds: full surface (`--views full_surface`, the paper's setting), {meta['points_per_frame']} "
+            f"points per frame, each frame its own surface samples, Gaussian point noise {meta['noise_std']} "
+            "(object RMS radius = 1)."
+        )
     lines = [
-        "# Relative-rotation estimation benchmark",
+        "# Relative-rotation estimation benchmark" + ("" if partial else " (full-surface clouds)"),
         "",
         f"Command: `{meta['command']}`  ",
-        f"Date (UTC): {meta['date_utc']}; machine: {meta['machine']} "
+        f"Date (UTC): {meta['date_utc']}; wall time {meta['wall_time_min']:.1f} min; "
+        f"machine: {meta['machine']} "
         f"(1-min load average at the end: {meta['load_average_1min_at_end']:.1f}).  ",
-        f"Weights: {meta.get('weights', 'the shipped ones')}.",
+        f"Weights: `{meta['weights']}`, SHA-256 `{meta['weights_sha256']}`.  ",
+        f"Seed {meta['seed']}: one generator draws, in this order, the magnitude bins, the tracking rows, "
+        "the RPM-Net pairs (axis-angle, then Euler) and the latency pairs; the classification chunks have "
+        f"their own seeds. Pairs per bin / row: {meta['pairs_per_bin']}; RPM-Net pairs per sampling: "
+        f"{meta['rpm_pairs']}.",
         "",
-        f"Clouds: {meta['points_per_frame']} points per frame, each frame its own surface samples, "
-        f"Gaussian point noise {meta['noise_std']} (object RMS radius = 1). Angular error = geodesic angle "
-        "between estimate and truth, degrees: median / 90th percentile (share of pairs within 5 deg). "
-        "Every method sees the same clouds.",
+        clouds,
         "",
-        "## By relative-rotation magnitude (objects never seen in training)",
-        "",
-        *_method_table("bin", results["magnitude"], methods),
+        "Angular error = geodesic angle between estimate and truth, degrees. Every method sees the same "
+        'clouds. Methods: `network` = the network alone (`PoseEstimator(method="network")`, with its '
+        "learned alignment iterations if the weights have them; no ICP); `hybrid` = network + symmetric ICP "
+        "with the identity-first cascade (the default estimator); `hybrid (network first)` = cascade off; "
+        "`icp` = open3d point-to-plane ICP from the identity; `symmetric_icp` = this package's symmetric ICP "
+        "from the identity; `fpfh_ransac` = open3d FPFH + RANSAC, then ICP; `hybrid_reference` = the hybrid "
+        "on its original, slow path.",
     ]
+    if partial and results.get("goals"):
+        lines += goal_lines(results["goals"])
+    elif not partial:
+        lines += ["", "The goals are judged on partial views (`--views partial`), not in this report."]
+    lines += magnitude_lines(results, methods)
     lines += [
         "",
-        "## By spin speed, frame interval dt = 0.05 s (the tracking task)",
+        f"## By spin speed, frame interval dt = {DT} s (the tracking task)",
         "",
-        "Cube: the paper's target (24 symmetries; per-frame rotations here stay far below 45 deg). "
-        "Satellite: a freshly drawn procedural satellite per pair (proportions never seen in training).",
+        "Median / p90 (share within 5 deg). Cube: the paper's target (24 symmetries; per-frame rotations "
+        "here stay far below 45 deg). Satellite: a freshly drawn procedural satellite per pair "
+        "(proportions never seen in training).",
         "",
         *_method_table("target, speed", results["spin"], methods),
     ]
-    lines += [
-        "",
-        "## Partial LiDAR-like views (ray-cast, self-occluded)",
-        "",
-        "Sensor fixed 4 object radii away, 2048 rays per frame (doubled until at least 512 hit; PyBullet "
-        "`rayTestBatch`), point noise as "
-        "above, then open3d preprocessing (outlier removal, normals estimated and oriented to the sensor, "
-        "farthest-point sampling to 128). The network was trained on full-surface samples only.",
-        "",
-        *_method_table("case", results["partial"], methods),
-    ]
-    if results.get("cascade_accepted"):
-        lines += [
-            "",
-            "Share of pairs the hybrid's identity-first cascade accepted without the network: "
-            + ", ".join(
-                f"{key} {100 * share:.0f} %"
-                for key, share in results["cascade_accepted"].items()
-                if share is not None
-            )
-            + ".",
-        ]
+    if results.get("rpm_net"):
+        lines += rpm_net_lines(results["rpm_net"], methods)
+    lines += classification_lines(results["classification"])
     lines += latency_lines(results["latency_ms"])
-    if "latency_command" in results["meta"]:
-        when = results["meta"].get("latency_date_utc")
+    if "latency_command" in meta:
+        when = meta.get("latency_date_utc")
         lines.append(
-            f"Latency re-measured with `{results['meta']['latency_command']}`"
-            + (f" ({when} UTC)." if when else ".")
+            f"Latency re-measured with `{meta['latency_command']}`" + (f" ({when} UTC)." if when else ".")
         )
-    cls = results["classification"]
-    lines += [
-        "",
-        "## Classification head on P_c",
-        "",
-        f"Accuracy on held-out samples of the {cls['num_classes']} training objects: "
-        f"{100 * cls['accuracy_mean']:.2f} +- {100 * cls['accuracy_std']:.2f} % "
-        f"(mean +- std over {cls['sets']} sets of {cls['pairs_per_set']} pairs; paper: 93.34 +- 5.3 %).",
-        "",
-        f"Unseen test objects: {', '.join(meta['test_objects'])}.",
-        "",
-    ]
+    lines += ["", f"Unseen test objects: {', '.join(meta['test_objects'])}.", ""]
     output.write_text("\n".join(lines))
     print(f"wrote {output} and {output.with_suffix('.json')}")
+
+
+# ---------------------------------------------------------------------------------------------- main
+def build_estimators(methods: Sequence[str], weights: Path) -> tuple[dict[str, PoseEstimator], PoseEstimator]:
+    """``({method: estimator}, the network estimator)``, all sharing one loaded model."""
+    network = PoseEstimator.pretrained(method="network", path=weights)
+    estimators = {
+        m: (
+            network
+            if m == "network"
+            else PoseEstimator(
+                method="hybrid" if m == NETWORK_FIRST else m,
+                model=network.model,
+                class_names=network.class_names,
+                cascade_fitness=None if m == NETWORK_FIRST else CASCADE_FITNESS,
+            )
+        )
+        for m in methods
+    }
+    return estimators, network
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--views", choices=VIEWS, default="partial", help="partial views (default) or the full surface"
+    )
+    parser.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped ones)")
+    parser.add_argument(
+        "--pairs-per-bin", type=int, default=100, help="pairs per magnitude bin and per tracking row"
+    )
+    parser.add_argument(
+        "--rpm-pairs", type=int, default=None, help="pairs per RPM-Net sampling (default: pairs-per-bin)"
+    )
+    parser.add_argument(
+        "--noise", type=float, default=0.01, help="range (partial) or point noise std, RMS radii"
+    )
+    parser.add_argument("--seed", type=int, default=123)
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(DEFAULT_METHODS),
+        help=f"PoseEstimator methods, and {NETWORK_FIRST!r}: the fast hybrid with the cascade off",
+    )
+    parser.add_argument("--output", type=Path, default=Path("benchmarks/results/pose_estimation.md"))
+    parser.add_argument(
+        "--latency-only",
+        action="store_true",
+        help="re-measure only the latency (e.g. when the machine is quieter) and update the existing report",
+    )
+    parser.add_argument("--latency-repeats", type=int, default=64, help="batch-1 rounds per latency regime")
+    return parser
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Refuse settings the benchmark cannot run with a clear message."""
+    if args.pairs_per_bin < 2:
+        raise ValueError(f"--pairs-per-bin must be at least 2, got {args.pairs_per_bin}")
+    if args.rpm_pairs is not None and args.rpm_pairs < 1:
+        raise ValueError(f"--rpm-pairs must be positive, got {args.rpm_pairs}")
+    if args.noise < 0:
+        raise ValueError(f"--noise must be non-negative, got {args.noise}")
+    if args.latency_repeats < 1:
+        raise ValueError(f"--latency-repeats must be positive, got {args.latency_repeats}")
+    allowed = (*DEFAULT_METHODS,)
+    unknown = [m for m in args.methods if m not in allowed]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; choose from {allowed}")
+    if args.weights is not None and not args.weights.is_file():
+        raise ValueError(f"--weights {args.weights} does not exist")
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    check_arguments(args)
+    torch.set_num_threads(1)  # single-pair inference: more threads only contend (see the latency section)
+    started = time.perf_counter()
+    rng = np.random.default_rng(args.seed)
+    weights = args.weights or pretrained_weights_path()
+    estimators, network = build_estimators(args.methods, weights)
+    train_objects, test_objects = default_object_split()
+    test_meshes = test_objects.meshes
+    if args.latency_only:
+        results = json.loads(args.output.with_suffix(".json").read_text())
+        views = results["meta"].get("views", "full_surface")
+        regimes = regimes_for(views, test_meshes, results["meta"]["noise_std"], rng)
+        results["latency_ms"] = measure_latency(estimators, network, regimes, repeats=args.latency_repeats)
+        results["meta"]["latency_command"] = invocation()
+        results["meta"]["latency_date_utc"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M")
+        if views == "partial":
+            results["goals"] = evaluate_goals(results)
+        write_report(results, args.output)
+        return
+
+    maker = PairMaker(args.views, args.noise)
+    results: dict = magnitude_section(estimators, maker, test_meshes, args.pairs_per_bin, rng)
+    results["spin"] = spin_section(estimators, maker, args.pairs_per_bin, rng)
+    results["rpm_net"] = rpm_net_section(estimators, test_meshes, args.rpm_pairs or args.pairs_per_bin, rng)
+    results["latency_ms"] = measure_latency(
+        estimators,
+        network,
+        regimes_for(args.views, test_meshes, args.noise, rng),
+        repeats=args.latency_repeats,
+    )
+    results["classification"] = classification_section(
+        network, train_objects, args.noise, args.seed + 1, maker.view_config
+    )
+    _, _, weights_metadata = load_weights(weights)
+    view_config = maker.view_config
+    results["meta"] = {
+        "command": invocation(),
+        "views": args.views,
+        "weights": _shown_path(weights),
+        "weights_sha256": _sha256(weights),
+        "weights_metadata": weights_metadata,
+        "model_config": network.model.config.to_dict(),
+        "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M"),
+        "wall_time_min": (time.perf_counter() - started) / 60.0,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} torch thread",
+        "load_average_1min_at_end": os.getloadavg()[0],
+        "seed": args.seed,
+        "pairs_per_bin": args.pairs_per_bin,
+        "rpm_pairs": args.rpm_pairs or args.pairs_per_bin,
+        "noise_std": args.noise,
+        "points_per_frame": POINTS_PER_FRAME,
+        "methods": list(args.methods),
+        "spin_speeds_rad_s": list(SPIN_SPEEDS),
+        "dt_s": DT,
+        "view_config": {
+            "distance": view_config.distance,
+            "grid": view_config.grid,
+            "surface_samples": view_config.surface_samples,
+            "min_returns": view_config.min_returns,
+        },
+        "views_redrawn": maker.redrawn,
+        "overlap": {
+            "threshold": OVERLAP_THRESHOLD,
+            "reach_spacings": OVERLAP_REACH,
+            "min_normal_cosine": OVERLAP_MIN_COSINE,
+        },
+        "cascade_fitness": CASCADE_FITNESS,
+        "test_objects": test_objects.class_names,
+    }
+    if args.views == "partial":
+        results["goals"] = evaluate_goals(results)
+    write_report(results, args.output)
 
 
 if __name__ == "__main__":
