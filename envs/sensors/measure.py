@@ -53,11 +53,12 @@ def measure(episodes: int = 10, steps: int = 200, seed: int = 0) -> dict[str, An
             base_position, base_orientation = env.robot.get_base_pose()
             for k in range(steps):
                 orientation = env.object.orientation(k * env.dt)
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.thread_time()
                 hits = sensor.cast(
                     base_position, base_orientation, env.object.center, orientation, env.np_random
                 )
                 costs.append(time.perf_counter() - start)
+                cpu_costs.append(time.thread_time() - start_cpu)
                 returns.append(len(hits.points))
         config = sensor.config
         summary = {
