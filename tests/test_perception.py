@@ -307,7 +307,7 @@ def test_shipped_weights_load_and_beat_the_identity():
     from sb3_cher.perception import pretrained_weights_path, random_urdf_mesh
 
     assert pretrained_weights_path().is_file(), "sb3_cher/pretrained/pose_estimator.pt is missing"
-    network = PoseEstimator.pretrained()
+    network = PoseEstimator.pretrained(method="network")
     hybrid = PoseEstimator.pretrained(method="hybrid")
     rng = np.random.default_rng(7)
     unseen = [random_urdf_mesh(999 - i).normalized() for i in range(4)]  # held out from training
@@ -512,7 +512,7 @@ def test_compiled_point_pair_features_equal_the_torch_features():
 
 
 def test_fast_hybrid_matches_the_reference_hybrid():
-    network = PoseEstimator.pretrained()
+    network = PoseEstimator.pretrained(method="network")
     # The network-first order of the fast path makes the reference's decisions; the default cascade is
     # tested below.
     hybrid = PoseEstimator(method="hybrid", model=network.model, cascade_fitness=None)
@@ -563,7 +563,7 @@ def _count_network_calls(estimator: PoseEstimator, monkeypatch) -> list[int]:
 def test_cascade_skips_the_network_on_tracking_pairs_and_not_on_large_rotations(monkeypatch):
     from sb3_cher.perception import random_urdf_mesh
 
-    network = PoseEstimator.pretrained()
+    network = PoseEstimator.pretrained(method="network")
     hybrid = PoseEstimator(method="hybrid", model=network.model)
     assert hybrid.cascade_fitness is not None  # the cascade is the default
     first = PoseEstimator(method="hybrid", model=network.model, cascade_fitness=None)

@@ -211,3 +211,27 @@ def test_flat_but_not_round_clouds_are_accepted():
     rng = np.random.default_rng(10)
     rectangle = np.c_[rng.uniform(-1, 1, 64), rng.uniform(-0.3, 0.3, 64), np.zeros(64)]
     check_not_degenerate(rectangle)
+
+
+def test_network_runs_on_the_inference_thread_count_and_restores_it(monkeypatch):
+    seen = []
+    estimator = PoseEstimator.pretrained(method="network", inference_threads=1)
+    original = estimator._inference.__class__.__call__
+
+    def spy(self, a, b):
+        seen.append(torch.get_num_threads())
+        return original(self, a, b)
+
+    monkeypatch.setattr(estimator._inference.__class__, "__call__", spy)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        rng = np.random.default_rng(11)
+        a, b = view_pair(satellite_mesh().normalized(), np.eye(3), rng, num_points=64)
+        estimator.relative_rotation(a, b)
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="inference_threads"):
+        PoseEstimator(method="icp", inference_threads=0)
+    assert PoseEstimator.pretrained().method == "hybrid"  # the default is the most accurate method

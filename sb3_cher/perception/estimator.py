@@ -18,7 +18,8 @@ Example::
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -120,6 +121,20 @@ def load_weights(path: str | os.PathLike) -> tuple[RelativeRotationNet, list[str
     return model, list(payload["class_names"]), dict(payload.get("metadata", {}))
 
 
+@contextmanager
+def _torch_threads(count: int | None) -> Iterator[None]:
+    """Run the body with ``count`` torch threads (no change for ``None``), then restore the setting."""
+    if count is None or count == torch.get_num_threads():
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 class PoseEstimator:
     """Estimate the relative rotation between two point clouds of the same object.
 
@@ -156,6 +171,10 @@ class PoseEstimator:
     :param switch_margin: how much better another candidate's fit must be to replace it.
     :param max_input_points: every input cloud is first thinned to at most this many points (uniformly,
         fixed seed), before normal estimation, ICP and the network.
+    :param inference_threads: torch threads for the network's forward passes (restored afterwards);
+        ``None`` leaves torch's setting. One thread is the default because a pair or a small batch is
+        too little work to split: with torch's default threads on a busy 2-core machine a pair took
+        6-24 ms instead of 0.8-2.3 ms (measured here, 2026-12-15).
     """
 
     def __init__(
@@ -173,6 +192,7 @@ class PoseEstimator:
         cascade_fitness: float | None = CASCADE_FITNESS,
         cascade_rmse: float | None = None,
         max_input_points: int = 1024,
+        inference_threads: int | None = 1,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -183,6 +203,11 @@ class PoseEstimator:
                 f"max_input_points must be an integer >= num_points ({num_points}), got {max_input_points}"
             )
         self.max_input_points = int(max_input_points)
+        if inference_threads is not None and (
+            int(inference_threads) != inference_threads or inference_threads < 1
+        ):
+            raise ValueError(f"inference_threads must be a positive integer or None, got {inference_threads}")
+        self.inference_threads = None if inference_threads is None else int(inference_threads)
         self.method = method
         self.num_points = int(num_points)
         self.icp_config = icp_config or ICPConfig()
@@ -206,9 +231,10 @@ class PoseEstimator:
 
     @classmethod
     def pretrained(
-        cls, method: str = "network", path: str | os.PathLike | None = None, **kwargs
+        cls, method: str = "hybrid", path: str | os.PathLike | None = None, **kwargs
     ) -> PoseEstimator:
-        """The estimator with the shipped weights (or the weights file at ``path``), on the CPU."""
+        """The estimator with the shipped weights (or the weights file at ``path``), on the CPU; by
+        default the most accurate method, ``"hybrid"`` (``benchmarks/results/pose_estimation.md``)."""
         model, names, _ = load_weights(path or pretrained_weights_path())
         return cls(method=method, model=model, class_names=names, **kwargs)
 
@@ -263,7 +289,7 @@ class PoseEstimator:
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (a, b) in enumerate(thinned):
             groups.setdefault((len(a), len(b)), []).append(i)
-        with torch.inference_mode():
+        with torch.inference_mode(), _torch_threads(self.inference_threads):
             for indices in groups.values():
                 a = torch.as_tensor(np.stack([thinned[i][0] for i in indices]), dtype=torch.float32)
                 b = torch.as_tensor(np.stack([thinned[i][1] for i in indices]), dtype=torch.float32)
@@ -499,10 +525,11 @@ class PoseEstimator:
             raise ValueError("this estimator has no network with a classification head")
         a, b = self._prepare(cloud_a, cloud_b)
         assert self._inference is not None
-        _, logits, _ = self._inference(
-            torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
-            torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
-        )
+        with _torch_threads(self.inference_threads):
+            _, logits, _ = self._inference(
+                torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
+                torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
+            )
         probabilities = torch.softmax(logits[0], dim=0).numpy()
         index = int(np.argmax(probabilities))
         name = self.class_names[index] if index < len(self.class_names) else str(index)
