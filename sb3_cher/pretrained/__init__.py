@@ -6,7 +6,7 @@ env kwargs it was trained on, which :func:`load_pretrained` needs because a HER 
 its env).
 
 :func:`load_pretrained` loads a policy for inference by default, in well under a second: no rl_zoo3
-import to find the class, a replay buffer of one episode instead of the recorded million transitions
+import to find the class, a replay buffer of two episodes instead of the recorded million transitions
 (half a gigabyte, used only by training), and :class:`InferenceOptimizer` in place of the Adam
 optimisers (building the first torch optimiser of a process imports ``torch._dynamo``, seconds that
 prediction does not need). Pass ``for_training=True`` to continue training.
@@ -123,8 +123,8 @@ def load_pretrained(name: str, env: gym.Env | None = None, for_training: bool = 
     :param env: the env to attach (a HER-trained model needs one); by default the recorded training
         env is created.
     :param for_training: load for further training: the replay buffer the model was trained with (a
-        million transitions for ``cher-p``) and its Adam optimisers; by default the buffer holds one
-        episode and the optimisers are :class:`InferenceOptimizer` (all ``predict`` needs).
+        million transitions for ``cher-p``) and its Adam optimisers; by default the buffer holds two
+        episodes and the optimisers are :class:`InferenceOptimizer` (all ``predict`` needs).
     :param load_kwargs: passed to the algorithm's ``load`` (e.g. ``device="cpu"``).
     :return: the loaded model.
     :raises KeyError: when no such model is shipped (the message lists the shipped ones).
@@ -158,7 +158,8 @@ def load_pretrained(name: str, env: gym.Env | None = None, for_training: bool = 
 
 
 def _inference_buffer_size(env: gym.Env) -> int:
-    """One episode of transitions: the smallest buffer a hindsight replay buffer works with."""
+    """Two episodes of transitions: a few kilobytes, and a hindsight buffer can still sample from it
+    (so that training such a model stops at :class:`InferenceOptimizer`'s message)."""
     spec = getattr(env, "spec", None)
     steps = getattr(spec, "max_episode_steps", None) or getattr(env.unwrapped, "max_episode_steps", None)
-    return int(steps) if steps else 1_000
+    return 2 * int(steps) if steps else 1_000
