@@ -83,6 +83,9 @@ DEFAULT_CONSENSUS = 3
 #: Default number of rejections in a row after which the predictor tries to re-lock on them.
 DEFAULT_RELOCK_AFTER = 10
 
+#: Default agreement of an estimate with a consensus motion (deg): single estimates on LiDAR views are
+#: within about 2 deg of the truth (``docs/modules/tracking.md``).
+DEFAULT_CONSENSUS_DEG = 10.0
 #: Default fastest spin a consensus accepts (deg per step): the tracking env requires
 #: ``|spin_rate| * dt < pi / 4`` (beyond, a frame-to-frame rotation of a box is ambiguous).
 DEFAULT_MAX_STEP_DEG = 45.0
@@ -240,6 +243,9 @@ class TargetPredictor:
         rejected estimates if ``consensus`` of them agree with one constant-rate motion (``None``:
         never).
     :param max_step_deg: the fastest spin a consensus may accept, as the rotation per step (deg).
+    :param consensus_deg: how close (deg) an estimate must be to a constant-rate motion to support it
+        in a consensus (tighter than the gate: one motion explains good estimates to within their
+        error, while a symmetric copy of the object drifts off it).
     """
 
     def __init__(
@@ -256,6 +262,7 @@ class TargetPredictor:
         consensus: int = DEFAULT_CONSENSUS,
         relock_after: int | None = DEFAULT_RELOCK_AFTER,
         max_step_deg: float = DEFAULT_MAX_STEP_DEG,
+        consensus_deg: float = DEFAULT_CONSENSUS_DEG,
     ) -> None:
         if method not in PREDICTION_METHODS:
             raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(PREDICTION_METHODS)}")
@@ -292,6 +299,9 @@ class TargetPredictor:
         if not (np.isfinite(max_step_deg) and 0 < max_step_deg < 180):
             raise ValueError(f"max_step_deg must be in (0, 180), got {max_step_deg!r}")
         self.max_step = np.deg2rad(float(max_step_deg))
+        if not (np.isfinite(consensus_deg) and 0 < consensus_deg <= 180):
+            raise ValueError(f"consensus_deg must be in (0, 180], got {consensus_deg!r}")
+        self.consensus_deg = float(consensus_deg)
         self._window = max(4 * self.consensus, self.relock_after or 0)  # estimates a consensus looks at
         self._center: np.ndarray | None = None
         self._points0: np.ndarray | None = None
@@ -458,8 +468,7 @@ class TargetPredictor:
         else:
             step0, orientation0 = anchor
             expected = exp_map(omega * (measurement.step - step0) * self.dt) @ orientation0
-        gate = 180.0 if self.gate_deg is None else self.gate_deg
-        return _angle_deg(expected, measurement.rotation) <= gate
+        return _angle_deg(expected, measurement.rotation) <= self.consensus_deg
 
     def _find_consensus(
         self, candidates: list[_Measurement], anchors: list[tuple[int, np.ndarray] | None]

@@ -33,6 +33,7 @@ point that turns out of the sensor's view is carried through.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -47,8 +48,6 @@ from sb3_cher.tracking.so3 import exp_map, log_map, validate_points, validate_ro
 MIN_SCAN_POINTS = 16
 
 StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
-#: What each scan is registered against (see :class:`TargetTracker`).
-REFERENCES = ("model", "keyframes")
 
 
 @dataclass(frozen=True)
@@ -188,12 +187,9 @@ class TargetTracker:
     :param reacquire_after: dropped scans in a row after which the prediction no longer starts ICP and
         the estimator's global estimate (``init=None``) is asked for.
     :param max_keyframes: keyframes kept (the first is never dropped).
-    :param reference: what a scan is registered against: ``"keyframes"`` (above) or ``"model"``, an
-        accumulated body-frame model of the object (every registered scan mapped into the first scan's
-        frame, one point per ``model_voxel``, a new view every ``model_spacing_deg``, at most
-        ``max_model_points``). Measured at 3 rad/s on LiDAR views (seeds 0 and 1 of the synthetic check
-        in ``docs/modules/tracking.md``): keyframes 1.3-1.5 deg mean orientation error over the second
-        half, the model 4.9-5.1 deg (the first turn's registration bias is baked into the model).
+    :param global_estimator: what re-acquisition asks for a global estimate (``init=None``); default
+        ``estimator``. For the shipped hybrid, a network-first twin
+        (``PoseEstimator(method="hybrid", model=..., cascade_fitness=None)``) makes it the network's.
     """
 
     def __init__(
@@ -210,10 +206,7 @@ class TargetTracker:
         keyframe_spacing_deg: float = 20.0,
         reacquire_after: int = 3,
         max_keyframes: int = 64,
-        reference: str = "keyframes",
-        model_voxel: float = 0.025,
-        model_spacing_deg: float = 5.0,
-        max_model_points: int = 2000,
+        global_estimator: Any = None,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -234,6 +227,12 @@ class TargetTracker:
         if int(max_keyframes) != max_keyframes or max_keyframes < 1:
             raise ValueError(f"max_keyframes must be a positive integer, got {max_keyframes!r}")
         self.estimator = estimator
+        if global_estimator is not None and not callable(getattr(global_estimator, "estimate", None)):
+            raise TypeError(
+                f"global_estimator must have an estimate method, got {type(global_estimator).__name__}"
+            )
+        self.global_estimator = estimator if global_estimator is None else global_estimator
+        self._takes_translation = "init_translation" in inspect.signature(estimator.estimate).parameters
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -244,18 +243,6 @@ class TargetTracker:
         self.keyframe_spacing = np.deg2rad(float(keyframe_spacing_deg))
         self.reacquire_after = int(reacquire_after)
         self.max_keyframes = int(max_keyframes)
-        if reference not in REFERENCES:
-            raise ValueError(f"unknown reference {reference!r}; valid choices: {REFERENCES}")
-        if not (np.isfinite(model_voxel) and model_voxel > 0):
-            raise ValueError(f"model_voxel must be a positive length (m), got {model_voxel!r}")
-        if not (np.isfinite(model_spacing_deg) and model_spacing_deg >= 0):
-            raise ValueError(f"model_spacing_deg must be >= 0, got {model_spacing_deg!r}")
-        if int(max_model_points) != max_model_points or max_model_points < self.min_points:
-            raise ValueError(f"max_model_points must be an integer >= min_points, got {max_model_points!r}")
-        self.reference = reference
-        self.model_voxel = float(model_voxel)
-        self.model_spacing = np.deg2rad(float(model_spacing_deg))
-        self.max_model_points = int(max_model_points)
         # Built now, so that bad predictor settings fail at construction, not at the first scan.
         self.predictor = TargetPredictor(self.dt, horizon_steps, method, **dict(predictor_kwargs or {}))
         self._targets0: np.ndarray | None = None
@@ -278,10 +265,6 @@ class TargetTracker:
         self.predictor.reset(self._targets0, self.center)
         self._keyframes = [_Keyframe(scan, np.eye(3))]
         self._last_keyframe = 0
-        self._viewpoint: np.ndarray | None = None
-        if self.reference == "model":
-            self._model = self._with_normals(scan, None)
-            self._model_orientations = [np.eye(3)]
         self.network_calls = 0
         self.icp_estimates = 0
         self.network_estimates = 0
@@ -346,7 +329,13 @@ class TargetTracker:
         }
 
     # ----------------------------------------------------------------- updates
-    def update(self, scan: np.ndarray | None, t: float, viewpoint: np.ndarray | None = None) -> TrackerStep:
+    def update(
+        self,
+        scan: np.ndarray | None,
+        t: float,
+        viewpoint: np.ndarray | None = None,
+        observed_points: np.ndarray | None = None,
+    ) -> TrackerStep:
         """Fuse the scan taken at time ``t`` and predict the targets.
 
         :param scan: (N, 3) or (N, 6) cloud (world frame); ``None`` or fewer than ``min_points``
@@ -354,6 +343,8 @@ class TargetTracker:
         :param t: time of the scan (s), one or more control steps after the previous one (missed
             steps are coasted).
         :param viewpoint: (3,) sensor position, passed to the estimator (orients estimated normals).
+        :param observed_points: (k, 3) measured target positions, if any (the paper's Section 7.2
+            assumption; by default the targets are never observed after the reset).
         :raises RuntimeError: before :meth:`reset`.
         :raises ValueError: on a scan of a wrong shape, or a time that does not advance.
         """
@@ -371,45 +362,29 @@ class TargetTracker:
             count = 0 if scan is None else len(scan)
             return self._coast(f"dropout: the scan has {count} points, fewer than {self.min_points}")
 
-        index, init = self._registration_start()
-        key = self._keyframes[index]
+        calls_before = self.network_calls
         try:
-            if self.reference == "model":
-                # scan -> model (the reset's frame): the inverse of the object's rotation since then.
-                with_normals = self._with_normals(cloud, viewpoint)
-                result = self.estimator.estimate(
-                    with_normals, self._model, init=None if init is None else init.T, viewpoint=viewpoint
-                )
-                to_model = validate_rotation(result.rotation, "estimated rotation")
-                to_model_t = validate_vector(np.asarray(result.translation, dtype=float), "translation")
-                relative, translation = to_model, to_model_t  # t = (I - R) c holds for either direction
-                index = 0
-            else:
-                result = self.estimator.estimate(key.cloud, cloud, init=init, viewpoint=viewpoint)
-                relative = validate_rotation(result.rotation, "estimated rotation")
-                translation = validate_vector(np.asarray(result.translation, dtype=float), "translation")
+            index, result = self._estimate(cloud, viewpoint)
+            relative = validate_rotation(result.rotation, "estimated rotation")
+            translation = validate_vector(np.asarray(result.translation, dtype=float), "translation")
         except (ValueError, TypeError) as error:  # a failed estimate: coast on the prediction
             self.failed_estimates += 1
             return self._coast(f"estimate failed: {error}")
-        calls = int(getattr(result, "network_calls", 0))
+        key = self._keyframes[index]
+        calls = self.network_calls - calls_before
         source = str(getattr(result, "source", ""))
         fitness = float(getattr(result, "fitness", 1.0))
-        self.network_calls += calls
-        if source == "icp":
-            self.icp_estimates += 1
-        elif source == "network":
-            self.network_estimates += 1
-        else:
-            self.other_estimates += 1
         if fitness < self.min_fitness:
             self.predictor.coast()
             self.rejected += 1
             reason = f"estimate rejected: fitness {fitness:.2f} < {self.min_fitness}"
             return self._step("rejected", reason, source, fitness, calls, index)
 
-        orientation = relative.T if self.reference == "model" else relative @ key.orientation
+        orientation = relative @ key.orientation
         center = None if self.known_center is None else self.known_center
-        outcome = self.predictor.update(orientation, center=center, relative_to="reset")
+        outcome = self.predictor.update(
+            orientation, observed_points=observed_points, center=center, relative_to="reset"
+        )
         gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
@@ -419,53 +394,63 @@ class TargetTracker:
                 self._center_estimator.add(relative, translation)
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
-            if self.reference == "model":
-                nearest = min(_angle(o, orientation) for o in self._model_orientations)
-                if nearest > self.model_spacing:
-                    self._add_to_model(with_normals, relative, translation, orientation)
-            else:
-                nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
-                if fitness < self.keyframe_fitness or nearest > self.keyframe_spacing:
-                    self._add_keyframe(cloud, orientation)
+            nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
+            if fitness < self.keyframe_fitness or nearest > self.keyframe_spacing:
+                self._add_keyframe(cloud, orientation)
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
 
-    def _with_normals(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> np.ndarray:
-        """``(N, 6)`` points and normals: estimated (facing the sensor) for a ``(N, 3)`` scan."""
-        if cloud.shape[1] == 6:
-            return np.asarray(cloud, dtype=np.float64)
-        from sb3_cher.perception.preprocess import estimate_normals  # open3d only when needed
+    def _estimate(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> tuple[int, Any]:
+        """Register the scan: ``(keyframe index, the estimator's result)``.
 
-        return estimate_normals(np.asarray(cloud, dtype=np.float64), viewpoint=viewpoint)
-
-    def _add_to_model(
-        self, cloud: np.ndarray, rotation: np.ndarray, translation: np.ndarray, orientation: np.ndarray
-    ) -> None:
-        """Map a registered scan into the model's frame and merge it: one point per voxel, the newest
-        (the model then follows the latest, best-registered views), at most ``max_model_points``."""
-        mapped = np.hstack([cloud[:, :3] @ rotation.T + translation, cloud[:, 3:] @ rotation.T])
-        merged = np.vstack([mapped, self._model])  # newest first: np.unique keeps the first of a voxel
-        voxels = np.floor(merged[:, :3] / self.model_voxel).astype(np.int64)
-        _, first = np.unique(voxels, axis=0, return_index=True)
-        self._model = merged[np.sort(first)][: self.max_model_points]
-        self._model_orientations.append(orientation)
-
-    @property
-    def model(self) -> np.ndarray | None:
-        """``(M, 6)`` accumulated model of the object in the first scan's frame (``reference="model"``)."""
-        return self._model.copy() if self.reference == "model" else None
-
-    def _registration_start(self) -> tuple[int, np.ndarray | None]:
-        """Which keyframe to register against, and the rotation guess for ICP (``None``: global)."""
+        Tracking: against the keyframe nearest the predicted orientation, ICP from the prediction.
+        Before the spin is accepted: against the last keyframe from the estimator's own start
+        (``init=None``). After ``reacquire_after`` dropped scans in a row: the global estimate against
+        the last keyframe, kept if the gate accepts it (checked against the coasted prediction, which
+        also picks the right one of the satellite's nearly symmetric copies), else ICP from the
+        prediction."""
         predictor = self.predictor
-        if not predictor.ready or predictor.consecutive_coasts >= self.reacquire_after:
-            return self._last_keyframe, None
+        if not predictor.ready:
+            index = self._last_keyframe
+            return index, self._register(self.estimator, index, cloud, None, viewpoint)
         predicted = predictor.predicted_orientation(1)
-        if self.reference == "model":
-            return 0, predicted
+        if predictor.consecutive_coasts >= self.reacquire_after:
+            index = self._last_keyframe
+            result = self._register(self.global_estimator, index, cloud, None, viewpoint)
+            gate = predictor.gate_deg
+            estimated = (
+                validate_rotation(result.rotation, "estimated rotation") @ self._keyframes[index].orientation
+            )
+            if gate is None or np.degrees(_angle(estimated, predicted)) <= gate:
+                return index, result
         index = min(
             range(len(self._keyframes)), key=lambda i: _angle(self._keyframes[i].orientation, predicted)
         )
-        return index, predicted @ self._keyframes[index].orientation.T
+        init = predicted @ self._keyframes[index].orientation.T
+        return index, self._register(self.estimator, index, cloud, init, viewpoint)
+
+    def _register(
+        self, estimator: Any, index: int, cloud: np.ndarray, init: np.ndarray | None, viewpoint
+    ) -> Any:
+        """One ``estimator.estimate`` of keyframe ``index`` to ``cloud``, counted by source."""
+        extra = {}
+        if init is not None:
+            init = exp_map(log_map(init))  # re-orthonormalised: products of rotations drift
+            if self._takes_translation:
+                # With partial views the clouds' centroids are no guess of the translation; the
+                # predicted rotation about the centre estimate is.
+                extra["init_translation"] = (np.eye(3) - init) @ self.center
+        result = estimator.estimate(
+            self._keyframes[index].cloud, cloud, init=init, viewpoint=viewpoint, **extra
+        )
+        self.network_calls += int(getattr(result, "network_calls", 0))
+        source = str(getattr(result, "source", ""))
+        if source == "icp":
+            self.icp_estimates += 1
+        elif source == "network":
+            self.network_estimates += 1
+        else:
+            self.other_estimates += 1
+        return result
 
     def _add_keyframe(self, cloud: np.ndarray, orientation: np.ndarray) -> None:
         self._keyframes.append(_Keyframe(cloud, orientation))
