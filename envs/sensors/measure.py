@@ -1,21 +1,26 @@
-"""Measure the tracking env's LiDAR: returns per scan over episodes, and what a scan costs.
+"""Measure the tracking env's LiDAR: returns per scan over episodes, what a scan costs, what it covers.
 
 Run ``python -m sb3_cher.envs.sensors.measure`` (``--help`` for the options); the figures in
 ``docs/envs/space_robot_tracking.md`` come from it. Each episode resets the env with its own seed (a new
 spin axis, rate and initial angle) and scans the satellite at every control step of the episode with
 the base at rest; the costs are wall-clock (and the scanning thread's CPU) times of the sensor's ``cast``
 and wall-clock times of whole ``env.step`` calls in both scan modes (``rotation_source="true"``, so the
-steps differ by the scan only). On a shared machine the CPU time is the steadier figure.
+steps differ by the scan only). On a shared machine the CPU time is the steadier figure. The coverage
+(:func:`coverage`) says how far each part of the satellite reaches from the boresight, how often it
+leaves the field of view, and how many returns land on it.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import time
 from typing import Any
 
 import numpy as np
+
+from sb3_cher.envs.sensors.lidar import CULL_MARGIN
 
 
 def _step_cost_ms(scan: str, steps: int, seed: int) -> float:
@@ -85,6 +90,64 @@ def measure(episodes: int = 10, steps: int = 200, seed: int = 0) -> dict[str, An
     return summary
 
 
+#: The boxes of ``SpinningObject.satellite``, in its order.
+SATELLITE_PARTS = ("bus", "boom +y", "plate +y", "boom -y", "plate -y", "antenna")
+
+
+def coverage(episodes: int = 20, every: int = 4, steps: int = 200, seed: int = 0) -> dict[str, dict]:
+    """Per part of the satellite: the largest ``|azimuth|`` and ``|elevation|`` (deg) of its corners
+    about the default sensor's boresight, the share of poses with a corner out of view, and the mean
+    returns per scan on it (noise-free scans), over every ``every``-th step of ``episodes`` episodes."""
+    from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
+
+    env = SpaceRobotDualArmTrackingEnv(rotation_source="true", lidar_config={"range_noise_std": 0.0})
+    sensor, config = env.sensor, env.sensor.config
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+    parts = {
+        name: {"azimuth": 0.0, "elevation": 0.0, "out_of_view": 0, "returns": 0} for name in SATELLITE_PARTS
+    }
+    poses = 0
+    try:
+        for episode in range(episodes):
+            env.reset(seed=seed + episode)
+            base_position, base_orientation = env.robot.get_base_pose()
+            origin, rotation = sensor.world_pose(base_position, base_orientation)
+            boxes = env.object.boxes
+            for k in range(0, steps, every):
+                orientation = env.object.orientation(k * env.dt)
+                hits = sensor.cast(base_position, base_orientation, env.object.center, orientation)
+                body = (hits.points - env.object.center) @ orientation
+                inside = np.all(
+                    np.abs(body[:, None, :] - boxes[None, :, :3]) <= boxes[None, :, 3:] + CULL_MARGIN, axis=2
+                )
+                # Each hit lies on the surface of one box (Bullet rounds box edges by less than CULL_MARGIN).
+                owner = np.argmax(inside, axis=1)
+                for index, name in enumerate(SATELLITE_PARTS):
+                    local = (
+                        env.object.center
+                        + (boxes[index, :3] + corners * boxes[index, 3:]) @ orientation.T
+                        - origin
+                    ) @ rotation
+                    azimuth = np.degrees(np.abs(np.arctan2(local[:, 1], local[:, 0])))
+                    elevation = np.degrees(
+                        np.abs(np.arctan2(local[:, 2], np.hypot(local[:, 0], local[:, 1])))
+                    )
+                    part = parts[name]
+                    part["azimuth"] = max(part["azimuth"], float(azimuth.max()))
+                    part["elevation"] = max(part["elevation"], float(elevation.max()))
+                    part["out_of_view"] += bool(
+                        np.any(azimuth > config.horizontal_fov_deg / 2)
+                        or np.any(elevation > config.vertical_fov_deg / 2)
+                    )
+                    part["returns"] += int(np.sum(owner == index))
+                poses += 1
+    finally:
+        env.close()
+    for part in parts.values():
+        part["returns"] /= poses
+    return {"poses": poses, "parts": parts}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10, help="episodes (one seed each)")
@@ -107,6 +170,15 @@ def main(argv: list[str] | None = None) -> None:
         f"env.step: {result['step_ms_lidar']:.2f} ms (lidar), {result['step_ms_full_surface']:.2f} ms "
         f"(full_surface); 1-min load average {result['load_average']:.2f}"
     )
+    seen = coverage(seed=args.seed)
+    print(
+        f"coverage over {seen['poses']} poses (every 4th step of 20 episodes), corners about the boresight:"
+    )
+    for name, part in seen["parts"].items():
+        print(
+            f"  {name}: |azimuth| <= {part['azimuth']:.1f} deg, |elevation| <= {part['elevation']:.1f} deg, "
+            f"a corner out of view in {part['out_of_view']} poses, {part['returns']:.1f} returns per scan"
+        )
 
 
 if __name__ == "__main__":
