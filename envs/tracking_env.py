@@ -42,16 +42,21 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     constant rate about a fixed axis through its centre; one target point on each plate (left arm:
     the ``+y`` plate) moves on a circle of radius ``target_radius`` (0.15 m, the paper's) about that
     axis. The satellite is a visual PyBullet body in the robot's client (``render()`` shows it) with
-    no collision shape, so it never touches the arms.
+    no collision shape, so it never touches the arms; its collision boxes live only in the LiDAR's
+    private ray-casting client.
 
-    **Placement.** The reaching policy only knows the goals its task samples (tool tips of random
-    joint configurations around the nominal one). At construction the env draws
+    The spinning satellite is a task, :attr:`satellite`
+    (:class:`~sb3_cher.envs.tasks.spinning_satellite.SpinningSatellite`): it owns the placement,
+    each episode's motion and the moving goal (the true target positions). The env keeps the scene
+    (the satellite's body, posed every step), the sensor and the reward.
+
+    **Placement.** The reaching policy only knows the goals its reach task samples (tool tips of
+    random joint configurations around the nominal one). At construction the task draws
     ``workspace_samples`` such goals with a fixed seed and centres each arm's target circle on that
-    arm's mean goal: the satellite's centre is the midpoint of the two circle centres, its nominal
-    spin axis the line through them (about 11 deg from the ``y`` axis with the default robot), and
-    the circles lie inside the region where goals were trained. Each episode tilts the axis by up
-    to ``axis_tilt_deg`` in a random direction, draws the spin direction, the spin rate (unless
-    set) and the initial angle: the controller is never told the axis.
+    arm's mean goal: the satellite's centre is the midpoint of the two circle centres (0.431 m in
+    front of the base's front face with the default robot), its nominal spin axis the line through
+    them (7.9 deg from the ``y`` axis), and the circles lie inside the region where goals were
+    trained.
 
     **Each step**, after the physics: the satellite moves to its pose at the new time; a point cloud
     is sampled on its surface (``cloud_points`` points with normals, Gaussian noise ``cloud_noise``
@@ -60,6 +65,21 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     steps ahead; these become ``obs["desired_goal"]``. The target positions designated at ``t = 0``
     are known (the grasp points chosen on the first scan); after that only rotation estimates are
     used, unless ``target_observation_noise`` is set.
+
+    ## Sensor model
+
+    ``scan="lidar"`` (default): a LiDAR (:class:`~sb3_cher.envs.sensors.LidarSensor`) at the centre
+    of the base's front face, moving with the free-floating base, its boresight aimed at the
+    satellite's nominal centre; a 150 x 100 deg field of view scanned by a uniform ray grid (the
+    finest within 800 rays: 34 x 23 rays at 4.55 deg), 3 m range, Gaussian range noise of 0.002 m
+    along each ray (``lidar_config`` changes any of these). Each ray returns the first point of the
+    satellite it meets: a self-occluded partial view, ``(N, 3)`` world-frame points only (255-379
+    per scan, median 284, measured by ``python -m sb3_cher.envs.sensors.measure``); the perception
+    side estimates normals with :attr:`sensor_position` as the viewpoint. Fewer than ``min_returns``
+    (16) returns is a dropout (:class:`~sb3_cher.envs.sensors.ScanDropout`): the estimate fails and
+    the predictor coasts. ``scan="full_surface"``: the paper's idealised clouds, ``cloud_points``
+    points uniform over the whole surface with exact normals and noise ``cloud_noise``. See
+    ``docs/envs/space_robot_tracking.md``.
 
     ## Action Space, Observation Space, Costs
 
@@ -77,7 +97,14 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     ``estimate_failed`` (bool), ``estimate_error`` (the reason, or ``""``), ``num_coasts``,
     ``orientation_error_deg`` (estimated vs true rotation since ``t = 0``), ``spin_rate_true``,
     ``spin_axis_true`` (3,), ``spin_rate_estimate``, ``spin_axis_estimate`` (3,; NaN before the
-    first estimate), ``time`` (s).
+    first estimate), ``time`` (s), ``sensor_position`` (3,; NaN with ``scan="full_surface"``),
+    ``scan_points`` (points in the last scan).
+
+    ## Starting State
+
+    The robot as in ``SpaceRobotDualArm-v0``. Each episode the task tilts the spin axis by up to
+    ``axis_tilt_deg`` from the nominal one in a random direction, draws the spin direction, the spin
+    rate (unless set) and the initial angle: the controller is never told the axis.
 
     ## Episode End
 
@@ -111,10 +138,13 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     :param prediction_horizon: steps ahead the desired goals are predicted (1: the paper's).
     :param predictor_kwargs: extra :class:`~sb3_cher.tracking.TargetPredictor` arguments (noise
         covariances).
-    :param cloud_points: points per scan.
-    :param cloud_noise: standard deviation (m) of the point noise.
-    :param frame_drop_probability: probability that a scan returns too few points (a failed pose
-        estimate; the predictor coasts and ``info["estimate_failed"]`` is set).
+    :param cloud_points: points per scan with ``scan="full_surface"``.
+    :param cloud_noise: standard deviation (m) of the point noise with ``scan="full_surface"``.
+    :param scan: ``"lidar"`` (the servicer's LiDAR, see *Sensor model*) or ``"full_surface"``.
+    :param lidar_config: the LiDAR's :class:`~sb3_cher.envs.sensors.LidarConfig` or a dict of its
+        fields (``scan="lidar"`` only; ``None``: the defaults).
+    :param frame_drop_probability: probability that a scan is dropped (a failed pose estimate; the
+        predictor coasts and ``info["estimate_failed"]`` is set), on top of the LiDAR's own dropouts.
     :param target_observation_noise: if set (m), the predictor also observes the true target
         positions plus this Gaussian noise each step (the paper's Section 7.2 assumption).
     :param center_source: the spin centre given to the predictor: ``"true"`` (the satellite's centre
