@@ -148,12 +148,67 @@ def coverage(episodes: int = 20, every: int = 4, steps: int = 200, seed: int = 0
     return {"poses": poses, "parts": parts}
 
 
+def figure(path: str, seed: int = 0, times: tuple[float, ...] = (0.0, 0.6, 1.2)) -> None:
+    """Write a PNG of the default LiDAR's scans (coloured by part) over the full-surface samples
+    (grey) at ``times`` (s) of episode ``seed``, seen from above and behind the sensor."""
+    from sb3_cher.common.figures import pyplot, save_figure
+    from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
+
+    plt = pyplot()
+    env = SpaceRobotDualArmTrackingEnv(rotation_source="true")
+    try:
+        env.reset(seed=seed)
+        base_position, base_orientation = env.robot.get_base_pose()
+        boxes = env.object.boxes
+        colours = ("tab:grey", "tab:green", "tab:blue", "tab:olive", "tab:purple", "tab:orange")
+        fig = plt.figure(figsize=(4.2 * len(times), 4.2))
+        for column, t in enumerate(times):
+            orientation = env.object.orientation(t)
+            hits = env.sensor.cast(
+                base_position, base_orientation, env.object.center, orientation, env.np_random
+            )
+            surface = env.object.sample_surface(t, 3000, rng=np.random.default_rng(0))[:, :3]
+            body = (hits.points - env.object.center) @ orientation
+            distance = np.abs(body[:, None, :] - boxes[None, :, :3]) - boxes[None, :, 3:]
+            owner = np.argmin(np.max(distance, axis=2), axis=1)  # the box whose surface is nearest
+            axes = fig.add_subplot(1, len(times), column + 1, projection="3d")
+            axes.scatter(*surface.T, s=0.3, c="0.8", alpha=0.5)
+            for index in range(len(SATELLITE_PARTS)):
+                chosen = hits.points[owner == index]
+                if len(chosen):
+                    axes.scatter(*chosen.T, s=3, c=colours[index])
+            axes.scatter(*hits.sensor_position, s=40, c="red", marker="^")
+            axes.view_init(elev=25, azim=200)
+            axes.set_title(f"t = {t:.1f} s: {len(hits.points)} returns", fontsize=9)
+            axes.set_box_aspect((1, 1.6, 1))
+            axes.set_xlabel("x (m)", fontsize=7)
+            axes.set_ylabel("y (m)", fontsize=7)
+            axes.set_zlabel("z (m)", fontsize=7)
+            axes.tick_params(labelsize=6)
+            if column == 0:  # one legend for every part, seen in this scan or not
+                handles = [
+                    plt.Line2D([], [], marker="o", linestyle="", color=colour, markersize=3, label=name)
+                    for name, colour in zip(SATELLITE_PARTS, colours)
+                ]
+                handles.append(plt.Line2D([], [], marker="^", linestyle="", color="red", label="sensor"))
+                axes.legend(handles=handles, fontsize=6, loc="upper left")
+    finally:
+        env.close()
+    save_figure(
+        fig, path, title=f"LiDAR scans of the spinning satellite (episode seed {seed}); grey: whole surface"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10, help="episodes (one seed each)")
     parser.add_argument("--steps", type=int, default=200, help="scans per episode")
     parser.add_argument("--seed", type=int, default=0, help="first seed")
+    parser.add_argument("--figure", default=None, help="also write a PNG of three scans to this path")
     args = parser.parse_args(argv)
+    if args.figure is not None:
+        figure(args.figure, seed=args.seed)
+        print(f"figure written to {args.figure}")
     result = measure(args.episodes, args.steps, args.seed)
     print(
         f"rays per scan: {result['rays']} (grid {result['grid'][0]} x {result['grid'][1]}, "
