@@ -1,8 +1,8 @@
 """``SpaceRobotDualArmTracking-v0``: both arms track target points on a spinning satellite.
 
 The paper's Section 8: a failed satellite spins about an axis the controller does not know; each
-control step its point cloud goes to a pose estimator, the estimate to a
-:class:`~sb3_cher.tracking.TargetPredictor`, and the predicted target positions become the
+control step its scan goes to a :class:`~sb3_cher.tracking.TargetTracker` (pose estimator,
+keyframes, spin centre, predictor and gate), and the predicted target positions become the
 ``desired_goal`` that a goal-conditioned reaching policy (the pretrained CHER policy) follows.
 """
 
@@ -17,13 +17,13 @@ from scipy.spatial.transform import Rotation
 from sb3_cher.envs.sensors.lidar import LidarConfig, LidarSensor, ScanDropout, check_returns
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
-from sb3_cher.tracking.center import SpinCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
-from sb3_cher.tracking.so3 import exp_map, log_map, validate_rotation
+from sb3_cher.tracking.so3 import log_map
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
+from sb3_cher.tracking.tracker import GroundTruthEstimator, TargetTracker, TrackerStep
 
 ROTATION_SOURCES = ("true", "estimator", "icp")
-CENTER_SOURCES = ("true", "centroid")
+CENTER_SOURCES = ("true", "estimated")
 #: ``"lidar"``: ray-cast partial views from the servicer's LiDAR; ``"full_surface"``: the paper's idealised
 #: uniform samples of the whole surface.
 SCAN_MODES = ("lidar", "full_surface")
@@ -58,11 +58,12 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     them (7.9 deg from the ``y`` axis), and the circles lie inside the region where goals were
     trained.
 
-    **Each step**, after the physics: the satellite moves to its pose at the new time; a point cloud
-    is sampled on its surface (``cloud_points`` points with normals, Gaussian noise ``cloud_noise``
-    m, new points each frame); the rotation source gives the rotation since the last good frame;
-    the predictor fuses it (or coasts if it failed) and predicts the targets ``prediction_horizon``
-    steps ahead; these become ``obs["desired_goal"]``. The target positions designated at ``t = 0``
+    **Each step**, after the physics: the satellite moves to its pose at the new time; it is scanned
+    (``scan``: the LiDAR's partial view, or ``cloud_points`` surface samples with ``cloud_noise``);
+    the tracker registers the scan against its keyframes with the ``rotation_source``'s estimator,
+    its predictor fuses the rotation since the first scan (or coasts on a dropout or a rejected
+    estimate) and predicts the targets ``prediction_horizon`` steps ahead; these become
+    ``obs["desired_goal"]``. The target positions designated at ``t = 0``
     are known (the grasp points chosen on the first scan); after that only rotation estimates are
     used, unless ``target_observation_noise`` is set.
 
@@ -118,26 +119,31 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     :param spin_rate_range: range of drawn spin rates (rad/s); the paper's is 0.5-2.5.
     :param axis_tilt_deg: largest tilt (deg) of the episode's spin axis from the nominal one.
     :param target_radius: radius of the target circles (m).
-    :param rotation_source: where rotation estimates come from (default ``"icp"``):
-        ``"true"``: the simulator's true rotation since the last good frame, times a random rotation
-        of ``rotation_noise_deg`` degrees (isolates prediction and policy from perception);
-        ``"estimator"``: ``pose_estimator.relative_rotation(last good cloud, cloud)``, the paper's
-        two-frame estimate (errors accumulate as a random walk);
-        ``"icp"``: symmetric point-to-plane ICP (``sb3_cher.perception.icp.symmetric_icp_register``)
-        of the first cloud against the current one, started from the predicted rotation
-        (drift-free, any angle).
+    :param rotation_source: the pose estimator the env's :class:`~sb3_cher.tracking.TargetTracker`
+        registers each scan with (against keyframes, ICP started from the predicted rotation; see
+        ``sb3_cher.tracking.tracker``), default ``"icp"``:
+        ``"true"``: :class:`~sb3_cher.tracking.tracker.GroundTruthEstimator`, the simulator's rotation
+        between the two scans times a random rotation of ``rotation_noise_deg`` degrees (isolates
+        prediction and policy from perception);
+        ``"estimator"``: ``pose_estimator``, by default the learned
+        ``sb3_cher.perception.PoseEstimator.pretrained(method="hybrid")`` (ICP from the prediction,
+        the network when that fit is poor), with a network-first twin for re-acquisition;
+        ``"icp"``: ``PoseEstimator(method="symmetric_icp")``, symmetric point-to-plane ICP alone.
     :param rotation_noise_deg: noise angle of the ``"true"`` source (deg).
-    :param pose_estimator: any object with ``relative_rotation(cloud_a, cloud_b) -> (3, 3)``; for
-        ``"estimator"``, default ``sb3_cher.perception.PoseEstimator.pretrained(method="hybrid")``
-        (the PointNet refined by symmetric ICP: 0.51-0.75 deg median error at the tracking spin
-        rates in ``benchmarks/results/pose_estimation.md``; the network alone is coarse).
-    :param estimate_gate_deg: for ``"estimator"``, an estimate farther than this from the rotation the
-        spin filter predicts is rejected as failed (the filter coasts); ``None`` accepts every estimate.
+    :param pose_estimator: for ``"estimator"``: any object with
+        ``estimate(cloud_a, cloud_b, init=None, viewpoint=None)`` returning ``rotation``,
+        ``translation``, ``fitness``, ``source`` and ``network_calls`` (as
+        :meth:`sb3_cher.perception.PoseEstimator.estimate`).
+    :param estimate_gate_deg: the predictor's innovation gate (``TargetPredictor(gate_deg=...)``): an
+        estimate farther than this from the predicted rotation is rejected (the filters coast);
+        ``None`` accepts every estimate once the first ones agree.
     :param prediction_method: ``"spin"`` (default, the better predictor in
         ``benchmarks/results/prediction_accuracy.md``) or ``"ekf"`` (the paper's Eqs. 18-20).
     :param prediction_horizon: steps ahead the desired goals are predicted (1: the paper's).
     :param predictor_kwargs: extra :class:`~sb3_cher.tracking.TargetPredictor` arguments (noise
-        covariances).
+        covariances, consensus).
+    :param tracker_kwargs: extra :class:`~sb3_cher.tracking.TargetTracker` arguments (keyframe
+        spacing and fitness, re-acquisition).
     :param cloud_points: points per scan with ``scan="full_surface"``.
     :param cloud_noise: standard deviation (m) of the point noise with ``scan="full_surface"``.
     :param scan: ``"lidar"`` (the servicer's LiDAR, see *Sensor model*) or ``"full_surface"``.
@@ -148,8 +154,9 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     :param target_observation_noise: if set (m), the predictor also observes the true target
         positions plus this Gaussian noise each step (the paper's Section 7.2 assumption).
     :param center_source: the spin centre given to the predictor: ``"true"`` (the satellite's centre
-        of mass, assumed known) or ``"centroid"`` (estimated from the scans' centroids and the
-        estimated orientations by :class:`~sb3_cher.tracking.center.SpinCenterEstimator`).
+        of mass, assumed known) or ``"estimated"`` (from the registrations' rigid transforms,
+        ``t = (I - R) c``, by :class:`~sb3_cher.tracking.center.TransformCenterEstimator`; a partial
+        view's centroid moves with what is visible).
     :param workspace_samples: goals drawn to place the target circles.
     :param max_episode_steps: episode length in steps.
     :param kwargs: arguments of :class:`~sb3_cher.envs.space_robot_env.SpaceRobotDualArmEnv`.
@@ -168,13 +175,14 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         prediction_method: str = "spin",
         prediction_horizon: int = 1,
         predictor_kwargs: dict[str, Any] | None = None,
+        tracker_kwargs: dict[str, Any] | None = None,
         cloud_points: int = 256,
         cloud_noise: float = 0.002,
         scan: str = "lidar",
         lidar_config: LidarConfig | dict[str, Any] | None = None,
         frame_drop_probability: float = 0.0,
         target_observation_noise: float | None = None,
-        center_source: str = "centroid",
+        center_source: str = "estimated",
         workspace_samples: int = 256,
         max_episode_steps: int = 200,
         **kwargs: Any,
@@ -209,8 +217,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             raise ValueError(f"frame_drop_probability must be in [0, 1], got {frame_drop_probability}")
         if target_observation_noise is not None and not target_observation_noise >= 0:
             raise ValueError(f"target_observation_noise must be >= 0 or None, got {target_observation_noise}")
-        if pose_estimator is not None and not callable(getattr(pose_estimator, "relative_rotation", None)):
-            raise TypeError("pose_estimator must have a relative_rotation(cloud_a, cloud_b) method")
+        if pose_estimator is not None and not callable(getattr(pose_estimator, "estimate", None)):
+            raise TypeError(
+                "pose_estimator must have an estimate(cloud_a, cloud_b, init=None, viewpoint=None) method"
+            )
 
         self.rotation_source = rotation_source
         self.rotation_noise = np.deg2rad(float(rotation_noise_deg))
@@ -220,13 +230,14 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.estimate_gate_deg = estimate_gate_deg
         self.prediction_method = prediction_method
         self.prediction_horizon = int(prediction_horizon)
-        self.predictor_kwargs = dict(predictor_kwargs or {})
+        self.predictor_kwargs = {"gate_deg": estimate_gate_deg, **dict(predictor_kwargs or {})}
+        self.tracker_kwargs = dict(tracker_kwargs or {})
         self.cloud_points = int(cloud_points)
         self.cloud_noise = float(cloud_noise)
         self.frame_drop_probability = float(frame_drop_probability)
         self.target_observation_noise = target_observation_noise
         self.center_source = center_source
-        # Fail at construction, not at the first step, on bad predictor settings.
+        # Fail at construction, not at the first step, on bad predictor and tracker settings.
         TargetPredictor(self.dt, self.prediction_horizon, prediction_method, **self.predictor_kwargs)
 
         # The task: the satellite's placement, its motion each episode and its moving goal.
@@ -242,7 +253,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         )
         self._last_scan_returns = 0
         self._prediction_markers: list[int] | None = None
-        self.predictor: TargetPredictor | None = None
+        self._global_estimator: Any = None
+        self._make_tracker(GroundTruthEstimator())  # validates tracker_kwargs now
+        self.tracker: TargetTracker | None = None
+        self._last_step: TrackerStep | None = None
         self._predicted = np.zeros(6)
 
     # ----------------------------------------------------------------- set-up
@@ -304,16 +318,14 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self._place_object(0.0)
         targets = self.object.target_positions(0.0)
         self.task.goal = self.satellite.goal(0.0)
-        self.predictor = TargetPredictor(
-            self.dt, self.prediction_horizon, self.prediction_method, **self.predictor_kwargs
-        )
-        self._reference_cloud = self._scan(0.0, allow_drop=False)
-        self._center_estimator = SpinCenterEstimator()
-        self._center_estimator.add(self._reference_cloud[:, :3].mean(axis=0), np.eye(3))
-        self.predictor.reset(targets, self._center_estimate())
-        self._last_good_cloud = self._reference_cloud
-        self._last_good_orientation = np.eye(3)
-        self._last_good_time = 0.0
+        estimator = self._pose_estimator()
+        if isinstance(estimator, GroundTruthEstimator):
+            estimator.bind(self.object.relative_rotation, self.object.center, self.np_random)
+        self.tracker = self._make_tracker(estimator)
+        first_scan = self._scan(0.0, allow_drop=False)
+        self._stamp(first_scan, 0.0)
+        self.tracker.reset(first_scan, targets, 0.0)
+        self._last_step = None
         self._predicted = targets.reshape(6).copy()
         obs["desired_goal"] = self._predicted.astype(np.float32)
         info.update(self._tracking_info(0.0, failed=False, reason=""))
@@ -378,82 +390,82 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             "scan_points": self._last_scan_returns,
         }
 
-    def _center_estimate(self) -> np.ndarray:
-        if self.center_source == "true":
-            return self.object.center
-        return self._center_estimator.center
-
-    def _estimate_orientation(self, t: float, cloud: np.ndarray) -> np.ndarray:
-        """Rotation of the satellite from ``t = 0`` to ``t``; raises ``ValueError`` if the estimate fails."""
-        if len(cloud) < MIN_CLOUD_POINTS:
-            raise ValueError(f"scan has {len(cloud)} points; at least {MIN_CLOUD_POINTS} are needed")
+    def _pose_estimator(self) -> Any:
+        """The estimator object of ``rotation_source`` (built once; torch only when needed)."""
         if self.rotation_source == "true":
-            since_good = self.object.relative_rotation(self._last_good_time, t)
-            noise = self.np_random.normal(size=3)
-            noise *= self.rotation_noise / max(np.linalg.norm(noise), 1e-12)
-            return exp_map(noise) @ since_good @ self._last_good_orientation
-        if self.rotation_source == "estimator":
-            if self.pose_estimator is None:
-                from sb3_cher.perception.estimator import PoseEstimator  # torch only when needed
+            if not isinstance(self.pose_estimator, GroundTruthEstimator):
+                self.pose_estimator = GroundTruthEstimator(np.degrees(self.rotation_noise))
+        elif self.pose_estimator is None:
+            from sb3_cher.perception.estimator import PoseEstimator
 
+            if self.rotation_source == "estimator":
                 self.pose_estimator = PoseEstimator.pretrained(method="hybrid")
-            relative = np.asarray(self.pose_estimator.relative_rotation(self._last_good_cloud, cloud))
-            if self.predictor.ready and self.estimate_gate_deg is not None:
-                # Innovation gate: nearly symmetric objects make single estimates flip by ~180 deg;
-                # such an outlier is treated as a failed estimate (the filter coasts) instead of
-                # corrupting the orientation that every later estimate builds on.
-                from sb3_cher.perception.rotations import angular_distance
+                # Re-acquisition asks the network first (the cascade would accept ICP from the
+                # identity, which fits a quarter-turn symmetric copy of the satellite as well).
+                self._global_estimator = PoseEstimator(
+                    method="hybrid", model=self.pose_estimator.model, cascade_fitness=None
+                )
+            else:
+                self.pose_estimator = PoseEstimator(method="symmetric_icp")
+        return self.pose_estimator
 
-                expected = self.predictor.spin_filter.rotation_over(t - self._last_good_time)
-                deviation = float(np.degrees(angular_distance(expected, relative)))
-                if deviation > self.estimate_gate_deg:
-                    raise ValueError(f"estimate rejected: {deviation:.1f} deg from the predicted rotation")
-            return relative @ self._last_good_orientation
-        from sb3_cher.perception.icp import symmetric_icp_register
-        from sb3_cher.perception.sampling import normalize_pair
+    def _make_tracker(self, estimator: Any) -> TargetTracker:
+        kwargs = {"global_estimator": self._global_estimator, **self.tracker_kwargs}
+        return TargetTracker(
+            estimator,
+            self.dt,
+            self.prediction_horizon,
+            self.prediction_method,
+            center=self.object_center if self.center_source == "true" else None,
+            predictor_kwargs=self.predictor_kwargs,
+            **kwargs,
+        )
 
-        predicted = self.predictor.spin_filter.rotation_over(self.dt) @ self.predictor.orientation
-        a, b, _ = normalize_pair(self._reference_cloud, cloud)
-        result = symmetric_icp_register(a, b, init=predicted)
-        if result.fitness <= 0:
-            raise ValueError("ICP found no correspondences")
-        return result.rotation
+    def _stamp(self, cloud: np.ndarray, t: float) -> None:
+        if isinstance(self.pose_estimator, GroundTruthEstimator):
+            self.pose_estimator.stamp(cloud, t)  # the "true" source looks the scan's time up
+
+    @property
+    def predictor(self) -> TargetPredictor | None:
+        """The tracker's :class:`~sb3_cher.tracking.TargetPredictor` (``None`` before the first reset)."""
+        return None if self.tracker is None else self.tracker.predictor
 
     def _perceive(self, t: float) -> tuple[bool, str]:
-        predictor = self.predictor
+        """Scan, and let the tracker turn the scan into predicted targets."""
+        dropout = ""
         try:
             cloud = self._scan(t)
-            # Validate once, so that a bad estimate changes neither the centre nor the predictor.
-            orientation = validate_rotation(self._estimate_orientation(t, cloud), "estimated rotation")
-            observed = None
-            if self.target_observation_noise is not None:
-                truth = self.object.target_positions(t)
-                observed = truth + self.np_random.normal(
-                    scale=self.target_observation_noise, size=truth.shape
-                )
-            if self.center_source == "centroid":
-                self._center_estimator.add(cloud[:, :3].mean(axis=0), orientation)
-            predictor.update(
-                orientation, observed_points=observed, center=self._center_estimate(), relative_to="reset"
-            )
-        except (ValueError, TypeError) as error:  # a failed estimate: coast on the prediction, report it
-            if predictor.ready:
-                predictor.coast()
-            failed, reason = True, str(error)
+        except ScanDropout as error:  # a real sensor failure: the tracker coasts
+            cloud, dropout = None, str(error)
         else:
-            self._last_good_cloud = cloud
-            self._last_good_orientation = predictor.orientation
-            self._last_good_time = t
-            failed, reason = False, ""
-        if predictor.ready:
-            self._predicted = predictor.predict().reshape(6)
-        return failed, reason
+            self._stamp(cloud, t)
+        observed = None
+        if self.target_observation_noise is not None:
+            truth = self.object.target_positions(t)
+            observed = truth + self.np_random.normal(scale=self.target_observation_noise, size=truth.shape)
+        step = self.tracker.update(cloud, t, viewpoint=self.sensor_position, observed_points=observed)
+        self._last_step = step
+        self._predicted = step.predicted_targets.reshape(6)
+        return step.status in ("rejected", "coasted"), dropout or step.reason
 
     def _tracking_info(self, t: float, failed: bool, reason: str) -> dict[str, Any]:
+        """What the tracker did this step and its counters, with the ground truth for the errors (in
+        ``info`` only: none of it reaches the tracker)."""
         predictor = self.predictor
         true_rotation = self.object.relative_rotation(0.0, t)
         ready = predictor.ready
+        step = self._last_step
+        counters = self.tracker.counters()
         return {
+            "estimate_status": "reset" if step is None else step.status,
+            "estimate_source": "" if step is None else step.source,
+            "estimate_fitness": float("nan") if step is None else step.fitness,
+            "network_calls": counters["network_calls"],
+            "icp_estimates": counters["icp_estimates"],
+            "network_estimates": counters["network_estimates"],
+            "rejected_estimates": counters["rejected"],
+            "dropouts": counters["dropouts"],
+            "keyframes": counters["keyframes"],
             "time": t,
             "true_targets": self.object.target_positions(t).reshape(6),
             "predicted_targets": self._predicted.copy(),
@@ -482,7 +494,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         if self.render_mode == "rgb_array":
             if self._prediction_markers is None:
                 self._prediction_markers = [
-                    self.sim.create_marker(0.02, (1.0, 0.85, 0.0, 1.0)) for _ in range(2)
+                    # half the size of the true targets' markers: a good prediction shows as a
+                    # yellow dot inside the red / green one
+                    self.sim.create_marker(0.015, (1.0, 0.85, 0.0, 1.0))
+                    for _ in range(2)
                 ]
             for marker, goal in zip(self._prediction_markers, self._predicted.reshape(2, 3)):
                 self.sim.set_marker_position(marker, goal)

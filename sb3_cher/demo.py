@@ -2,23 +2,26 @@
 
 The paper's practical scenario (Section 8), with the shipped models only and offline: a failed
 satellite spins near the dual-arm space robot about an axis the controller is not told; every
-control step a LiDAR-like point cloud of it (256 points with normals, 2 mm noise, new points each
-frame) is registered against the first scan to estimate its rotation, the
-:class:`~sb3_cher.tracking.TargetPredictor` estimates the spin axis and rate and predicts the two
-grasp points, and the shipped CHER policy (``cher-p``) drives both arms to the predicted points.
+control step the servicer's LiDAR (on its base, ray cast: a partial, self-occluded view with range
+noise, ``scan="lidar"`` of the tracking env) scans it, and a
+:class:`~sb3_cher.tracking.TargetTracker` registers the scan against its keyframes with the shipped
+learned estimator (``PoseEstimator.pretrained(method="hybrid")``: symmetric ICP from the predicted
+rotation, the PointNet's global estimate when that fit is poor or after dropped scans), estimates
+the spin axis, rate and centre, and predicts the two grasp points; the shipped CHER policy
+(``cher-p``) drives both arms to the predicted points.
 
 It prints a short report (estimated against true spin axis and speed, ``e1`` and ``e2`` over time,
-success) and writes to the output folder:
+how many estimates came from ICP and from the network, how many were rejected and how many scans
+dropped out, success) and writes to the output folder:
 
 - ``errors.png``: ``e1``, ``e2`` and ``e1 + e2`` over time, with the 0.05 m goal and the Theorem 1 bound;
 - ``snapshots.png``: a strip of rendered frames (the paper's Fig. 6) and ``tracking.gif``, the episode;
 - ``report.md`` and ``report.json``: the printed report and its numbers.
 
-The default pose estimate is ``"estimator"``: the shipped PointNet refined by symmetric ICP
-(``PoseEstimator.pretrained(method="hybrid")``) on consecutive scans, the paper's chain, with the
-tracking env's innovation gate rejecting the occasional 180-degree flip of a nearly symmetric
-satellite (without the gate the composed estimates diverge: see ``docs/guides/demo.md``).
-``--rotation-source icp`` registers each scan against the first one instead (no learned model).
+The default pose estimate is ``"estimator"``, the learned chain above; the predictor's gate and the
+consensus of the first estimates reject the occasional 180-degree flip of the nearly symmetric
+satellite. ``--rotation-source icp`` uses symmetric ICP alone (no learned model), ``true`` the
+simulator's rotation; ``--scan full_surface`` the paper's idealised whole-surface samples.
 """
 
 from __future__ import annotations
@@ -35,11 +38,16 @@ from sb3_cher.common.figures import pyplot, save_figure
 
 #: Sources of the rotation estimate offered by the demo (see ``SpaceRobotDualArmTracking-v0``).
 DEMO_ROTATION_SOURCES = ("icp", "estimator", "true")
+#: Scans offered by the demo: the LiDAR's partial views (default) or the paper's whole-surface samples.
+DEMO_SCANS = ("lidar", "full_surface")
 #: Prediction horizon (steps) chosen by ``sb3-cher experiment tracking`` for the CHER policy.
 DEFAULT_HORIZON = 2
 SUCCESS_GOAL = 0.05
 #: A view from above the arms' side, where the grasp points on the plates are not hidden.
-DEMO_CAMERA = {"distance": 2.5, "yaw": 60.0, "pitch": -70.0}
+#: The GIF's and snapshots' camera: aimed between the robot's base (at the origin) and the satellite
+#: (about 0.9 m along x), so both fit in the frame (aimed at the satellite, the base was cut at the
+#: top and the lower part of the frame was empty).
+DEMO_CAMERA = {"target": (0.45, 0.0, 0.05), "distance": 2.6, "yaw": 60.0, "pitch": -70.0}
 
 
 def _positive_int(text: str) -> int:
@@ -72,6 +80,11 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         help=f"pose estimate, one of {DEMO_ROTATION_SOURCES} (default estimator: PointNet + ICP)",
     )
     parser.add_argument(
+        "--scan",
+        default="lidar",
+        help=f"one of {DEMO_SCANS} (default lidar: partial views from the servicer's LiDAR)",
+    )
+    parser.add_argument(
         "--frame-drop", type=float, default=0.0, help="probability that a scan fails (the filter coasts)"
     )
     parser.add_argument("--snapshots", type=_positive_int, default=6, help="frames in snapshots.png")
@@ -82,6 +95,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         raise ValueError(
             f"unknown --rotation-source {args.rotation_source!r}; valid choices: {DEMO_ROTATION_SOURCES}"
         )
+    if args.scan not in DEMO_SCANS:
+        raise ValueError(f"unknown --scan {args.scan!r}; valid choices: {DEMO_SCANS}")
     if args.spin_rate is not None and not (np.isfinite(args.spin_rate) and 0 < args.spin_rate <= 3.75):
         raise ValueError(f"--spin-rate must be in (0, 3.75] rad/s, got {args.spin_rate}")
     if not 0 <= args.frame_drop < 1:
@@ -95,6 +110,34 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     if args.steps < 4 * args.horizon:
         raise ValueError(f"--steps must be at least 4 x --horizon ({4 * args.horizon}), got {args.steps}")
     return args
+
+
+def _chain_text(args: argparse.Namespace) -> str:
+    """What the demo's perception runs, in words (the report says exactly that)."""
+    scan = (
+        "LiDAR scans (partial, self-occluded views from the servicer's base)"
+        if args.scan == "lidar"
+        else "whole-surface samples (the paper's idealised scans)"
+    )
+    estimator = {
+        "estimator": "the learned estimator (PointNet + symmetric ICP, `PoseEstimator.pretrained('hybrid')`)",
+        "icp": "symmetric ICP alone (no learned model)",
+        "true": "the simulator's true rotation (no perception)",
+    }[args.rotation_source]
+    return f"{scan} registered by {estimator} against the tracker's keyframes"
+
+
+def _estimates_line(counters: dict[str, int], steps: int) -> str:
+    """The demo's count of where the estimates came from."""
+    if not counters:
+        return "Estimates: not counted (the env reported no tracker counters)."
+    return (
+        f"Estimates over {steps} scans: {counters.get('icp_estimates', 0)} from ICP (started from the "
+        f"prediction), {counters.get('network_estimates', 0)} from the network's global estimate "
+        f"({counters.get('network_calls', 0)} network calls); {counters.get('rejected_estimates', 0)} "
+        f"rejected (gate, consensus or poor fit); {counters.get('dropouts', 0)} scans dropped out; "
+        f"{counters.get('keyframes', 0)} keyframes."
+    )
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -145,7 +188,7 @@ def demo_main(argv: Sequence[str]) -> int:
 
     import torch
 
-    from sb3_cher.experiments.tracking import (
+    from sb3_cher.tracking.runner import (
         episode_metrics,
         make_controller,
         make_tracking_env,
@@ -165,6 +208,7 @@ def demo_main(argv: Sequence[str]) -> int:
         render_width=size[0],
         render_height=size[1],
         frame_drop_probability=args.frame_drop,
+        scan=args.scan,
     )
     try:
         rng = np.random.default_rng(args.seed)
@@ -174,7 +218,7 @@ def demo_main(argv: Sequence[str]) -> int:
         gif_every = args.gif_every or max(1, args.steps // args.snapshots)
         print(
             f"Capture demo: a failed satellite spins at {abs(spin_rate):.2f} rad/s about an axis the "
-            f"controller is not told; pose from {args.rotation_source!r}, prediction {args.horizon} step(s) "
+            f"controller is not told; {_chain_text(args)}, prediction {args.horizon} step(s) "
             f"ahead, CHER policy 'cher-p'; {args.steps} steps of {env.unwrapped.dt:.2f} s ...",
             flush=True,
         )
@@ -194,6 +238,7 @@ def demo_main(argv: Sequence[str]) -> int:
         "# Capture demo: tracking grasp points on a spinning failed satellite",
         "",
         f"Command: `sb3-cher demo {' '.join(argv)}`  ",
+        f"Perception: {_chain_text(args)}.  ",
         f"Pose estimate: `{args.rotation_source}`; prediction horizon: {args.horizon} step(s); "
         f"policy: shipped `cher-p`; seed {args.seed}; run time {elapsed:.0f} s.",
         "",
@@ -221,6 +266,8 @@ def demo_main(argv: Sequence[str]) -> int:
         f"orientation error {metrics['orientation_deg']:.2f} deg (second half); failed scans (coasted): "
         f"{int(metrics['failed_estimates'])}.",
         "",
+        _estimates_line(trace.counters, args.steps),
+        "",
         f"**Success: {'yes' if success else 'no'}**",
     ]
     title = f"{rate_true:.2f} rad/s, pose '{args.rotation_source}', horizon {args.horizon}"
@@ -237,7 +284,9 @@ def demo_main(argv: Sequence[str]) -> int:
     if args.gif_every:
         import imageio.v2 as imageio
 
-        imageio.mimsave(out / "tracking.gif", trace.frames, duration=args.gif_every * trace.dt, loop=0)
+        # imageio (>= 2.28, pillow plugin) takes the frame duration in milliseconds
+        frame_ms = 1000.0 * args.gif_every * trace.dt
+        imageio.mimsave(out / "tracking.gif", trace.frames, duration=frame_ms, loop=0)
         written.append("tracking.gif")
     (out / "report.md").write_text("\n".join(lines) + "\n")
     record = {
@@ -250,6 +299,7 @@ def demo_main(argv: Sequence[str]) -> int:
         "e1": trace.e1.tolist(),
         "e2": trace.e2.tolist(),
         "success": success,
+        "estimates": trace.counters,
         "metrics": metrics,
         "args": vars(args),
         "wall_time_s": elapsed,

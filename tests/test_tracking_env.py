@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from sb3_cher.envs.tracking_env import SpaceRobotDualArmTrackingEnv
+from sb3_cher.tracking.tracker import RegistrationEstimate
 
 ENV_ID = "SpaceRobotDualArmTracking-v0"
 ZERO = np.zeros(12)
@@ -130,9 +131,9 @@ def test_failed_estimates_coast_and_are_reported():
     history = _run(environment, 60, seed=4)
     failed = [info["estimate_failed"] for _, info in history]
     assert 10 < sum(failed) < 50
-    # The predictor coasts on every failure after its first measurement (before it, it cannot).
-    first_good = failed.index(False)
-    assert history[-1][1]["num_coasts"] == sum(failed[first_good:])
+    # The predictor coasts on every failed scan (before the spin is accepted it records the step).
+    assert history[-1][1]["num_coasts"] == sum(failed)
+    assert history[-1][1]["dropouts"] == sum(failed)
     assert "points" in next(info["estimate_error"] for _, info in history if info["estimate_failed"])
     # Coasting on a good spin estimate keeps the prediction on the target.
     obs, info = history[-1]
@@ -147,10 +148,10 @@ class _BrokenEstimator:
     def __init__(self, mode: str) -> None:
         self.mode = mode
 
-    def relative_rotation(self, cloud_a, cloud_b):
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
         if self.mode == "raise":
             raise ValueError("too few points")
-        return np.full((3, 3), np.nan)
+        return RegistrationEstimate(np.full((3, 3), np.nan), np.zeros(3), 1.0, "icp")
 
 
 @pytest.mark.parametrize("mode", ["raise", "nan"])
@@ -173,7 +174,7 @@ def test_perception_estimator_and_icp_sources_follow_the_spin():
     from sb3_cher.perception.estimator import PoseEstimator
 
     results = {}
-    estimator = PoseEstimator(method="symmetric_icp")  # the perception module's interface, no weights
+    estimator = PoseEstimator.pretrained(method="hybrid")  # the learned estimator, passed explicitly
     for source, kwargs in (("icp", {}), ("estimator", {"pose_estimator": estimator})):
         environment = SpaceRobotDualArmTrackingEnv(
             spin_rate=-2.0,
@@ -193,12 +194,12 @@ def test_perception_estimator_and_icp_sources_follow_the_spin():
         assert not any(info["estimate_failed"] for _, info in history)
         np.testing.assert_allclose(last["spin_axis_estimate"], last["spin_axis_true"], atol=0.05)
         environment.close()
-    # Measured: about 1 mm (icp, drift-free registration against the first scan) and 10 mm (two-frame
-    # estimates, whose errors accumulate); the bounds leave room for other seeds and platforms.
+    # Both register against the tracker's keyframes from the prediction, so neither drifts; the bounds
+    # leave room for other seeds and platforms.
     assert results["icp"][0] < 0.005, results
-    assert results["estimator"][0] < 0.04, results
-    assert results["icp"][0] < results["estimator"][0]
+    assert results["estimator"][0] < 0.01, results
     assert results["icp"][1] == pytest.approx(2.0, rel=0.05)
+    assert results["estimator"][1] == pytest.approx(2.0, rel=0.05)
 
 
 def test_reset_options_and_bad_arguments():
@@ -217,7 +218,7 @@ def test_reset_options_and_bad_arguments():
         SpaceRobotDualArmTrackingEnv(rotation_source="magic")
     with pytest.raises(ValueError, match="prediction_method"):
         SpaceRobotDualArmTrackingEnv(prediction_method="ukf")
-    with pytest.raises(TypeError, match="relative_rotation"):
+    with pytest.raises(TypeError, match="estimate"):
         SpaceRobotDualArmTrackingEnv(rotation_source="estimator", pose_estimator=object())
     with pytest.raises(ValueError, match="horizon_steps"):
         SpaceRobotDualArmTrackingEnv(prediction_horizon=-1)
@@ -256,7 +257,7 @@ def test_gym_make_with_the_registered_id():
 
 class _FlippingEstimator:
     """Symmetric ICP that returns a 180-degree flip on every fifth call (as nearly symmetric objects
-    make a learned estimator do)."""
+    make a learned estimator do), the first call included."""
 
     def __init__(self):
         from sb3_cher.perception.estimator import PoseEstimator
@@ -264,12 +265,13 @@ class _FlippingEstimator:
         self.inner = PoseEstimator(method="symmetric_icp")
         self.calls = 0
 
-    def relative_rotation(self, cloud_a, cloud_b):
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
         self.calls += 1
-        rotation = self.inner.relative_rotation(cloud_a, cloud_b)
-        if self.calls % 5 == 0:
-            return np.diag([1.0, -1.0, -1.0]) @ rotation
-        return rotation
+        result = self.inner.estimate(cloud_a, cloud_b, init=init, viewpoint=viewpoint)
+        if self.calls % 5 == 1:
+            flip = np.diag([1.0, -1.0, -1.0])
+            return RegistrationEstimate(flip @ result.rotation, flip @ result.translation, 1.0, "icp")
+        return result
 
 
 @pytest.mark.parametrize("gate, expect_tracking", [(30.0, True), (None, False)])
@@ -288,12 +290,13 @@ def test_innovation_gate_rejects_flipped_estimates(gate, expect_tracking):
         np.linalg.norm(history[k][0]["desired_goal"] - history[k + 1][1]["true_targets"])
         for k in range(15, 29)
     ]
-    rejected = sum(info["estimate_failed"] for _, info in history)
+    rejected = history[-1][1]["rejected_estimates"]
     if expect_tracking:
-        assert rejected >= 4  # the flips were caught and coasted over
-        assert np.mean(errors) < 0.05, np.mean(errors)
+        # Every flip, the first estimate's included, was caught (gate or consensus), no good one.
+        assert rejected == 6
+        assert np.mean(errors) < 0.01, np.mean(errors)
     else:
-        assert rejected == 0
+        assert rejected == 1  # only the consensus, at the start, can still outvote a flip
         assert np.mean(errors) > 0.1, np.mean(errors)  # a flip corrupts every later estimate
     environment.close()
 
