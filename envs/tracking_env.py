@@ -53,8 +53,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     **Placement.** The reaching policy only knows the goals its reach task samples (tool tips of
     random joint configurations around the nominal one). At construction the task draws
     ``workspace_samples`` such goals with a fixed seed and centres each arm's target circle on that
-    arm's mean goal: the satellite's centre is the midpoint of the two circle centres (0.431 m in
-    front of the base's front face with the default robot), its nominal spin axis the line through
+    arm's mean goal: the satellite's centre is the midpoint of the two circle centres (0.431 m from
+    the centre of the base's front face with the default robot), its nominal spin axis the line through
     them (7.9 deg from the ``y`` axis), and the circles lie inside the region where goals were
     trained.
 
