@@ -98,13 +98,13 @@ PUBLISHED_ANCHORS = (
         "method": "RPM-Net",
         "mean_deg": 1.71,
         "ms_per_pair": 58.0,
-        "source": "Yew & Lee, RPM-Net: Robust Point Matching using Learned Features, CVPR 2020",
+        "source": "Yew & Lee, RPM-Net: Robust Point Matching using Learned Features, CVPR 2020, its tables",
     },
     {
         "method": "cascading feature extraction",
         "mean_deg": 1.23,
         "ms_per_pair": 17.0,
-        "source": "Cascading Feature Extraction for Fast Point Cloud Registration, BMVC 2021",
+        "source": "cascading feature extraction for fast registration, BMVC 2021, as reported in that paper",
     },
 )
 
@@ -211,6 +211,18 @@ def cascade_acceptance(estimator: PoseEstimator, pairs: list) -> float | None:
     finally:
         del estimator._network
     return 1.0 - sum(calls) / len(pairs)
+
+
+def warm_up(estimators: dict[str, PoseEstimator], views: str, noise: float, mesh: Mesh, seed: int) -> None:
+    """Call every estimator once on a few pairs before anything is timed: the first calls compile the
+    numba kernels and import open3d (seconds), which would otherwise count as the first bin's ms/pair.
+    The pairs come from their own generator, so the benchmark's pairs do not depend on this."""
+    rng = np.random.default_rng([seed, 1])
+    maker = PairMaker(views, noise)
+    pairs, _ = maker.pairs([mesh] * 2, rotations_in_bin(0.0, 10.0, 2, rng), rng)
+    for estimator in estimators.values():
+        estimator.relative_rotations([a for a, _ in pairs], [b for _, b in pairs])
+        estimator.relative_rotation(*pairs[0])
 
 
 def magnitude_section(
@@ -1052,6 +1064,7 @@ def main(argv: list[str] | None = None) -> None:
         return
 
     maker = PairMaker(args.views, args.noise)
+    warm_up(estimators, args.views, args.noise, test_meshes[0], args.seed)
     results: dict = magnitude_section(estimators, maker, test_meshes, args.pairs_per_bin, rng)
     results["spin"] = spin_section(estimators, maker, args.pairs_per_bin, rng)
     results["rpm_net"] = rpm_net_section(estimators, test_meshes, args.rpm_pairs or args.pairs_per_bin, rng)
