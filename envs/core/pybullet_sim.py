@@ -49,6 +49,8 @@ class PyBulletSim:
         self.bullet_client.setTimeStep(self.timestep)
         # Deterministic contact ordering so that identical seeds give identical trajectories.
         self.bullet_client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+        #: markers painted over rendered images: body id -> (radius m, RGB uint8, position or None)
+        self._markers: dict[int, tuple[float, np.ndarray, np.ndarray | None]] = {}
 
     @property
     def timestep(self) -> float:
@@ -70,16 +72,57 @@ class PyBulletSim:
     def create_marker(self, radius: float, rgba: tuple[float, float, float, float]) -> int:
         """Create a visual-only sphere (no collision shape, no mass) and return its body id.
 
+        :meth:`render` also paints each marker over the image as a flat disc of its colour with a dark
+        rim, larger markers first: a sphere a few centimetres across is one or two pixels in a small
+        image, is hidden by whatever lies between it and the camera (a grasp point on the far side of
+        the satellite), and the renderer's shading changes its colour; the disc keeps it visible in
+        the colour a legend names, and a smaller marker (a prediction) stays visible on a larger one.
+
         :param radius: sphere radius in m.
         :param rgba: colour.
         """
         client = self.bullet_client
         visual = client.createVisualShape(pybullet.GEOM_SPHERE, radius=radius, rgbaColor=rgba)
-        return client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual)
+        body = client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual)
+        rgb = np.clip(np.round(255 * np.asarray(rgba[:3], dtype=np.float64)), 0, 255).astype(np.uint8)
+        self._markers[body] = (float(radius), rgb, None)
+        return body
 
     def set_marker_position(self, body_id: int, position: np.ndarray) -> None:
         """Move a marker created by :meth:`create_marker`."""
-        self.bullet_client.resetBasePositionAndOrientation(body_id, list(map(float, position)), [0, 0, 0, 1])
+        position = np.asarray(position, dtype=np.float64).reshape(3)
+        self.bullet_client.resetBasePositionAndOrientation(body_id, position.tolist(), [0, 0, 0, 1])
+        radius, rgb, _ = self._markers[body_id]
+        self._markers[body_id] = (radius, rgb, position)
+
+    def _paint_markers(self, image: np.ndarray, view: list[float], projection: list[float]) -> None:
+        """Paint the placed markers over ``image`` in place (see :meth:`create_marker`)."""
+        height, width = image.shape[:2]
+        # PyBullet's matrices are OpenGL's: 16 numbers in column-major order
+        to_clip = np.asarray(projection).reshape(4, 4).T @ np.asarray(view).reshape(4, 4).T
+        # focal length in pixels: the projection's [1, 1] entry is cot(fov / 2)
+        focal = 0.5 * height * np.asarray(projection).reshape(4, 4).T[1, 1]
+        placed = [m for m in self._markers.values() if m[2] is not None]
+        if not placed:
+            return
+        # pixels of the largest marker at least, whatever the image size; the others in proportion
+        min_radius = max(4.0, height / 30) / max(m[0] for m in placed)
+        for radius, rgb, position in sorted(placed, key=lambda m: -m[0]):
+            clip = to_clip @ np.append(position, 1.0)
+            if clip[3] <= 1e-9:
+                continue  # behind the camera
+            u = (clip[0] / clip[3] + 1.0) * 0.5 * width
+            v = (1.0 - clip[1] / clip[3]) * 0.5 * height
+            r = max(min_radius * radius, radius * focal / clip[3])
+            x0, x1 = max(0, int(u - r - 1)), min(width, int(u + r + 2))
+            y0, y1 = max(0, int(v - r - 1)), min(height, int(v + r + 2))
+            if x0 >= x1 or y0 >= y1:
+                continue  # outside the image
+            ys, xs = np.mgrid[y0:y1, x0:x1]
+            d2 = (xs + 0.5 - u) ** 2 + (ys + 0.5 - v) ** 2
+            window = image[y0:y1, x0:x1]
+            window[d2 <= r * r] = (30, 30, 30)
+            window[d2 <= (r - 1.0) ** 2] = rgb
 
     def render(
         self,
@@ -115,7 +158,9 @@ class PyBulletSim:
             renderer=pybullet.ER_TINY_RENDERER,
         )
         image = np.asarray(rgba, dtype=np.uint8).reshape(self.render_height, self.render_width, 4)
-        return np.ascontiguousarray(image[:, :, :3])
+        image = np.ascontiguousarray(image[:, :, :3])
+        self._paint_markers(image, view, projection)
+        return image
 
     def close(self) -> None:
         """Disconnect the client (idempotent)."""

@@ -109,7 +109,7 @@ def run_tracking_episode(
     :param steps: steps to run; default the env's episode length.
     :param render_every: keep ``env.render()`` every that many steps (0: none; needs ``rgb_array``).
     :param camera: ``distance``, ``yaw``, ``pitch`` (m, deg) of a camera aimed at the satellite's
-        centre, instead of the env's default view.
+        centre (or at ``target``, a world point, when given), instead of the env's default view.
     """
     unwrapped = env.unwrapped
     if not hasattr(unwrapped, "predictor"):
@@ -127,7 +127,9 @@ def run_tracking_episode(
         image = env.render()  # also moves the target and prediction markers
         if camera is None:
             return image
-        return unwrapped.sim.render(target=tuple(unwrapped.object.center), **camera)
+        view = dict(camera)  # a "target" in it aims the camera elsewhere than the satellite's centre
+        target = view.pop("target", unwrapped.object.center)
+        return unwrapped.sim.render(target=tuple(target), **view)
 
     if render_every:
         frames.append(render())
