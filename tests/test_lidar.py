@@ -318,3 +318,26 @@ def test_bad_scan_arguments_are_refused():
         SpaceRobotDualArmTrackingEnv(lidar_config=[1, 2])
     with pytest.raises(TypeError, match="unknown LidarConfig"):
         SpaceRobotDualArmTrackingEnv(lidar_config={"rays": 100})
+
+
+def test_a_real_dropout_in_the_env_is_survived(env):
+    """Turn the robot away from the satellite: the LiDAR sees nothing and the tracker coasts; turned
+    back, the scans are used again and the prediction is on the target."""
+    env.reset(seed=6)
+    for _ in range(5):
+        env.step(np.zeros(12))
+    client = env.bullet_client
+    position, quaternion = client.getBasePositionAndOrientation(env.robot_id)
+    away = Rotation.from_euler("z", 180, degrees=True).as_quat()
+    client.resetBasePositionAndOrientation(env.robot_id, position, away.tolist())
+    for count in (1, 2):
+        _, _, _, _, info = env.step(np.zeros(12))
+        assert info["estimate_failed"] and "dropout" in info["estimate_error"]
+        assert info["scan_points"] == 0 and info["dropouts"] == count
+    client.resetBasePositionAndOrientation(env.robot_id, position, quaternion)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(np.zeros(12))
+        assert not info["estimate_failed"], info["estimate_error"]
+        assert info["scan_points"] >= env.sensor.config.min_returns and info["dropouts"] == 2
+    truth = env.object.target_positions(info["time"] + env.dt).reshape(6)
+    assert np.linalg.norm(obs["desired_goal"] - truth) < 0.01
