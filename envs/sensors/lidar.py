@@ -235,7 +235,7 @@ class LidarConfig:
         raise TypeError(f"lidar_config must be a LidarConfig, a dict or None, got {type(value).__name__}")
 
     def as_dict(self) -> dict[str, Any]:
-        """The fields as a plain dict (for reports and pickling)."""
+        """The fields as a plain dict (for reports)."""
         return asdict(self)
 
 
@@ -243,8 +243,9 @@ def ray_grid(config: LidarConfig) -> tuple[np.ndarray, np.ndarray, float]:
     """Azimuths and elevations (deg, centred on the boresight) of the ray grid, and its spacing (deg).
 
     With a resolution, as many rays as fit in the field of view at that spacing. With a ray budget only,
-    the smallest spacing whose grid fits in the budget, among the spacings that divide one of the two
-    fields of view evenly (so the grid reaches that field's edges).
+    the finest grid that fits in the budget: no spacing gives more rays within it, and of the spacings
+    that give this grid the largest is taken, one that divides a field of view evenly (so the grid
+    reaches that field's edges).
     """
     horizontal, vertical = config.horizontal_fov_deg, config.vertical_fov_deg
 
@@ -274,7 +275,8 @@ class LidarReturns:
     """One scan's hits on the target (``H`` of ``num_rays`` rays), all in the world frame.
 
     :param points: ``(H, 3)`` measured points: the sensor origin plus the noisy range along each ray (m).
-    :param normals: ``(H, 3)`` exact unit surface normals at the true hit points (they face the sensor).
+    :param normals: ``(H, 3)`` unit surface normals at the true hit points, as PyBullet reports them
+        (they face the sensor; exact on a face, blended for a ray that grazes a box edge).
     :param ranges: ``(H,)`` measured ranges (m).
     :param ray_indices: ``(H,)`` index of each hit's ray in the grid (row-major: elevation, azimuth).
     :param sensor_position: ``(3,)`` sensor origin (m).
