@@ -1,0 +1,219 @@
+"""Tests of the TargetTracker (sb3_cher/tracking/tracker.py): scans in, predicted targets out, no env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_cher.tracking import SpinningObject
+from sb3_cher.tracking.so3 import log_map
+from sb3_cher.tracking.tracker import GroundTruthEstimator, RegistrationEstimate, TargetTracker
+
+DT = 0.05
+#: Roughly the tracking env's satellite: centre and nominal spin axis.
+CENTER = np.array([0.93, 0.0, 0.46])
+AXIS = np.array([0.19, 1.0, 0.0]) / np.linalg.norm([0.19, 1.0, 0.0])
+FLIP = np.diag([1.0, -1.0, -1.0])
+
+
+def _satellite(rate: float, seed: int = 0) -> SpinningObject:
+    angle = np.random.default_rng(seed).uniform(0, 2 * np.pi)
+    return SpinningObject.satellite(CENTER, AXIS, rate, target_axial_offset=0.675, initial_angle=angle)
+
+
+class _Flipping:
+    """The ground truth, flipped by half a turn at the given calls (1-based), as a nearly symmetric
+    object makes an estimator do."""
+
+    def __init__(self, inner: GroundTruthEstimator, flipped_calls: set[int]) -> None:
+        self.inner, self.flipped, self.calls = inner, flipped_calls, 0
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
+        self.calls += 1
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        if self.calls in self.flipped:
+            return RegistrationEstimate(FLIP @ result.rotation, FLIP @ result.translation)
+        return result
+
+
+def _track_truth(obj, tracker, estimator, steps, dropped=frozenset(), rng_seed=0):
+    """Run the tracker on surface samples with the ground-truth estimator; the targets' error each step
+    (sum over both, m; NaN before the spin is accepted)."""
+    rng = np.random.default_rng(rng_seed)
+    estimator.bind(obj.relative_rotation, obj.center, rng)
+    scan = obj.sample_surface(0.0, 128, 0.0, rng)
+    estimator.stamp(scan, 0.0)
+    tracker.reset(scan, obj.target_positions(0.0), 0.0)
+    errors, statuses = [], []
+    for k in range(1, steps + 1):
+        t = k * DT
+        scan = None if k in dropped else obj.sample_surface(t, 128, 0.0, rng)
+        if scan is not None:
+            estimator.stamp(scan, t)
+        statuses.append(tracker.update(scan, t).status)
+        error = np.nan
+        if tracker.ready:
+            error = np.linalg.norm(tracker.predictor.predict(0) - obj.target_positions(t), axis=1).sum()
+        errors.append(error)
+    return np.array(errors), statuses
+
+
+def test_ground_truth_estimator_needs_the_scan_times():
+    obj = _satellite(2.0)
+    truth = GroundTruthEstimator()
+    a, b = np.zeros((20, 3)), np.ones((20, 3))
+    with pytest.raises(RuntimeError, match="bind"):
+        truth.estimate(a, b)
+    truth.bind(obj.relative_rotation, obj.center)
+    truth.stamp(a, 0.1)
+    with pytest.raises(ValueError, match="cloud_b was not stamped"):
+        truth.estimate(a, b)
+    truth.stamp(b, 0.4)
+    result = truth.estimate(a, b)
+    np.testing.assert_allclose(result.rotation, obj.relative_rotation(0.1, 0.4))
+    # A rotation about the centre: b = R (a - c) + c, so t = (I - R) c.
+    np.testing.assert_allclose(result.translation, (np.eye(3) - result.rotation) @ obj.center)
+    with pytest.raises(ValueError, match="noise_deg"):
+        GroundTruthEstimator(noise_deg=-1.0)
+
+
+def test_exact_estimates_track_and_give_the_centre_from_the_transforms():
+    obj = _satellite(2.0)
+    estimator = GroundTruthEstimator()
+    tracker = TargetTracker(estimator, DT, horizon_steps=2)
+    errors, statuses = _track_truth(obj, tracker, estimator, 60)
+    assert statuses[:2] == ["pending", "pending"] and statuses[2] == "accepted"  # the consensus of 3
+    # The centre estimate starts at the first scan's centroid: a transient of a few mm, then exact.
+    assert np.max(errors[20:]) < 1e-3 and errors[-1] < 1e-4
+    # The first scan's centroid is off the centre; the transforms put the estimate on the spin axis.
+    offset = tracker.center - obj.center
+    assert np.linalg.norm(offset - (offset @ obj.axis) * obj.axis) < 1e-4  # the prior weighs a little
+    truth = obj.target_positions(62 * DT)
+    np.testing.assert_allclose(tracker.predicted_targets(), truth, atol=1e-6)  # two steps ahead
+    assert tracker.counters()["other_estimates"] == 60 and tracker.rejected == 0
+
+
+@pytest.mark.parametrize("flipped", [{1}, {1, 2}, {30}], ids=["first", "first two", "mid-episode"])
+def test_flipped_estimates_never_corrupt_the_episode(flipped):
+    obj = _satellite(1.5, seed=2)
+    truth = GroundTruthEstimator()
+    tracker = TargetTracker(_Flipping(truth, flipped), DT)
+    errors, statuses = _track_truth(obj, tracker, truth, 60)
+    assert tracker.rejected == len(flipped)  # the flips, and no good estimate
+    assert tracker.predictor.n_updates == 60 - len(flipped) and "rejected" not in statuses[: max(flipped) - 1]
+    assert np.nanmax(errors[20:]) < 1e-3 and errors[-1] < 1e-4
+
+
+def test_dropouts_coast_and_missing_steps_are_coasted_too():
+    obj = _satellite(2.5)
+    estimator = GroundTruthEstimator()
+    tracker = TargetTracker(estimator, DT)
+    errors, statuses = _track_truth(obj, tracker, estimator, 40, dropped=frozenset({2, 10, 11, 12}))
+    assert tracker.dropouts == 4 and statuses[9:12] == ["coasted"] * 3
+    assert np.max(errors[25:]) < 1e-3  # coasting on a good spin estimate follows the target
+    before = tracker.predictor.steps
+    step = tracker.update(obj.sample_surface(43 * DT, 128), 43 * DT)  # steps 41 and 42 never came
+    assert tracker.predictor.steps == before + 3 and step.status == "coasted"  # not stamped: failed
+    assert "estimate failed" in step.reason and tracker.failed_estimates == 1
+
+
+def test_bad_input_is_refused():
+    estimator = GroundTruthEstimator()
+    with pytest.raises(TypeError, match="estimate"):
+        TargetTracker(object(), DT)
+    with pytest.raises(ValueError, match="keyframe_spacing_deg"):
+        TargetTracker(estimator, DT, keyframe_spacing_deg=0.0)
+    with pytest.raises(ValueError, match="gate_deg"):
+        TargetTracker(estimator, DT, predictor_kwargs={"gate_deg": -3.0})
+    tracker = TargetTracker(estimator, DT)
+    with pytest.raises(RuntimeError, match="reset"):
+        tracker.update(np.zeros((30, 3)), DT)
+    with pytest.raises(ValueError, match="at least 16 points"):
+        tracker.reset(np.zeros((5, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"\(N, 3\) or \(N, 6\)"):
+        tracker.reset(np.zeros((30, 4)), np.zeros((2, 3)))
+    tracker.reset(np.random.default_rng(0).normal(size=(30, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="one step"):
+        tracker.update(np.zeros((30, 3)), 0.0)
+    with pytest.raises(ValueError, match="NaN"):
+        tracker.update(np.full((30, 3), np.nan), DT)
+
+
+# ---------------------------------------------------------------- LiDAR views and the real estimators
+#: A finer ray grid than the env's default (a 100 x 70 deg field of view, 2000 rays: about 1.9 deg
+#: between rays instead of 4.3): the setting the tracking experiment uses (docs/results/tracking.md).
+FINE_LIDAR = {"horizontal_fov_deg": 100.0, "vertical_fov_deg": 70.0, "ray_budget": 2000}
+
+
+@pytest.fixture(scope="module")
+def lidar():
+    from sb3_cher.envs.sensors.lidar import LidarSensor
+
+    sensor = LidarSensor(FINE_LIDAR, _satellite(1.0).boxes, CENTER)
+    yield sensor
+    sensor.close()
+
+
+def _lidar_run(lidar, tracker, obj, steps, dropped=frozenset(), seed=0):
+    """Track LiDAR views (the robot's base at the origin); per step the tracker's step, the orientation
+    error (deg) and the targets' error (m, sum over both)."""
+    rng = np.random.default_rng(seed)
+    viewpoint = lidar.world_pose(np.zeros(3), np.eye(3))[0]
+
+    def scan(t):
+        return lidar.cast(np.zeros(3), np.eye(3), obj.center, obj.orientation(t), rng).points
+
+    tracker.reset(scan(0.0), obj.target_positions(0.0), 0.0)
+    rows = []
+    for k in range(1, steps + 1):
+        t = k * DT
+        step = tracker.update(None if k in dropped else scan(t), t, viewpoint=viewpoint)
+        if tracker.ready:
+            rotation_error = np.degrees(
+                np.linalg.norm(log_map(tracker.orientation @ obj.relative_rotation(0, t).T))
+            )
+            target_error = np.linalg.norm(
+                tracker.predictor.predict(0) - obj.target_positions(t), axis=1
+            ).sum()
+        else:
+            rotation_error = target_error = np.nan
+        rows.append((step, rotation_error, target_error))
+    return rows
+
+
+def test_partial_views_switch_keyframes_and_keep_the_chain(lidar):
+    """Symmetric ICP alone on the LiDAR's self-occluded views: the visible side changes as the satellite
+    turns, so the tracker adds keyframes, and the centre comes from the transforms."""
+    from sb3_cher.perception.estimator import PoseEstimator
+
+    obj = _satellite(2.0, seed=1)
+    tracker = TargetTracker(PoseEstimator(method="symmetric_icp"), DT)
+    rows = _lidar_run(lidar, tracker, obj, 50)
+    assert tracker.num_keyframes >= 4  # 2 rad/s for 2.5 s: 286 deg, a keyframe every 20 deg or less
+    assert tracker.rejected == 0
+    rotation_errors = np.array([r[1] for r in rows[5:]])
+    assert np.max(rotation_errors) < 10.0, rotation_errors
+    offset = tracker.center - obj.center
+    assert np.linalg.norm(offset - (offset @ obj.axis) * obj.axis) < 0.03
+
+
+def test_reacquisition_after_dropped_scans_asks_the_network(lidar):
+    """At 3 rad/s, 4 dropped scans in a row (34 deg between the last keyframe and the next scan): the
+    tracker asks the network-first estimator for a global estimate, the gate checks it against the
+    coasted prediction, and the chain is back on (the shipped estimator)."""
+    from sb3_cher.perception.estimator import PoseEstimator
+
+    estimator = PoseEstimator.pretrained(method="hybrid")
+    network_first = PoseEstimator(method="hybrid", model=estimator.model, cascade_fitness=None)
+    obj = _satellite(3.0)
+    tracker = TargetTracker(estimator, DT, global_estimator=network_first, reacquire_after=3)
+    dropped = frozenset(range(21, 25))
+    rows = _lidar_run(lidar, tracker, obj, 36, dropped=dropped)
+    calls_before = sum(r[0].network_calls for r in rows[:20])
+    back = rows[24][0]  # step 25, the first scan after the dropouts
+    assert [r[0].status for r in rows[20:24]] == ["coasted"] * 4 and tracker.dropouts == 4
+    assert back.network_calls >= 1 and tracker.network_calls >= calls_before + 1
+    assert back.status == "accepted"
+    before = np.mean([r[2] for r in rows[15:20]])
+    after = np.mean([r[2] for r in rows[30:36]])
+    assert after < max(2 * before, 0.05), (before, after)  # the tracking error recovers
