@@ -158,7 +158,10 @@ def load_zoo_config(conf_file: str, env_id: str) -> dict[str, Any]:
             # rl_zoo3 reads the files with yaml.UnsafeLoader (for tags such as !!python/tuple)
             config = yaml.load(f, Loader=yaml.UnsafeLoader) or {}
         except yaml.YAMLError as err:
-            raise ValueError(f"{conf_file} is not valid YAML: {err}") from None
+            mark = getattr(err, "problem_mark", None)
+            at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            problem = " ".join(str(getattr(err, "problem", None) or err).split())
+            raise ValueError(f"{conf_file} is not valid YAML{at}: {problem}") from None
     if not isinstance(config, dict):
         raise ValueError(f"{conf_file} must map env IDs to hyperparameters, got a {type(config).__name__}")
     key = env_id if env_id in config else "default" if "default" in config else None
