@@ -1041,6 +1041,26 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise ValueError(f"--weights {args.weights} does not exist")
 
 
+def load_report_for_latency(path: Path, weights: Path) -> dict:
+    """The results of an earlier full run, to re-measure its latency with the same weights.
+
+    :raises ValueError: if the file is missing, was written by an earlier version of this benchmark
+        (no ``views`` in its ``meta``), or was measured with other weights.
+    """
+    if not path.is_file():
+        raise ValueError(f"--latency-only needs an earlier report's {path}; run the full benchmark first")
+    results = json.loads(path.read_text())
+    meta = results.get("meta", {})
+    if "views" not in meta or "weights_sha256" not in meta:
+        raise ValueError(f"{path} was written by an earlier version of this benchmark; run it in full")
+    if meta["weights_sha256"] != _sha256(weights):
+        raise ValueError(
+            f"{path} was measured with weights {meta['weights']} (SHA-256 {meta['weights_sha256'][:16]}), "
+            f"not {weights}: pass the same --weights"
+        )
+    return results
+
+
 def main(argv: list[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
     check_arguments(args)
@@ -1052,8 +1072,8 @@ def main(argv: list[str] | None = None) -> None:
     train_objects, test_objects = default_object_split()
     test_meshes = test_objects.meshes
     if args.latency_only:
-        results = json.loads(args.output.with_suffix(".json").read_text())
-        views = results["meta"].get("views", "full_surface")
+        results = load_report_for_latency(args.output.with_suffix(".json"), weights)
+        views = results["meta"]["views"]
         regimes = regimes_for(views, test_meshes, results["meta"]["noise_std"], rng)
         results["latency_ms"] = measure_latency(estimators, network, regimes, repeats=args.latency_repeats)
         results["meta"]["latency_command"] = invocation()

@@ -196,3 +196,20 @@ def test_goals_are_judged_from_the_numbers(benchmark):
     latency = [g for g in verdicts if g.startswith("hybrid at batch 1")]
     assert [verdicts[g] for g in latency] == [True, None]  # the uniform regime was not measured
     assert [verdicts[g] for g in verdicts if g.startswith("classification")] == [True, None]
+
+
+def test_latency_only_refuses_other_weights_and_old_reports(benchmark, tmp_path):
+    weights, other = tmp_path / "a.pt", tmp_path / "b.pt"
+    weights.write_bytes(b"weights a")
+    other.write_bytes(b"weights b")
+    report = tmp_path / "report.json"
+    with pytest.raises(ValueError, match="run the full benchmark first"):
+        benchmark.load_report_for_latency(report, weights)
+    report.write_text('{"meta": {"weights": "old.pt (SHA-256 7176e195e54d8a84)"}}')
+    with pytest.raises(ValueError, match="earlier version"):
+        benchmark.load_report_for_latency(report, weights)
+    sha = benchmark._sha256(weights)
+    report.write_text(f'{{"meta": {{"views": "partial", "weights": "a.pt", "weights_sha256": "{sha}"}}}}')
+    assert benchmark.load_report_for_latency(report, weights)["meta"]["views"] == "partial"
+    with pytest.raises(ValueError, match="same --weights"):
+        benchmark.load_report_for_latency(report, other)
