@@ -894,6 +894,31 @@ def goal_lines(goals: list[dict]) -> list[str]:
     return lines
 
 
+def weights_line(meta: dict) -> str:
+    """What the report needs to know about the network: its alignment iterations, how it was trained
+    (from the weights' own record) and whether any test object was among its training objects."""
+    config = meta.get("model_config", {})
+    record = meta.get("weights_metadata", {})
+    parts = [
+        f"Network: {config.get('refine_iterations', 0)} learned alignment iterations after the first "
+        f"estimate, from {config.get('refine_hypotheses', 0)} starting poses"
+    ]
+    if "steps" in record:
+        planned = record.get("planned_steps", record["steps"])
+        parts.append(f"trained with seed {record.get('seed')} for {record['steps']} of {planned} steps")
+    train_config = record.get("config", {})
+    if "views" in train_config:
+        parts.append(
+            f"on {train_config['views']} views (partial fraction {train_config.get('partial_fraction', 1.0)})"
+        )
+    if "exported_from" in record:
+        parts.append(f"exported from `{record['exported_from']}`")
+    seen = meta.get("test_objects_in_training")
+    if seen is not None:
+        parts.append("test objects among its training objects: " + (", ".join(seen) if seen else "none"))
+    return "; ".join(parts) + "."
+
+
 def write_report(results: dict, output: Path) -> None:
     output.parent.mkdir(parents=True, exist_ok=True)
     output.with_suffix(".json").write_text(json.dumps(results, indent=1))
@@ -927,6 +952,7 @@ def write_report(results: dict, output: Path) -> None:
         f"machine: {meta['machine']} "
         f"(1-min load average at the end: {meta['load_average_1min_at_end']:.1f}).  ",
         f"Weights: `{meta['weights']}`, SHA-256 `{meta['weights_sha256']}`.  ",
+        weights_line(meta) + "  ",
         f"Seed {meta['seed']}: one generator draws, in this order, the magnitude bins, the tracking rows, "
         "the RPM-Net pairs (axis-angle, then Euler) and the latency pairs; the classification chunks have "
         f"their own seeds. Pairs per bin / row: {meta['pairs_per_bin']}; RPM-Net pairs per sampling: "
@@ -937,7 +963,7 @@ def write_report(results: dict, output: Path) -> None:
         "Angular error = geodesic angle between estimate and truth, degrees. Every method sees the same "
         'clouds. Methods: `network` = the network alone (`PoseEstimator(method="network")`, with its '
         "learned alignment iterations if the weights have them; no ICP); `hybrid` = network + symmetric ICP "
-        "with the identity-first cascade (the default estimator); `hybrid (network first)` = cascade off; "
+        "with the identity-first cascade (the full estimator); `hybrid (network first)` = cascade off; "
         "`icp` = open3d point-to-plane ICP from the identity; `symmetric_icp` = this package's symmetric ICP "
         "from the identity; `fpfh_ransac` = open3d FPFH + RANSAC, then ICP; `hybrid_reference` = the hybrid "
         "on its original, slow path.",
@@ -1133,6 +1159,12 @@ def main(argv: list[str] | None = None) -> None:
         },
         "cascade_fitness": CASCADE_FITNESS,
         "test_objects": test_objects.class_names,
+        # None when the weights do not record their training objects.
+        "test_objects_in_training": (
+            sorted(set(weights_metadata["train_objects"]) & set(test_objects.class_names))
+            if "train_objects" in weights_metadata
+            else None
+        ),
     }
     if args.views == "partial":
         results["goals"] = evaluate_goals(results)
