@@ -100,6 +100,8 @@ def test_run_tracking_episode_needs_tracking_env():
         (["--steps", "500"], "--steps"),
         (["--speeds", "-1"], "spin speeds"),
         (["--horizon", "0"], "horizons"),
+        (["--first-seed", "99", "--seeds", "3"], "overlap the selection seeds"),
+        (["--selection-seeds", "0"], "--selection-seeds"),
     ],
 )
 def test_bad_options_raise(argv, message):
@@ -108,17 +110,23 @@ def test_bad_options_raise(argv, message):
 
 
 def test_experiment_writes_table_plot_and_json(tmp_path):
-    """A small real run: CHER with ICP pose estimates at 2.5 rad/s, and its exact-rotation twin."""
-    argv = ["--speeds", "2.5", "--steps", "24", "--horizon", "2", "--controllers", "cher"]
-    argv += ["--seeds", "1", "--output", str(tmp_path), "--no-progress"]
+    """A small real run: CHER with ICP pose estimates on LiDAR views at 2.5 rad/s, and its exact-rotation
+    twin, on two evaluated seeds."""
+    argv = ["--speeds", "2.5", "--steps", "24", "--horizon", "2", "--rotation-source", "icp"]
+    argv += ["--seeds", "2", "--output", str(tmp_path), "--no-progress"]
     assert experiment_main(["tracking", *argv]) == 0
     assert (tmp_path / "tracking.png").stat().st_size > 10_000
     text = (tmp_path / "tracking.md").read_text()
     assert "sb3-cher experiment tracking" in text and "| CHER (icp) | 2.5 |" in text
     assert "| CHER (exact rotations) | 2.5 |" in text and "Where the error comes from" in text
+    assert "seeds 1000..1001, used to choose nothing" in text and "(seed 100" in text
+    assert "| seed 1000 | seed 1001 |" in text and "Where the estimates came from" in text
     record = json.loads((tmp_path / "tracking.json").read_text())
-    assert record["horizon"] == 2 and record["sweep"] == {}
+    assert record["horizon"] == 2 and record["sweep"] == {} and record["seeds"] == [1000, 1001]
+    assert record["scan"] == "lidar" and record["lidar_config"]["ray_budget"] == 2000
     cher = record["metrics"]["cher"]["2.5"]
+    assert cher["worst_mean_after"] == max(cher["per_seed_mean_after"])
+    assert cher["icp_estimates"] > 0 and cher["keyframes"] >= 2
     # The ICP chain estimates the rotation to well under a degree and no scan fails.
     assert cher["orientation_deg"] < 2.0
     assert cher["failed_estimates"] == 0

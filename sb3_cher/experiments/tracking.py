@@ -1,8 +1,11 @@
 """The tracking experiment (the paper's Fig. 5b): both arms track target points on a spinning satellite.
 
 ``sb3-cher experiment tracking [--quick] [--seeds N] [--output docs/results]`` runs the shipped CHER
-policy (and the model-based :class:`~sb3_cher.controllers.JacobianController` as a labelled reference)
-in ``SpaceRobotDualArmTracking-v0`` at the spin speeds 0.5, 1.0, 1.5, 2.0 and 2.5 rad/s, and writes
+policy (and, with ``--controllers cher jacobian``, the model-based
+:class:`~sb3_cher.controllers.JacobianController` as a labelled reference) in
+``SpaceRobotDualArmTracking-v0`` at the spin speeds 0.5, 1.0, 1.5, 2.0, 2.5 (the paper's) and 3.0 rad/s,
+on the LiDAR's partial views with the pose from the learned estimator (``--rotation-source
+estimator``), and writes
 
 - ``tracking.png``: ``e1 + e2`` over time per speed with the Theorem 1 bound (Eq. 22), and the true
   target, the predicted target and the tool tip of the left arm in the rotation plane;
@@ -13,6 +16,11 @@ in ``SpaceRobotDualArmTracking-v0`` at the spin speeds 0.5, 1.0, 1.5, 2.0 and 2.
 
 First a short sweep with exact rotations (``rotation_source="true"``, which isolates the policy's lag
 from perception) picks the prediction horizon that tracks best (``--horizons``); ``--horizon`` skips it.
+
+**Seeds.** Settings are chosen on seeds that are not evaluated: the horizon sweep runs on
+``--selection-seeds`` (default 2, seeds 100 and 101), the evaluation on ``--seeds`` episodes per speed
+from ``--first-seed`` (default 1000). The goal (mean ``e1 + e2`` after convergence <= 0.05 m) must hold
+for every evaluated seed, so the report gives each speed's worst seed.
 
 **Error sources.** With ``h`` the prediction horizon, the goal the policy receives at step ``t`` is
 the prediction ``g_t`` of the target at ``t + h``; by the triangle inequality the tracking error at
@@ -33,6 +41,7 @@ import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -41,6 +50,7 @@ from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.tracking.runner import (  # the runner and its metrics live with tracking
     CONTROLLERS,
     PAPER_SPIN_RATES,
+    TRACKER_COUNTERS,
     TRACKING_GOAL,
     EpisodeTrace,
     episode_metrics,
@@ -48,6 +58,16 @@ from sb3_cher.tracking.runner import (  # the runner and its metrics live with t
     make_tracking_env,
     run_tracking_episode,
 )
+
+#: The experiment's speeds: the paper's, and 3.0 rad/s beyond them (rad/s).
+EXPERIMENT_SPIN_RATES = (*PAPER_SPIN_RATES, 3.0)
+#: The horizon sweep's seeds start here; the evaluated ones (``--first-seed``) must not overlap them.
+SELECTION_FIRST_SEED = 100
+#: The LiDAR of the experiment: a field of view fitted to the satellite (100 x 70 deg instead of the
+#: env's 150 x 100) and 2000 rays, about 1.9 deg between rays instead of 4.3. Chosen on the synthetic
+#: check of ``docs/modules/tracking.md`` (3 rad/s, not the evaluated seeds): 1.3-1.5 deg mean
+#: orientation error against 5-8 deg with the env's default grid.
+EXPERIMENT_LIDAR = {"horizontal_fov_deg": 100.0, "vertical_fov_deg": 70.0, "ray_budget": 2000}
 
 
 # ------------------------------------------------------------------- the experiment
@@ -58,7 +78,20 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         "tracking", "Track target points on a spinning satellite at several spin speeds (Fig. 5b)."
     )
     parser.add_argument("--quick", action="store_true", help="2 speeds, 1 seed, 60 steps: a check (~1 min)")
-    parser.add_argument("--seeds", type=int, default=None, help="episodes per speed (default 2; quick 1)")
+    parser.add_argument("--seeds", type=int, default=None, help="episodes per speed (default 5; quick 1)")
+    parser.add_argument("--first-seed", type=int, default=1000, help="first evaluated seed")
+    parser.add_argument(
+        "--selection-seeds", type=int, default=None, help="seeds of the horizon sweep, from 100 (default 2)"
+    )
+    parser.add_argument(
+        "--scan", default="lidar", choices=("lidar", "full_surface"), help="the env's scans (default lidar)"
+    )
+    parser.add_argument(
+        "--lidar-config",
+        type=json.loads,
+        default=dict(EXPERIMENT_LIDAR),
+        help=f"LidarConfig fields as JSON (default {json.dumps(EXPERIMENT_LIDAR)})",
+    )
     parser.add_argument("--output", default="docs/results", help="folder of tracking.md/.png/.json")
     parser.add_argument("--speeds", type=float, nargs="+", default=None, help="spin speeds (rad/s)")
     parser.add_argument("--steps", type=int, default=None, help="steps per episode (default 200; quick 60)")
@@ -67,19 +100,29 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         "--horizons", type=int, nargs="+", default=[1, 2, 3, 4], help="horizons of the sweep (1: paper)"
     )
     parser.add_argument(
-        "--rotation-source", default="icp", choices=("icp", "estimator", "true"), help="pose estimate"
+        "--rotation-source",
+        default="estimator",
+        choices=("icp", "estimator", "true"),
+        help="pose estimate (default estimator: the learned one)",
     )
-    parser.add_argument(
-        "--controllers", nargs="+", default=list(CONTROLLERS), help=f"from {CONTROLLERS}; cher first"
-    )
+    parser.add_argument("--controllers", nargs="+", default=["cher"], help=f"from {CONTROLLERS}; cher first")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(list(argv))
     if args.seeds is None:
-        args.seeds = 1 if args.quick else 2
+        args.seeds = 1 if args.quick else 5
+    if args.selection_seeds is None:
+        args.selection_seeds = 1 if args.quick else 2
+    if args.selection_seeds < 1:
+        raise ValueError(f"--selection-seeds must be at least 1, got {args.selection_seeds}")
+    evaluated = set(range(args.first_seed, args.first_seed + args.seeds))
+    if evaluated & set(range(SELECTION_FIRST_SEED, SELECTION_FIRST_SEED + args.selection_seeds)):
+        raise ValueError("--first-seed: the evaluated seeds overlap the selection seeds (from 100)")
+    if args.scan != "lidar":
+        args.lidar_config = None
     if args.steps is None:
         args.steps = 60 if args.quick else 200
     if args.speeds is None:
-        args.speeds = [0.5, 2.5] if args.quick else list(PAPER_SPIN_RATES)
+        args.speeds = [0.5, 3.0] if args.quick else list(EXPERIMENT_SPIN_RATES)
     if args.quick and args.horizon is None:
         args.horizons = args.horizons[:2]
     if args.seeds < 1:
@@ -103,17 +146,18 @@ def _run_cells(
     horizon: int,
     rotation_source: str,
     speeds: Sequence[float],
-    seeds: int,
+    seeds: Sequence[int],
     steps: int,
     bar: tqdm,
+    env_kwargs: dict | None = None,
 ) -> dict[float, list[EpisodeTrace]]:
-    env = make_tracking_env(horizon, rotation_source)
+    env = make_tracking_env(horizon, rotation_source, **dict(env_kwargs or {}))
     try:
         policy = make_controller(controller, env)
         out: dict[float, list[EpisodeTrace]] = {}
         for w in speeds:
             out[w] = []
-            for seed in range(seeds):
+            for seed in seeds:
                 bar.set_postfix_str(f"{controller} {rotation_source} h={horizon} {w} rad/s seed {seed}")
                 out[w].append(run_tracking_episode(env, policy, w, seed, steps))
                 bar.update(1)
@@ -125,9 +169,18 @@ def _run_cells(
 def _mean_metrics(traces: Sequence[EpisodeTrace], threshold: float) -> dict[str, float]:
     per = [episode_metrics(t, threshold) for t in traces]
     # T_B over seeds: the worst (inf if any seed never converges), as the bound must hold for all.
-    merged = {k: float(np.mean([m[k] for m in per])) for k in per[0] if k not in ("T_B", "T_B_theory")}
+    merged: dict[str, Any] = {
+        k: float(np.mean([m[k] for m in per])) for k in per[0] if k not in ("T_B", "T_B_theory")
+    }
     merged["T_B"] = float(max(m["T_B"] for m in per))
     merged["T_B_theory"] = float(max(m["T_B_theory"] for m in per))
+    # The goal must hold for every seed: the worst seed's mean after convergence, and which it was.
+    worst = int(np.argmax([m["mean_after"] for m in per]))
+    merged["worst_mean_after"] = float(per[worst]["mean_after"])
+    merged["worst_seed_index"] = float(worst)
+    merged["per_seed_mean_after"] = [float(m["mean_after"]) for m in per]
+    for key in TRACKER_COUNTERS:
+        merged[key] = float(np.sum([t.counters.get(key, 0) for t in traces]))
     # Converged: under the bound for (at least) the whole second half of every episode.
     merged["converged"] = float(all(m["T_B"] <= 0.5 * len(t.e1) * t.dt for m, t in zip(per, traces)))
     return merged
@@ -206,8 +259,13 @@ def main(argv: Sequence[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     sweep = [] if args.horizon is not None else list(args.horizons)
-    total = len(sweep) * len(args.speeds) * args.seeds
-    extra_true_run = "cher" in args.controllers and args.rotation_source != "true" and not sweep
+    selection = list(range(SELECTION_FIRST_SEED, SELECTION_FIRST_SEED + args.selection_seeds))
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    env_kwargs = {"scan": args.scan}
+    if args.lidar_config is not None:
+        env_kwargs["lidar_config"] = args.lidar_config
+    total = len(sweep) * len(args.speeds) * len(selection)
+    extra_true_run = "cher" in args.controllers and args.rotation_source != "true"
     total += len(args.speeds) * args.seeds * (len(args.controllers) + int(extra_true_run))
     bar = tqdm(total=total, desc="tracking", disable=args.no_progress)
     threshold = 0.05
@@ -216,7 +274,7 @@ def main(argv: Sequence[str]) -> int:
     sweep_rows: dict[int, dict[float, dict[str, float]]] = {}
     sweep_traces: dict[int, dict[float, list[EpisodeTrace]]] = {}
     for h in sweep:
-        sweep_traces[h] = _run_cells("cher", h, "true", args.speeds, args.seeds, args.steps, bar)
+        sweep_traces[h] = _run_cells("cher", h, "true", args.speeds, selection, args.steps, bar, env_kwargs)
         sweep_rows[h] = {w: _mean_metrics(sweep_traces[h][w], threshold) for w in args.speeds}
     if sweep:
         horizon = min(
@@ -229,12 +287,12 @@ def main(argv: Sequence[str]) -> int:
     cells: dict[str, dict[float, list[EpisodeTrace]]] = {}
     for name in args.controllers:
         cells[name] = _run_cells(
-            name, horizon, args.rotation_source, args.speeds, args.seeds, args.steps, bar
+            name, horizon, args.rotation_source, args.speeds, seeds, args.steps, bar, env_kwargs
         )
     if "cher" in args.controllers and args.rotation_source != "true":
-        # The sweep's run at the chosen horizon is the same run (same seeds and steps): reuse it.
-        cells["cher/true"] = sweep_traces.get(horizon) or _run_cells(
-            "cher", horizon, "true", args.speeds, args.seeds, args.steps, bar
+        # The same evaluated seeds with exact rotations: the pose estimate's share of the error.
+        cells["cher/true"] = _run_cells(
+            "cher", horizon, "true", args.speeds, seeds, args.steps, bar, env_kwargs
         )
     bar.close()
     metrics = {
@@ -250,7 +308,10 @@ def main(argv: Sequence[str]) -> int:
     payload = {
         "horizon": horizon,
         "rotation_source": args.rotation_source,
-        "seeds": args.seeds,
+        "seeds": seeds,
+        "selection_seeds": selection,
+        "scan": args.scan,
+        "lidar_config": args.lidar_config,
         "steps": args.steps,
         "speeds": args.speeds,
         "sweep": {str(h): {str(w): m for w, m in rows.items()} for h, rows in sweep_rows.items()},
@@ -269,13 +330,25 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
         "tracking",
         argv,
         {
-            "Episodes": f"{args.seeds} seed(s) per speed (seeds 0..{args.seeds - 1}), {args.steps} steps "
-            f"of 0.05 s, random axis tilt (up to 10 deg) and phase per seed",
+            "Episodes": f"{args.seeds} seed(s) per speed (seeds {args.first_seed}.."
+            f"{args.first_seed + args.seeds - 1}, used to choose nothing), {args.steps} steps of 0.05 s, "
+            f"random axis tilt (up to 10 deg) and phase per seed",
+            "Scans": (
+                f"`scan={args.scan!r}`"
+                + (f", `lidar_config={json.dumps(args.lidar_config)}`" if args.lidar_config else "")
+            ),
             "Pose estimate": (
-                f"`rotation_source={args.rotation_source!r}`; predictor `spin`, centre from the scans"
+                f"`rotation_source={args.rotation_source!r}` through the `TargetTracker` (keyframes, ICP "
+                "from the prediction, the network when that fit is poor or on re-acquisition); predictor "
+                "`spin`, centre from the registrations' transforms"
             ),
             "Prediction horizon": f"{horizon} step(s)"
-            + (" (chosen by the sweep below)" if sweep_rows else ""),
+            + (
+                f" (chosen by the sweep below, on the selection seeds {SELECTION_FIRST_SEED}.."
+                f"{SELECTION_FIRST_SEED + args.selection_seeds - 1})"
+                if sweep_rows
+                else ""
+            ),
             "Wall time": f"{elapsed:.0f} s",
         },
     )
@@ -284,9 +357,9 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
         lines += [
             "## Prediction horizon (CHER, exact rotations)",
             "",
-            "Mean $e_1 + e_2$ (m) over the second half of the episodes; `rotation_source='true'`, so only "
-            "the prediction and the policy's lag matter. The best horizon (lowest mean over speeds) "
-            "is used below.",
+            "Mean $e_1 + e_2$ (m) over the second half of the selection seeds' episodes; "
+            "`rotation_source='true'`, so only the prediction and the policy's lag matter. The best "
+            "horizon (lowest mean over speeds) is used below.",
             "",
             "| horizon | " + " | ".join(f"{w} rad/s" for w in args.speeds) + " |",
             "|---|" + "---|" * len(args.speeds),
@@ -307,9 +380,9 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
         "and the target speed, slower arm. 'mean after' is the mean $e_1 + e_2$ from $T_B$ "
         "on. Converged: $T_B$ within the first half of every episode.",
         "",
-        "| controller | spin (rad/s) | mean after (m) | max, 2nd half (m) | bound (m) | $T_B$ (s) | "
-        "$T_B$ Eq. 22 (s) | converged | goal <= 0.05 m |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| controller | spin (rad/s) | mean after (m) | worst seed: mean after (m) | max, 2nd half (m) | "
+        "bound (m) | $T_B$ (s) | $T_B$ Eq. 22 (s) | converged | goal <= 0.05 m, every seed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     labels = {
         "cher": f"CHER ({args.rotation_source})",
@@ -319,13 +392,42 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
     for name, rows in metrics.items():
         for w in args.speeds:
             m = rows[w]
+            worst_seed = args.first_seed + int(m["worst_seed_index"])
             lines.append(
-                f"| {labels[name]} | {w} | {_fmt(m['mean_after'])} | {_fmt(m['max_second_half'])} | "
+                f"| {labels[name]} | {w} | {_fmt(m['mean_after'])} | "
+                f"{_fmt(m['worst_mean_after'])} (seed {worst_seed}) | {_fmt(m['max_second_half'])} | "
                 f"{_fmt(m['bound'])} | {_fmt(m['T_B'], 2)} | {_fmt(m['T_B_theory'], 2)} | "
                 f"{'yes' if m['converged'] else 'no'} | "
-                f"{'yes' if m['mean_after'] <= TRACKING_GOAL else 'no'} |"
+                f"{'yes' if m['worst_mean_after'] <= TRACKING_GOAL else 'no'} |"
             )
     if "cher" in metrics:
+        lines += [
+            "",
+            "## Per seed (CHER): mean $e_1 + e_2$ after convergence (m)",
+            "",
+            "| spin (rad/s) | " + " | ".join(f"seed {args.first_seed + i}" for i in range(args.seeds)) + " |",
+            "|---|" + "---|" * args.seeds,
+        ]
+        for w in args.speeds:
+            row = metrics["cher"][w]["per_seed_mean_after"]
+            lines.append(f"| {w} | " + " | ".join(_fmt(v) for v in row) + " |")
+        lines += [
+            "",
+            "## Where the estimates came from (CHER, all seeds of a speed)",
+            "",
+            "Estimates by source (`PoseEstimate.source` through the tracker), the network's calls, the "
+            "estimates rejected (gate, consensus or a poor fit), the scans that dropped out, keyframes.",
+            "",
+            "| spin (rad/s) | ICP | network | network calls | rejected | dropouts | keyframes |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for w in args.speeds:
+            m = metrics["cher"][w]
+            lines.append(
+                f"| {w} | {int(m.get('icp_estimates', 0))} | {int(m.get('network_estimates', 0))} | "
+                f"{int(m.get('network_calls', 0))} | {int(m.get('rejected_estimates', 0))} | "
+                f"{int(m.get('dropouts', 0))} | {int(m.get('keyframes', 0))} |"
+            )
         lines += [
             "",
             "## Where the error comes from (CHER, second half of the episodes)",
@@ -357,6 +459,8 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
 
 
 __all__ = [
+    "EXPERIMENT_LIDAR",
+    "EXPERIMENT_SPIN_RATES",
     "PAPER_SPIN_RATES",
     "EpisodeTrace",
     "episode_metrics",
