@@ -62,7 +62,7 @@ def wheel_venv(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("wheel")
     before = sorted(p.name for p in REPO.iterdir())
     source = _source_copy(root / "source")
-    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q", "--no-index"]
     build = [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(root / "dist"), str(source)]
     subprocess.run(build, check=True, cwd=root)
     (wheel,) = (root / "dist").glob("sb3_cher-*.whl")
