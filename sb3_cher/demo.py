@@ -115,7 +115,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
 def _chain_text(args: argparse.Namespace) -> str:
     """What the demo's perception runs, in words (the report says exactly that)."""
     scan = (
-        "LiDAR scans (partial, self-occluded views from the servicer's base)"
+        "LiDAR scans (partial, self-occluded views from the servicer's base; 100 x 70 deg, 2000 rays)"
         if args.scan == "lidar"
         else "whole-surface samples (the paper's idealised scans)"
     )
@@ -189,6 +189,7 @@ def demo_main(argv: Sequence[str]) -> int:
     import torch
 
     from sb3_cher.tracking.runner import (
+        TRACKING_LIDAR,
         episode_metrics,
         make_controller,
         make_tracking_env,
@@ -209,6 +210,7 @@ def demo_main(argv: Sequence[str]) -> int:
         render_height=size[1],
         frame_drop_probability=args.frame_drop,
         scan=args.scan,
+        lidar_config=dict(TRACKING_LIDAR) if args.scan == "lidar" else None,
     )
     try:
         rng = np.random.default_rng(args.seed)

@@ -52,6 +52,7 @@ from sb3_cher.tracking.runner import (  # the runner and its metrics live with t
     PAPER_SPIN_RATES,
     TRACKER_COUNTERS,
     TRACKING_GOAL,
+    TRACKING_LIDAR,
     EpisodeTrace,
     episode_metrics,
     make_controller,
@@ -63,11 +64,8 @@ from sb3_cher.tracking.runner import (  # the runner and its metrics live with t
 EXPERIMENT_SPIN_RATES = (*PAPER_SPIN_RATES, 3.0)
 #: The horizon sweep's seeds start here; the evaluated ones (``--first-seed``) must not overlap them.
 SELECTION_FIRST_SEED = 100
-#: The LiDAR of the experiment: a field of view fitted to the satellite (100 x 70 deg instead of the
-#: env's 150 x 100) and 2000 rays, about 1.9 deg between rays instead of 4.3. Chosen on the synthetic
-#: check of ``docs/modules/tracking.md`` (3 rad/s, not the evaluated seeds): 1.3-1.5 deg mean
-#: orientation error against 5-8 deg with the env's default grid.
-EXPERIMENT_LIDAR = {"horizontal_fov_deg": 100.0, "vertical_fov_deg": 70.0, "ray_budget": 2000}
+#: The LiDAR of the experiment (and the demo): see :data:`sb3_cher.tracking.runner.TRACKING_LIDAR`.
+EXPERIMENT_LIDAR = TRACKING_LIDAR
 
 
 # ------------------------------------------------------------------- the experiment

@@ -34,6 +34,11 @@ TRACKING_GOAL = 0.05
 #: Time (s) excluded from ``eps_pg`` while the filters start up.
 WARMUP_SECONDS = 1.0
 CONTROLLERS = ("cher", "jacobian")
+#: The LiDAR of the tracking experiment and the demo: a field of view fitted to the satellite
+#: (100 x 70 deg instead of the env's default 150 x 100) and 2000 rays, about 1.9 deg between rays
+#: instead of 4.3. Chosen on the synthetic check of ``docs/modules/tracking.md`` (3 rad/s, none of the
+#: evaluated seeds): 1.3-1.5 deg mean orientation error against 5-8 deg with the env's default grid.
+TRACKING_LIDAR = {"horizontal_fov_deg": 100.0, "vertical_fov_deg": 70.0, "ray_budget": 2000}
 #: The tracker's counters an :class:`EpisodeTrace` keeps from the env's last ``info``.
 TRACKER_COUNTERS = (
     "network_calls",
@@ -266,6 +271,7 @@ __all__ = [
     "PAPER_SPIN_RATES",
     "TRACKER_COUNTERS",
     "TRACKING_GOAL",
+    "TRACKING_LIDAR",
     "EpisodeTrace",
     "Policy",
     "episode_metrics",
