@@ -62,8 +62,17 @@ def wheel_venv(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("wheel")
     before = sorted(p.name for p in REPO.iterdir())
     source = _source_copy(root / "source")
-    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q", "--no-index"]
-    build = [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(root / "dist"), str(source)]
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    build = [
+        *pip,
+        "wheel",
+        "--no-index",
+        "--no-deps",
+        "--no-build-isolation",
+        "-w",
+        str(root / "dist"),
+        str(source),
+    ]
     subprocess.run(build, check=True, cwd=root)
     (wheel,) = (root / "dist").glob("sb3_cher-*.whl")
     assert sorted(p.name for p in REPO.iterdir()) == before, "the build left files in the repository"
@@ -81,7 +90,9 @@ def wheel_venv(tmp_path_factory) -> dict[str, Path]:
     # its .pth files, so the editable install of the checkout stays invisible
     dependencies = [sysconfig.get_paths()["purelib"], *site.getsitepackages()]
     Path(purelib, "dependencies.pth").write_text("\n".join(dict.fromkeys(dependencies)) + "\n")
-    subprocess.run([*pip, "--python", str(python), "install", "--no-deps", str(wheel)], check=True)
+    subprocess.run(
+        [*pip, "--python", str(python), "install", "--no-index", "--no-deps", str(wheel)], check=True
+    )
     work = root / "work"  # not the repository: nothing there to import from by accident
     work.mkdir()
     return {"python": python, "cli": venv / "bin" / "sb3-cher", "work": work}
