@@ -145,3 +145,19 @@ def test_wheel_runs_the_experiment_and_the_demo_outside_the_repository(wheel_ven
     _run([cli, "demo", "--quick", "--output", "demo"], work)
     for name in ("report.md", "errors.png", "snapshots.png", "tracking.gif"):
         assert (work / "demo" / name).stat().st_size > 500, name
+
+
+def test_every_package_of_the_checkout_is_in_the_wheel():
+    """setup.cfg lists the packages by hand (envs/, urdf/ and zoo_configs/ are mapped into sb3_cher):
+    a new sub-package left out of the list is missing from every wheel install."""
+    from setuptools.config.setupcfg import read_configuration
+
+    options = read_configuration(str(REPO / "setup.cfg"))["options"]
+    listed = set(options["packages"])
+    folders = {REPO / folder: package for package, folder in options["package_dir"].items()}
+    found = set()
+    for folder, package in folders.items():
+        for init in folder.rglob("__init__.py"):
+            relative = init.parent.relative_to(folder).parts
+            found.add(".".join((package, *relative)))
+    assert found - listed == set(), "packages missing from setup.cfg"
