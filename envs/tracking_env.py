@@ -24,6 +24,12 @@ from sb3_cher.tracking.tracker import GroundTruthEstimator, TargetTracker, Track
 
 ROTATION_SOURCES = ("true", "estimator", "icp")
 CENTER_SOURCES = ("true", "estimated")
+#: The env's innovation gate (deg). Chosen on the demo's episode (seed 0, 1.77 rad/s, LiDAR views,
+#: none of the tracking experiment's seeds): once a turn the LiDAR sees a grasp plate face-on, a
+#: nearly planar view after which ICP returned estimates 6-8 deg off; a 30 deg gate let them through
+#: and they became keyframes (orientation error 8 deg for the rest of the episode), 5 deg rejects them
+#: (1.2-1.9 deg). Good estimates are within about 1 deg of the prediction, flips 180 deg off.
+TRACKING_GATE_DEG = 5.0
 #: ``"lidar"``: ray-cast partial views from the servicer's LiDAR; ``"full_surface"``: the paper's idealised
 #: uniform samples of the whole surface.
 SCAN_MODES = ("lidar", "full_surface")
@@ -136,7 +142,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         :meth:`sb3_cher.perception.PoseEstimator.estimate`).
     :param estimate_gate_deg: the predictor's innovation gate (``TargetPredictor(gate_deg=...)``): an
         estimate farther than this from the predicted rotation is rejected (the filters coast);
-        ``None`` accepts every estimate once the first ones agree.
+        ``None`` accepts every estimate once the first ones agree. Default
+        :data:`TRACKING_GATE_DEG`.
     :param prediction_method: ``"spin"`` (default, the better predictor in
         ``benchmarks/results/prediction_accuracy.md``) or ``"ekf"`` (the paper's Eqs. 18-20).
     :param prediction_horizon: steps ahead the desired goals are predicted (1: the paper's).
@@ -171,7 +178,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         rotation_source: str = "icp",
         rotation_noise_deg: float = 0.0,
         pose_estimator: Any = None,
-        estimate_gate_deg: float | None = 30.0,
+        estimate_gate_deg: float | None = TRACKING_GATE_DEG,
         prediction_method: str = "spin",
         prediction_horizon: int = 1,
         predictor_kwargs: dict[str, Any] | None = None,

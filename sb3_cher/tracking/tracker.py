@@ -390,7 +390,8 @@ class TargetTracker:
         if outcome.status == "accepted":
             key.uses += 1
             self._last_keyframe = index
-            if self.known_center is None:
+            if self.known_center is None and fitness >= self.keyframe_fitness:
+                # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
                 self._center_estimator.add(relative, translation)
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
