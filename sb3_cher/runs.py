@@ -51,11 +51,24 @@ class RunCurves:
 
 
 def read_monitor(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """Read an SB3 ``monitor.csv``: cumulative steps, wall times and all numeric columns."""
+    """Read an SB3 ``monitor.csv``: cumulative steps, wall times and all numeric columns.
+
+    :raises ValueError: naming the file when it is not an SB3 monitor file (no JSON header line, or
+        no ``r``, ``l``, ``t`` columns).
+    """
     with open(path) as f:
-        header = json.loads(f.readline().lstrip("#"))  # first line: {"t_start": ..., "env_id": ...}
-        del header
-        rows = list(csv.DictReader(f))
+        first = f.readline()  # {"t_start": ..., "env_id": ...} after a '#'
+        try:
+            header = json.loads(first.lstrip("#"))
+        except json.JSONDecodeError:
+            header = None
+        if not first.startswith("#") or not isinstance(header, dict):
+            raise ValueError(f"{path} is not an SB3 monitor file: its first line is not '#' + JSON")
+        reader = csv.DictReader(f)
+        missing = sorted({"r", "l", "t"} - set(reader.fieldnames or []))
+        if missing:
+            raise ValueError(f"{path} is not an SB3 monitor file: it has no column(s) {missing}")
+        rows = list(reader)
     columns: dict[str, np.ndarray] = {}
     for key in rows[0] if rows else []:
         try:

@@ -171,3 +171,19 @@ def test_another_envs_buffer_is_refused_and_the_model_keeps_its_own(files):
         model.load_replay_buffer(files["foreign_buffer"])
     assert model.replay_buffer is own
     model.learn(60)  # still trains: the refused buffer did not replace its own
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("", r"first line is not '#' \+ JSON"),
+        ('{"t_start": 0}\nr,l,t\n', r"first line is not '#' \+ JSON"),
+        ('#{"t_start": 0}\nr,t\n-1,1.0\n', r"no column\(s\) \['l'\]"),
+    ],
+)
+def test_run_curves_refuse_a_broken_monitor_file(tmp_path, content, message):
+    from sb3_cher.runs import read_run
+
+    (tmp_path / "0.monitor.csv").write_text(content)
+    with pytest.raises(ValueError, match=message):
+        read_run(tmp_path)
