@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import safe_mean
 
@@ -45,6 +48,11 @@ class ThresholdCurriculumCallback(BaseCallback):
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose)
+        for name, value in (("initial", initial), ("final", final), ("factor", factor)):
+            _check_real(name, value)
+        _check_real("success_rate", success_rate)
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)):
+            raise TypeError(f"window must be an integer, got {type(window).__name__} {window!r}")
         if not 0 < final <= initial:
             raise ValueError(f"need 0 < final <= initial, got final={final!r}, initial={initial!r}")
         if not 0 < factor < 1:
@@ -87,3 +95,11 @@ class ThresholdCurriculumCallback(BaseCallback):
                 print(f"[curriculum] step {self.num_timesteps}: distance threshold -> {self.threshold:.4f} m")
         self.logger.record("train/distance_threshold", self.threshold)
         return True
+
+
+def _check_real(name: str, value: object) -> None:
+    """A finite real number (a YAML typo such as ``initial: fifty`` would fail later, unnamed)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")

@@ -187,3 +187,22 @@ def test_run_curves_refuse_a_broken_monitor_file(tmp_path, content, message):
     (tmp_path / "0.monitor.csv").write_text(content)
     with pytest.raises(ValueError, match=message):
         read_run(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        ({"initial": "fifty"}, TypeError, r"initial must be a number, got str 'fifty'"),
+        ({"final": float("nan")}, ValueError, r"final must be finite"),
+        ({"final": 0.1, "initial": 0.05}, ValueError, r"need 0 < final <= initial"),
+        ({"factor": 1.5}, ValueError, r"factor must be in \(0, 1\)"),
+        ({"success_rate": None}, TypeError, r"success_rate must be a number, got NoneType"),
+        ({"window": 2.5}, TypeError, r"window must be an integer, got float 2\.5"),
+        ({"window": 0}, ValueError, r"window must be >= 1"),
+    ],
+)
+def test_curriculum_callback_refuses_bad_settings(kwargs, error, message):
+    from sb3_cher.training import ThresholdCurriculumCallback
+
+    with pytest.raises(error, match=message):
+        ThresholdCurriculumCallback(**kwargs)
