@@ -93,6 +93,34 @@ def _option_value(argv: Sequence[str], names: tuple[str, ...]) -> tuple[int, int
     return found
 
 
+def _store_dict_option(argv: Sequence[str], names: tuple[str, ...]) -> dict[str, Any]:
+    """The ``key:value`` items of an rl_zoo3 dict option (``--hyperparams``, ``--env-kwargs``), evaluated
+    as rl_zoo3's ``StoreDict`` will (Python expressions in the namespace of ``rl_zoo3.utils``), so a bad
+    value is refused here, naming it, rather than as a ``NameError`` inside rl_zoo3's parser."""
+    import rl_zoo3.utils
+
+    values: dict[str, Any] = {}
+    i = 0
+    while i < len(argv):
+        if argv[i] not in names:
+            i += 1
+            continue
+        option, i = argv[i], i + 1
+        while i < len(argv) and not argv[i].startswith("-"):
+            key, colon, raw = argv[i].partition(":")
+            if not colon:
+                raise ValueError(f"{option} item {argv[i]!r} is not of the form key:value")
+            try:
+                values[key] = eval(raw, dict(vars(rl_zoo3.utils)))  # what rl_zoo3 does with it next
+            except Exception as err:
+                raise ValueError(
+                    f"{option} {argv[i]!r}: rl_zoo3 cannot evaluate the value {raw!r} "
+                    f"({type(err).__name__}: {err}); strings need quotes, e.g. key:\"'text'\""
+                ) from None
+            i += 1
+    return values
+
+
 def resolve_conf_file(conf_file: str | None, algo: str) -> str | None:
     """Return the config file ``sb3-cher train`` uses.
 
@@ -154,10 +182,13 @@ def train_main(argv: Sequence[str]) -> int:
         known.trained_agent.endswith(".zip") and os.path.isfile(known.trained_agent)
     ):
         raise ValueError(f"--trained-agent {known.trained_agent!r} is not a model .zip file")
+    overrides = _store_dict_option(argv, ("-params", "--hyperparams"))
+    check_env_kwargs(known.env, _store_dict_option(argv, ("--env-kwargs",)))
+    check_env_kwargs(known.env, _store_dict_option(argv, ("--eval-env-kwargs",)))
     conf_file = resolve_conf_file(known.conf_file, known.algo)
     if conf_file is not None:
         if conf_file.endswith((".yml", ".yaml")):
-            validate_zoo_config(conf_file, known.algo, known.env)
+            validate_zoo_config(conf_file, known.algo, known.env, overrides=overrides)
         span = _option_value(argv, ("-conf", "--conf-file"))
         if span is not None:
             del argv[span[0] : span[1]]

@@ -254,13 +254,20 @@ def _policy_kwargs(value: Any, where: str) -> dict[str, Any] | None:
     return None  # another expression: rl_zoo3 evaluates it, its errors are its own
 
 
-def validate_zoo_config(conf_file: str, algo: str, env_id: str) -> dict[str, Any]:
+def validate_zoo_config(
+    conf_file: str, algo: str, env_id: str, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Check every key of a zoo entry before rl_zoo3 turns a typo into a deep ``TypeError``.
 
-    :return: the entry's hyperparameters.
-    :raises ValueError: naming an unknown key and the valid ones.
+    Checked: the keys (each an rl_zoo3 key or a constructor argument of the algorithm), the keys rl_zoo3
+    needs, the types of the plainly annotated arguments (``int``, ``float``, ``bool``, ``str``) and the
+    keys of ``policy_kwargs``.
+
+    :param overrides: values that replace the file's (``sb3-cher train --hyperparams``).
+    :return: the entry's hyperparameters (with the overrides).
+    :raises ValueError: naming the file, the entry and the problem (an unknown key with the valid ones).
     """
-    hyperparams = load_zoo_config(conf_file, env_id)
+    hyperparams = {**load_zoo_config(conf_file, env_id), **(overrides or {})}
     algo_cls = algorithm_class(algo)
     where = f"{conf_file} [{env_id}]"
     accepted = _constructor_parameters(algo_cls)

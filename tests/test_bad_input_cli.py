@@ -117,6 +117,13 @@ CLI_ROWS = [
     ([*TRAIN, "--conf-file", "{policy_kwargs}"], r"unknown policy_kwargs key\(s\) \['net_arc'\].*net_arch"),
     ([*TRAIN, "--conf-file", "{no_n_timesteps}"], r"lacks the key\(s\) \['n_timesteps'\]"),
     ([*TRAIN, "--conf-file", "missing.yml"], r"config file 'missing\.yml' does not exist.*cher\.yml"),
+    ([*TRAIN, "--hyperparams", "learning_starts:fifty"], r"--hyperparams 'learning_starts:fifty': rl_zoo3"),
+    ([*TRAIN, "--hyperparams", "learning_starts:'fifty'"], r"learning_starts must be int, got str 'fifty'"),
+    (
+        [*TRAIN, "--hyperparams", "learning_starts"],
+        r"--hyperparams item 'learning_starts' is not of the form",
+    ),
+    ([*TRAIN, "--env-kwargs", "foo:1"], r"takes no option\(s\) \['foo'\]"),
     (
         [*TRAIN, "--trained-agent", "/nonexistent/model.zip"],
         r"--trained-agent '/nonexistent/model\.zip' is not",
