@@ -39,14 +39,22 @@ print("ok")
 """
 
 
+#: What a copy without git leaves out (the .gitignore's build outputs and environments).
+NOT_SOURCES = (".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", "_build", "logs", "runs")
+
+
 def _source_copy(destination: Path) -> Path:
     """The checkout's files (tracked, and untracked but not ignored) copied to ``destination``."""
-    listed = subprocess.run(
-        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-        cwd=REPO,
-        capture_output=True,
-        check=True,
-    ).stdout.decode()
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+            cwd=REPO,
+            capture_output=True,
+            check=True,
+        ).stdout.decode()
+    except (OSError, subprocess.CalledProcessError):  # no git, or not a git checkout
+        shutil.copytree(REPO, destination, ignore=shutil.ignore_patterns(*NOT_SOURCES))
+        return destination
     for name in filter(None, listed.split("\0")):
         source = REPO / name
         if source.is_file():  # a tracked file deleted in the working tree is skipped
