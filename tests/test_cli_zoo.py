@@ -174,3 +174,18 @@ def test_train_checkpoint_resume_and_eval(tmp_path, capsys):
     stats = json.loads(out_json.read_text())["stats"]
     assert stats["episodes"] == 3 and 0.0 <= stats["success_rate"] <= 1.0
     assert os.path.getsize(out_json) > 0
+
+
+def test_conf_file_resolves_to_shipped_configs_outside_the_repository(tmp_path, monkeypatch):
+    from sb3_cher.cli import resolve_conf_file
+
+    monkeypatch.chdir(tmp_path)  # no zoo_configs/ here
+    assert resolve_conf_file(None, "cher") == str(CONFIG_DIR / "cher.yml")
+    assert resolve_conf_file(None, "ppo") is None  # nothing shipped: rl_zoo3's own hyperparams/ppo.yml
+    assert resolve_conf_file("zoo_configs/her_rc.yml", "cher") == str(CONFIG_DIR / "her_rc.yml")
+    assert resolve_conf_file("cher_random_start.yml", "cher") == str(CONFIG_DIR / "cher_random_start.yml")
+    (tmp_path / "mine.yml").write_text("{}")
+    assert resolve_conf_file("mine.yml", "cher") == "mine.yml"  # a file of that name wins
+    assert resolve_conf_file("json", "cher") == "json"  # an importable module: rl_zoo3's Python format
+    with pytest.raises(ValueError, match="config file 'nope.yml' does not exist.*her_rc.yml"):
+        resolve_conf_file("nope.yml", "cher")
