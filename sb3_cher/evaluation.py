@@ -138,6 +138,12 @@ def evaluate(
         ``docs/guides/training.md``: one thread 4.6-7.7x the ``predict`` rate of two on a loaded
         2-core machine).
     """
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(
+            f"policy must have a predict(obs, deterministic=True) method, got {type(policy).__name__}"
+        )
+    if env_id not in gym.registry:
+        raise ValueError(f"unknown env ID {env_id!r}; is the package that registers it imported?")
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:

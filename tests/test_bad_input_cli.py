@@ -213,3 +213,26 @@ def test_curriculum_callback_refuses_bad_settings(kwargs, error, message):
 
     with pytest.raises(error, match=message):
         ThresholdCurriculumCallback(**kwargs)
+
+
+class _ZeroPolicy:
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return observation["desired_goal"] * 0.0, None
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        ({"policy": object()}, TypeError, r"policy must have a predict\(obs, deterministic=True\) method"),
+        ({"env_id": "NoSuchEnv-v0"}, ValueError, r"unknown env ID 'NoSuchEnv-v0'"),
+        ({"n_episodes": 2.5}, ValueError, r"n_episodes must be an integer >= 1, got 2\.5"),
+        ({"seed": True}, ValueError, r"seed must be an integer >= 0, got True"),
+        ({"num_threads": -2}, ValueError, r"num_threads must be None or an integer >= 1"),
+    ],
+)
+def test_evaluate_refuses_bad_arguments(kwargs, error, message):
+    from sb3_cher.evaluation import evaluate
+
+    arguments = {"policy": _ZeroPolicy(), "env_id": POINT, "n_episodes": 1, "seed": 0, **kwargs}
+    with pytest.raises(error, match=message):
+        evaluate(arguments.pop("policy"), arguments.pop("env_id"), progress=False, **arguments)
