@@ -30,6 +30,10 @@ CENTER_SOURCES = ("true", "estimated")
 #: and they became keyframes (orientation error 8 deg for the rest of the episode), 5 deg rejects them
 #: (1.2-1.9 deg). Good estimates are within about 1 deg of the prediction, flips 180 deg off.
 TRACKING_GATE_DEG = 5.0
+#: Rejections in a row after which the env's predictor may re-lock (``TargetPredictor(relock_after=)``):
+#: with the tight gate, one wrong estimate that got through shifts the prediction enough to reject the
+#: good ones after it; measured on the same episode, 10 kept them out for 10 steps, 4 for 4.
+TRACKING_RELOCK_AFTER = 4
 #: ``"lidar"``: ray-cast partial views from the servicer's LiDAR; ``"full_surface"``: the paper's idealised
 #: uniform samples of the whole surface.
 SCAN_MODES = ("lidar", "full_surface")
@@ -237,7 +241,11 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.estimate_gate_deg = estimate_gate_deg
         self.prediction_method = prediction_method
         self.prediction_horizon = int(prediction_horizon)
-        self.predictor_kwargs = {"gate_deg": estimate_gate_deg, **dict(predictor_kwargs or {})}
+        self.predictor_kwargs = {
+            "gate_deg": estimate_gate_deg,
+            "relock_after": TRACKING_RELOCK_AFTER,
+            **dict(predictor_kwargs or {}),
+        }
         self.tracker_kwargs = dict(tracker_kwargs or {})
         self.cloud_points = int(cloud_points)
         self.cloud_noise = float(cloud_noise)

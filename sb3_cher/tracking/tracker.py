@@ -184,6 +184,10 @@ class TargetTracker:
         a registration across more than about 45 deg can fit a symmetric copy as well as the truth
         (measured: 87 deg off with fitness 0.99 against a keyframe 60 deg away), and the fit alone
         would never ask for a new keyframe.
+    :param keyframe_deviation_deg: only an estimate within this (deg) of the predicted rotation may
+        become a keyframe (a keyframe passes its error on to every later scan registered against it:
+        measured on the demo's episode, one 5.7 deg estimate after a face-on view of a plate became a
+        keyframe and came back once a turn).
     :param reacquire_after: dropped scans in a row after which the prediction no longer starts ICP and
         the estimator's global estimate (``init=None``) is asked for.
     :param max_keyframes: keyframes kept (the first is never dropped).
@@ -204,6 +208,7 @@ class TargetTracker:
         min_fitness: float = 0.3,
         keyframe_fitness: float = 0.6,
         keyframe_spacing_deg: float = 20.0,
+        keyframe_deviation_deg: float = 2.0,
         reacquire_after: int = 3,
         max_keyframes: int = 64,
         global_estimator: Any = None,
@@ -241,6 +246,9 @@ class TargetTracker:
         if not (np.isfinite(keyframe_spacing_deg) and 0 < keyframe_spacing_deg < 180):
             raise ValueError(f"keyframe_spacing_deg must be in (0, 180), got {keyframe_spacing_deg!r}")
         self.keyframe_spacing = np.deg2rad(float(keyframe_spacing_deg))
+        if not (np.isfinite(keyframe_deviation_deg) and keyframe_deviation_deg > 0):
+            raise ValueError(f"keyframe_deviation_deg must be > 0, got {keyframe_deviation_deg!r}")
+        self.keyframe_deviation_deg = float(keyframe_deviation_deg)
         self.reacquire_after = int(reacquire_after)
         self.max_keyframes = int(max_keyframes)
         # Built now, so that bad predictor settings fail at construction, not at the first scan.
@@ -396,7 +404,10 @@ class TargetTracker:
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
             nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
-            if fitness < self.keyframe_fitness or nearest > self.keyframe_spacing:
+            # A keyframe passes its error on to every scan registered against it, turn after turn:
+            # only estimates close to the prediction become keyframes.
+            trusted = not outcome.deviation_deg > self.keyframe_deviation_deg
+            if trusted and (fitness < self.keyframe_fitness or nearest > self.keyframe_spacing):
                 self._add_keyframe(cloud, orientation)
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
 
