@@ -15,6 +15,7 @@ from sb3_cher.demo import demo_main
     "argv, message",
     [
         (["--rotation-source", "lidar"], "unknown --rotation-source"),
+        (["--scan", "camera"], "unknown --scan"),
         (["--spin-rate", "-1"], "--spin-rate"),
         (["--frame-drop", "1.5"], "--frame-drop"),
         (["--steps", "500"], "at most 200"),
@@ -35,11 +36,17 @@ def test_demo_writes_report_plots_and_gif_and_survives_failed_scans(tmp_path, ca
     assert cli_main(argv) == 0
     printed = capsys.readouterr().out
     assert "spin axis" in printed and "Success:" in printed and str(out.resolve()) in printed
+    # The report says what ran: the learned estimator on LiDAR views, and where the estimates came from.
+    assert "Perception: LiDAR scans" in printed and "PoseEstimator.pretrained('hybrid')" in printed
+    assert "from ICP" in printed and "network calls" in printed and "scans dropped out" in printed
     for name in ("report.md", "report.json", "errors.png", "snapshots.png", "tracking.gif"):
         assert (out / name).stat().st_size > 500, name
     record = json.loads((out / "report.json").read_text())
     assert len(record["e1"]) == len(record["e2"]) == 16
     assert record["metrics"]["failed_estimates"] >= 1  # reported, not fatal
+    counts = record["estimates"]
+    assert counts["dropouts"] >= 1 and counts["icp_estimates"] + counts["network_estimates"] >= 8
+    assert f"{counts['dropouts']} scans dropped out" in printed
     # Even with failed scans, the estimated spin is close to the truth after 0.8 s.
     assert record["spin_rate_true"] == pytest.approx(2.0)
     assert record["spin_rate_estimate"] == pytest.approx(2.0, rel=0.05)
