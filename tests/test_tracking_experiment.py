@@ -132,3 +132,24 @@ def test_experiment_writes_table_plot_and_json(tmp_path):
     assert cher["failed_estimates"] == 0
     assert cher["axis_error_deg"] < 2.0 and cher["rate_error_pct"] < 5.0
     assert np.isfinite(cher["mean_second_half"]) and cher["bound"] >= 0.1
+
+
+def test_each_speed_takes_its_best_horizon_of_the_sweep_on_the_selection_seeds(tmp_path):
+    argv = ["--speeds", "0.5", "3.0", "--steps", "20", "--horizons", "1", "3", "--seeds", "1"]
+    argv += [
+        "--selection-seeds",
+        "1",
+        "--rotation-source",
+        "true",
+        "--output",
+        str(tmp_path),
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    record = json.loads((tmp_path / "tracking.json").read_text())
+    sweep = record["sweep"]
+    for speed, chosen in record["horizon_by_speed"].items():
+        best = min(("1", "3"), key=lambda h, speed=speed: sweep[h][speed]["mean_second_half"])
+        assert chosen == int(best)
+    assert record["selection_seeds"] == [100] and record["seeds"] == [1000]
+    assert "selection seeds 100..100" in (tmp_path / "tracking.md").read_text()

@@ -95,7 +95,13 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=None, help="steps per episode (default 200; quick 60)")
     parser.add_argument("--horizon", type=int, default=None, help="prediction horizon; skips the sweep")
     parser.add_argument(
-        "--horizons", type=int, nargs="+", default=[1, 2, 3, 4], help="horizons of the sweep (1: paper)"
+        "--horizons", type=int, nargs="+", default=[1, 2, 3, 4, 5], help="horizons of the sweep (1: paper)"
+    )
+    parser.add_argument(
+        "--one-horizon",
+        dest="horizon_per_speed",
+        action="store_false",
+        help="one horizon for every speed (default: each speed its best of the sweep)",
     )
     parser.add_argument(
         "--rotation-source",
@@ -280,18 +286,28 @@ def main(argv: Sequence[str]) -> int:
         )
     else:
         horizon = args.horizon
+    # The policy lags more behind a faster target: with --horizon-per-speed each speed takes its own
+    # best horizon of the sweep (a schedule of the spin rate, which the tracker estimates).
+    by_speed = {w: horizon for w in args.speeds}
+    if sweep and args.horizon_per_speed:
+        by_speed = {
+            w: min(sweep, key=lambda h, w=w: sweep_rows[h][w]["mean_second_half"]) for w in args.speeds
+        }
 
-    # 2. The experiment at the chosen horizon, plus CHER with exact rotations (the pose share).
+    # 2. The experiment at the chosen horizons, plus CHER with exact rotations (the pose share).
+    def run_all(controller: str, source: str) -> dict[float, list[EpisodeTrace]]:
+        out: dict[float, list[EpisodeTrace]] = {}
+        for h in sorted(set(by_speed.values())):
+            speeds = [w for w in args.speeds if by_speed[w] == h]
+            out.update(_run_cells(controller, h, source, speeds, seeds, args.steps, bar, env_kwargs))
+        return {w: out[w] for w in args.speeds}
+
     cells: dict[str, dict[float, list[EpisodeTrace]]] = {}
     for name in args.controllers:
-        cells[name] = _run_cells(
-            name, horizon, args.rotation_source, args.speeds, seeds, args.steps, bar, env_kwargs
-        )
+        cells[name] = run_all(name, args.rotation_source)
     if "cher" in args.controllers and args.rotation_source != "true":
         # The same evaluated seeds with exact rotations: the pose estimate's share of the error.
-        cells["cher/true"] = _run_cells(
-            "cher", horizon, "true", args.speeds, seeds, args.steps, bar, env_kwargs
-        )
+        cells["cher/true"] = run_all("cher", "true")
     bar.close()
     metrics = {
         name: {w: _mean_metrics(by_speed[w], threshold) for w in args.speeds}
@@ -301,10 +317,11 @@ def main(argv: Sequence[str]) -> int:
 
     if "cher" in cells:
         _plot(out / "tracking.png", cells, metrics, args.speeds)
-    lines = _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance)
+    lines = _report(args, argv, horizon, by_speed, sweep_rows, metrics, elapsed, provenance)
     (out / "tracking.md").write_text("\n".join(lines) + "\n")
     payload = {
         "horizon": horizon,
+        "horizon_by_speed": {str(w): h for w, h in by_speed.items()},
         "rotation_source": args.rotation_source,
         "seeds": seeds,
         "selection_seeds": selection,
@@ -322,7 +339,7 @@ def main(argv: Sequence[str]) -> int:
     return 0
 
 
-def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> list[str]:
+def _report(args, argv, horizon, by_speed, sweep_rows, metrics, elapsed, provenance) -> list[str]:
     lines = ["# Tracking target points on a spinning satellite (Fig. 5b)", ""]
     lines += provenance(
         "tracking",
@@ -340,7 +357,11 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
                 "from the prediction, the network when that fit is poor or on re-acquisition); predictor "
                 "`spin`, centre from the registrations' transforms"
             ),
-            "Prediction horizon": f"{horizon} step(s)"
+            "Prediction horizon": (
+                f"{horizon} step(s)"
+                if len(set(by_speed.values())) == 1
+                else ", ".join(f"{by_speed[w]} at {w} rad/s" for w in args.speeds)
+            )
             + (
                 f" (chosen by the sweep below, on the selection seeds {SELECTION_FIRST_SEED}.."
                 f"{SELECTION_FIRST_SEED + args.selection_seeds - 1})"
@@ -356,18 +377,25 @@ def _report(args, argv, horizon, sweep_rows, metrics, elapsed, provenance) -> li
             "## Prediction horizon (CHER, exact rotations)",
             "",
             "Mean $e_1 + e_2$ (m) over the second half of the selection seeds' episodes; "
-            "`rotation_source='true'`, so only the prediction and the policy's lag matter. The best "
-            "horizon (lowest mean over speeds) is used below.",
+            "`rotation_source='true'`, so only the prediction and the policy's lag matter. "
+            + (
+                "Each speed uses its best horizon (bold) below."
+                if args.horizon_per_speed
+                else "The best horizon (lowest mean over speeds) is used below."
+            ),
             "",
             "| horizon | " + " | ".join(f"{w} rad/s" for w in args.speeds) + " |",
             "|---|" + "---|" * len(args.speeds),
         ]
         for h, rows in sweep_rows.items():
             mark = " (paper)" if h == 1 else ""
-            mark += " **chosen**" if h == horizon else ""
-            lines.append(
-                f"| {h}{mark} | " + " | ".join(_fmt(rows[w]["mean_second_half"]) for w in args.speeds) + " |"
-            )
+            mark += " **chosen**" if h == horizon and not args.horizon_per_speed else ""
+
+            def cell(w: float, h: int = h, rows: dict = rows) -> str:
+                text = _fmt(rows[w]["mean_second_half"])
+                return f"**{text}**" if args.horizon_per_speed and by_speed[w] == h else text
+
+            lines.append(f"| {h}{mark} | " + " | ".join(cell(w) for w in args.speeds) + " |")
         lines.append("")
     lines += [
         "## Tracking error and convergence",
