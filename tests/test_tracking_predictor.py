@@ -428,3 +428,25 @@ def test_bad_gate_and_consensus_settings_are_refused():
         TargetPredictor(DT, consensus=0)
     with pytest.raises(ValueError, match="relock_after"):
         TargetPredictor(DT, consensus=3, relock_after=2)
+
+
+def test_transform_center_estimator_finds_the_centre_off_the_axis():
+    """t = (I - R) c for rotations about the centre: the radial part of c is found, the axial part stays
+    at the prior (unobservable, and irrelevant)."""
+    from sb3_cher.tracking import TransformCenterEstimator
+
+    rng = np.random.default_rng(3)
+    centre, axis = np.array([0.9, 0.1, 0.4]), np.array([0.2, 1.0, 0.1]) / np.linalg.norm([0.2, 1.0, 0.1])
+    prior = centre + np.array([0.12, -0.05, 0.08])  # a partial view's centroid, far off
+    estimator = TransformCenterEstimator(prior)
+    np.testing.assert_allclose(estimator.center, prior)
+    for k in range(1, 40):
+        rot = exp_map(axis * 0.1 * k)
+        estimator.add(rot, (np.eye(3) - rot) @ centre + rng.normal(scale=0.001, size=3))
+    error = estimator.center - centre
+    assert np.linalg.norm(error - (error @ axis) * axis) < 0.002
+    assert abs((estimator.center - prior) @ axis) < 0.01  # along the axis: still the prior's
+    with pytest.raises(ValueError, match="translation"):
+        estimator.add(np.eye(3), np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="prior_weight"):
+        TransformCenterEstimator(prior, prior_weight=0.0)

@@ -495,3 +495,9 @@ __all__ = [
     "make_tracking_env",
     "run_tracking_episode",
 ]
+
+
+if __name__ == "__main__":  # python -m sb3_cher.experiments.tracking, as sb3-cher experiment tracking
+    import sys
+
+    raise SystemExit(main(sys.argv[1:]))
