@@ -383,3 +383,126 @@ def normalize_pair_kernel(
         for cloud in out:
             cloud[:, :3] /= scale
     return out[0], out[1], scale
+
+
+@_jit
+def _weighted_procrustes(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation minimising ``sum_i w_i |R s_i + t - t_i|^2`` (weights sum to 1)."""
+    source_mean, target_mean = np.zeros(3), np.zeros(3)
+    for i in range(source.shape[0]):
+        source_mean += weights[i] * source[i]
+        target_mean += weights[i] * target[i]
+    covariance = np.zeros((3, 3))
+    for i in range(source.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                covariance[r, c] += (
+                    weights[i] * (target[i, r] - target_mean[r]) * (source[i, c] - source_mean[c])
+                )
+    u, _, vh = np.linalg.svd(covariance)
+    if np.linalg.det(u @ vh) < 0:  # a reflection: flip the axis of the smallest singular value
+        u[:, 2] = -u[:, 2]
+    rotation = u @ vh
+    return rotation, target_mean - rotation @ source_mean
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def refine_alignment_kernel(
+    points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
+    similarity: np.ndarray, point_logits: np.ndarray, starts: np.ndarray,
+    alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray, slack: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The learned alignment iterations of :func:`sb3_cher.perception.pointnet.refine_alignment` for one
+    pair from each of ``H`` starting rotations ``starts`` ``(H, 3, 3)`` (translation 0), in float64:
+    ``(last rotations (H, 3, 3), inlier mass (H,))``. ``alpha``, ``beta``, ``gamma`` are the
+    iterations' (already exponentiated) weights, ``slack`` their slack logits; ``similarity`` ``(N, M)``
+    the descriptor products, ``point_logits`` ``(N,)`` the per-point weight logits."""
+    count_a, count_b = points_a.shape[0], points_b.shape[0]
+    count = starts.shape[0]
+    out_rotation = np.empty((count, 3, 3))
+    out_mass = np.empty(count)
+    prior = np.exp(point_logits - point_logits.max())
+    prior /= prior.sum()
+    bx, by, bz = points_b[:, 0].copy(), points_b[:, 1].copy(), points_b[:, 2].copy()
+    nx, ny, nz = normals_b[:, 0].copy(), normals_b[:, 1].copy(), normals_b[:, 2].copy()
+    logits = np.empty(count_b)
+    matched = np.empty((count_a, 3))
+    mass = np.empty(count_a)
+    weights = np.empty(count_a)
+    for h in range(count):
+        rotation = starts[h].copy()
+        translation = np.zeros(3)
+        for k in range(alpha.shape[0]):
+            a_k, b_k, g_k, s_k = alpha[k], beta[k], gamma[k], slack[k]
+            for i in range(count_a):
+                # The moved point and its turned normal, as scalars (no small-array allocations).
+                px = (
+                    rotation[0, 0] * points_a[i, 0]
+                    + rotation[0, 1] * points_a[i, 1]
+                    + rotation[0, 2] * points_a[i, 2]
+                    + translation[0]
+                )
+                py = (
+                    rotation[1, 0] * points_a[i, 0]
+                    + rotation[1, 1] * points_a[i, 1]
+                    + rotation[1, 2] * points_a[i, 2]
+                    + translation[1]
+                )
+                pz = (
+                    rotation[2, 0] * points_a[i, 0]
+                    + rotation[2, 1] * points_a[i, 1]
+                    + rotation[2, 2] * points_a[i, 2]
+                    + translation[2]
+                )
+                qx = (
+                    rotation[0, 0] * normals_a[i, 0]
+                    + rotation[0, 1] * normals_a[i, 1]
+                    + rotation[0, 2] * normals_a[i, 2]
+                )
+                qy = (
+                    rotation[1, 0] * normals_a[i, 0]
+                    + rotation[1, 1] * normals_a[i, 1]
+                    + rotation[1, 2] * normals_a[i, 2]
+                )
+                qz = (
+                    rotation[2, 0] * normals_a[i, 0]
+                    + rotation[2, 1] * normals_a[i, 1]
+                    + rotation[2, 2] * normals_a[i, 2]
+                )
+                row = similarity[i]
+                top = s_k
+                for j in range(count_b):
+                    dx, dy, dz = px - bx[j], py - by[j], pz - bz[j]
+                    value = (
+                        a_k * row[j]
+                        - b_k * (dx * dx + dy * dy + dz * dz)
+                        + g_k * (qx * nx[j] + qy * ny[j] + qz * nz[j])
+                    )
+                    logits[j] = value
+                    top = max(top, value)
+                slack_share = math.exp(s_k - top)
+                total = slack_share
+                mx = my = mz = 0.0
+                for j in range(count_b):
+                    gap = logits[j] - top
+                    if gap > -30.0:  # exp(-30) ~ 1e-13 of the largest term: nothing to add
+                        e = math.exp(gap)
+                        total += e
+                        mx += e * bx[j]
+                        my += e * by[j]
+                        mz += e * bz[j]
+                matched_share = 1.0 - slack_share / total
+                mass[i] = matched_share
+                scale = 1.0 / (total * max(matched_share, 1e-6))
+                matched[i, 0], matched[i, 1], matched[i, 2] = mx * scale, my * scale, mz * scale
+            weight_sum = 0.0
+            for i in range(count_a):
+                weights[i] = mass[i] * prior[i]
+                weight_sum += weights[i]
+            weights /= max(weight_sum, 1e-9)
+            rotation, translation = _weighted_procrustes(points_a, matched, weights)
+        out_rotation[h] = rotation
+        out_mass[h] = mass.mean()
+    return out_rotation, out_mass

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sb3_cher.perception.kernels import point_pair_features_kernel
+from sb3_cher.perception.kernels import point_pair_features_kernel, refine_alignment_kernel
 from sb3_cher.perception.rotations import project_to_so3
 
 
@@ -605,9 +605,12 @@ class InferenceRotationNet:
                     model.match_weight.bias.detach().clone(),
                 ),
             }
-        self.refinement: tuple[torch.Tensor, ...] | None = None
+        self.refinement: tuple[np.ndarray, ...] | None = None
         if cfg.refine_iterations > 0:
-            self.refinement = tuple(p.detach().clone() for p in model.refinement_parameters())
+            log_alpha, log_beta, log_gamma, slack = (
+                p.detach().double().numpy().copy() for p in model.refinement_parameters()
+            )
+            self.refinement = (np.exp(log_alpha), np.exp(log_beta), np.exp(log_gamma), slack)
         self.latent = _fold_layers(model.latent)
         self.rotation_head = _fold_layers(model.rotation_head)
         self.classifier = _fold_layers(model.classifier) if model.classifier is not None else None
@@ -667,8 +670,23 @@ class InferenceRotationNet:
     def _refined(
         self, cloud_a, cloud_b, head, covariance, matching
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The alignment iterations from every starting pose, compiled
+        (:func:`~sb3_cher.perception.kernels.refine_alignment_kernel`, one pair at a time): at batch 1
+        the dozens of small tensor operations per iteration cost several times the arithmetic.
+        ``([last rotations (B, H, 3, 3)], inlier mass (B, H))``."""
         starts = _starts(head, covariance, self.config.refine_hypotheses, _project_so3_inference)
-        return refine_from_starts(cloud_a, cloud_b, matching, starts, self.refinement)
+        similarity, point_logits = matching
+        double = [x.double().numpy() for x in (cloud_a, cloud_b, similarity, point_logits, starts)]
+        a, b, similarity, point_logits, starts = double
+        rotations = np.empty(starts.shape)
+        mass = np.empty(starts.shape[:2])
+        for i in range(len(a)):
+            rotations[i], mass[i] = refine_alignment_kernel(
+                np.ascontiguousarray(a[i, :, :3]), np.ascontiguousarray(a[i, :, 3:6]),
+                np.ascontiguousarray(b[i, :, :3]), np.ascontiguousarray(b[i, :, 3:6]),
+                similarity[i], point_logits[i], starts[i], *self.refinement,
+            )  # fmt: skip
+        return [torch.from_numpy(rotations).to(head.dtype)], torch.from_numpy(mass)
 
     def __call__(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
