@@ -34,6 +34,13 @@ TRACKING_GATE_DEG = 5.0
 #: with the tight gate, one wrong estimate that got through shifts the prediction enough to reject the
 #: good ones after it; measured on the same episode, 10 kept them out for 10 steps, 4 for 4.
 TRACKING_RELOCK_AFTER = 4
+#: Agreeing first estimates the env's predictor waits for (``TargetPredictor(consensus=)``). At 3 rad/s
+#: the satellite turns 8.6 deg per step and registrations against the first scan degrade within a few
+#: steps (fit 0.91, 0.74, 0.59 at steps 1-3 of a development episode, seed 200, none of the
+#: experiment's): waiting for 3 let a quarter-turn copy win at step 10, 2 locked at step 3 (0.5 deg).
+#: A flip among the first estimates is no candidate motion: seen as a rate it is a half turn over the
+#: steps since the reset, beyond ``max_step_deg`` (45 deg per step) for the first 4 steps.
+TRACKING_CONSENSUS = 2
 #: ``"lidar"``: ray-cast partial views from the servicer's LiDAR; ``"full_surface"``: the paper's idealised
 #: uniform samples of the whole surface.
 SCAN_MODES = ("lidar", "full_surface")
@@ -244,6 +251,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.predictor_kwargs = {
             "gate_deg": estimate_gate_deg,
             "relock_after": TRACKING_RELOCK_AFTER,
+            "consensus": TRACKING_CONSENSUS,
             **dict(predictor_kwargs or {}),
         }
         self.tracker_kwargs = dict(tracker_kwargs or {})

@@ -273,6 +273,7 @@ class TargetTracker:
         self.predictor.reset(self._targets0, self.center)
         self._keyframes = [_Keyframe(scan, np.eye(3))]
         self._last_keyframe = 0
+        self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
         self.network_calls = 0
         self.icp_estimates = 0
         self.network_estimates = 0
@@ -393,6 +394,7 @@ class TargetTracker:
         outcome = self.predictor.update(
             orientation, observed_points=observed_points, center=center, relative_to="reset"
         )
+        self._provisional = (self.predictor.steps, orientation) if outcome.status == "pending" else None
         gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
@@ -422,8 +424,11 @@ class TargetTracker:
         prediction."""
         predictor = self.predictor
         if not predictor.ready:
+            # Before the consensus, the last held-back estimate, carried on at its own rate, starts ICP:
+            # at 3 rad/s the scan is 34 deg from the first one after 4 steps, too far for ICP from the
+            # identity (measured: a quarter-turn copy won the consensus without this).
             index = self._last_keyframe
-            return index, self._register(self.estimator, index, cloud, None, viewpoint)
+            return index, self._register(self.estimator, index, cloud, self._provisional_guess(), viewpoint)
         predicted = predictor.predicted_orientation(1)
         if predictor.consecutive_coasts >= self.reacquire_after:
             index = self._last_keyframe
@@ -439,6 +444,16 @@ class TargetTracker:
         )
         init = predicted @ self._keyframes[index].orientation.T
         return index, self._register(self.estimator, index, cloud, init, viewpoint)
+
+    def _provisional_guess(self) -> np.ndarray | None:
+        """The rotation since the reset that the last held-back estimate implies for this step."""
+        if self._provisional is None:
+            return None
+        step, rotation = self._provisional
+        rate = log_map(rotation) / step  # per step
+        if np.linalg.norm(rate) > self.predictor.max_step:
+            return None
+        return exp_map(rate * (self.predictor.steps + 1))
 
     def _register(
         self, estimator: Any, index: int, cloud: np.ndarray, init: np.ndarray | None, viewpoint
