@@ -27,10 +27,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sb3_cher.perception.objects import Mesh
-from sb3_cher.perception.preprocess import estimate_normals
 from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle, rotation_angle
 from sb3_cher.perception.sampling import normalize_pair, sample_surface, transform_cloud
-from sb3_cher.perception.views import ViewConfig, render_view
+from sb3_cher.perception.views import ViewConfig, view_pair_returns
 
 
 def rotations_in_bin(low_deg: float, high_deg: float, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -132,20 +131,7 @@ def view_pair_with_truth(
     rotation = np.asarray(relative_rotation, dtype=np.float64)
     if rotation.shape != (3, 3):
         raise ValueError(f"relative_rotation must be (3, 3), got shape {rotation.shape}")
-    surface = sample_surface(mesh, config.surface_samples, rng)
-    base = random_rotations(1, rng)[0]
-    for _ in range(8):
-        direction = rng.normal(size=3)
-        a = render_view(surface, base, direction, config, rng, noise_std)
-        b = render_view(surface, rotation @ base, direction, config, rng, noise_std)
-        if min(len(a), len(b)) >= config.min_returns:
-            break
-    else:
-        raise ValueError(f"{mesh.name}: fewer than {config.min_returns} returns from 8 view directions")
-    sensor = config.distance * direction / np.linalg.norm(direction)
-    returns_b = estimate_normals(b, viewpoint=sensor)
-    a = _thin(estimate_normals(a, viewpoint=sensor), num_points, rng)
-    b = _thin(returns_b, num_points, rng)
+    a, b, returns_b = view_pair_returns(mesh, rotation, rng, num_points, noise_std, config)
     centroid_a, centroid_b = a[:, :3].mean(axis=0), b[:, :3].mean(axis=0)
     cloud_a, cloud_b, scale = normalize_pair(a, b, unit_normals=True)
     surface_b = returns_b.copy()

@@ -53,6 +53,11 @@ class PointNetConfig:
         (:func:`refine_alignment`; 0: the first estimate is the output). Needs ``correspondence``.
     :param refine_hypotheses: starting poses the iterations run from at inference (the first estimate,
         the correspondence branch's own estimate, the identity; the best-scoring result is the output).
+    :param refine_extra_iterations: iterations appended at inference (not trained): copies of the last
+        trained one with its distance weight ``beta`` times ``refine_extra_beta_factor``, a sharper,
+        more local matching that closes the last degree (RPM-Net likewise runs more iterations at test
+        time than in training). See ``docs/modules/perception.md`` for how 4 and 4.0 were chosen.
+    :param refine_extra_beta_factor: see ``refine_extra_iterations``.
     """
 
     in_channels: int = 6
@@ -66,6 +71,8 @@ class PointNetConfig:
     descriptor_channels: tuple[int, ...] = (32, 128, 64)
     refine_iterations: int = 0
     refine_hypotheses: int = 3
+    refine_extra_iterations: int = 4
+    refine_extra_beta_factor: float = 4.0
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -438,15 +445,28 @@ class RelativeRotationNet(nn.Module):
         return self.rotation_head(latent).reshape(-1, 3, 3), covariance, latent, matching
 
     def _refine(
-        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, matching: tuple, starts: torch.Tensor
-    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, matching: tuple, starts: torch.Tensor,
+        inference: bool = False,
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:  # fmt: skip
         """Refinement iterations from each of ``H`` starting rotations ``(B, H, 3, 3)`` (batched as
-        ``B * H`` pairs): ``(rotations per iteration, each (B, H, 3, 3); inlier mass (B, H))``."""
-        return refine_from_starts(cloud_a, cloud_b, matching, starts, self.refinement_parameters())
+        ``B * H`` pairs): ``(rotations per iteration, each (B, H, 3, 3); inlier mass (B, H))``; with
+        ``inference``, the extra iterations too."""
+        parameters = self.refinement_parameters(inference)
+        return refine_from_starts(cloud_a, cloud_b, matching, starts, parameters)
 
-    def refinement_parameters(self) -> tuple[torch.Tensor, ...]:
-        """``(log_alpha, log_beta, log_gamma, slack)`` of the refinement iterations."""
-        return (self.refine_log_alpha, self.refine_log_beta, self.refine_log_gamma, self.refine_slack)
+    def refinement_parameters(self, inference: bool = False) -> tuple[torch.Tensor, ...]:
+        """``(log_alpha, log_beta, log_gamma, slack)`` of the refinement iterations; with ``inference``,
+        followed by the ``refine_extra_iterations`` (see :class:`PointNetConfig`)."""
+        trained = (self.refine_log_alpha, self.refine_log_beta, self.refine_log_gamma, self.refine_slack)
+        extra = self.config.refine_extra_iterations if inference else 0
+        if extra == 0:
+            return trained
+        log_alpha, log_beta, log_gamma, slack = trained
+        sharper = log_beta[-1:] + math.log(self.config.refine_extra_beta_factor)
+        return tuple(
+            torch.cat([p, tail.expand(extra)])
+            for p, tail in zip(trained, (log_alpha[-1:], sharper, log_gamma[-1:], slack[-1:]))
+        )
 
     def iterates(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, starts: int = 1
@@ -473,7 +493,7 @@ class RelativeRotationNet(nn.Module):
         rotation = project_to_so3(head if covariance is None else head + covariance)
         if self.config.refine_iterations > 0 and covariance is not None:
             starts = _starts(head, covariance, self.config.refine_hypotheses)
-            rotation = _best_refined(*self._refine(cloud_a, cloud_b, matching, starts))
+            rotation = _best_refined(*self._refine(cloud_a, cloud_b, matching, starts, inference=True))
         logits = self.classifier(latent) if self.classifier is not None else None
         return rotation, logits, latent
 
@@ -491,7 +511,7 @@ class RelativeRotationNet(nn.Module):
             return project_to_so3(head).unsqueeze(1)
         if self.config.refine_iterations > 0:
             starts = _starts(head, covariance, self.config.refine_hypotheses)
-            return _ranked_refined(*self._refine(cloud_a, cloud_b, matching, starts))
+            return _ranked_refined(*self._refine(cloud_a, cloud_b, matching, starts, inference=True))
         return torch.stack([project_to_so3(head + covariance), project_to_so3(covariance)], dim=1)
 
     def num_parameters(self) -> int:
@@ -608,7 +628,7 @@ class InferenceRotationNet:
         self.refinement: tuple[np.ndarray, ...] | None = None
         if cfg.refine_iterations > 0:
             log_alpha, log_beta, log_gamma, slack = (
-                p.detach().double().numpy().copy() for p in model.refinement_parameters()
+                p.detach().double().numpy().copy() for p in model.refinement_parameters(inference=True)
             )
             self.refinement = (np.exp(log_alpha), np.exp(log_beta), np.exp(log_gamma), slack)
         self.latent = _fold_layers(model.latent)

@@ -108,6 +108,43 @@ def _thin(cloud: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray
     return cloud[np.concatenate([np.arange(n), rng.choice(n, size=count - n, replace=True)])]
 
 
+def view_pair_returns(
+    mesh: Mesh,
+    relative_rotation: np.ndarray,
+    rng: np.random.Generator,
+    num_points: int = 128,
+    noise_std: float = 0.01,
+    config: ViewConfig | None = None,
+    base_rotation: np.ndarray | None = None,
+    surface: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The views of :func:`view_pair` before normalisation, in the object's frame (origin at the mesh
+    origin, which the object turns about): ``(cloud_a, cloud_b, returns_b)``, the clouds thinned to
+    ``num_points``, ``returns_b`` every return of view b; all ``(., 6)`` with normals estimated towards
+    the sensor."""
+    config = config or ViewConfig()
+    if surface is None:
+        surface = sample_surface(mesh, config.surface_samples, rng)
+    base = random_rotations(1, rng)[0] if base_rotation is None else base_rotation
+    for _ in range(8):
+        direction = rng.normal(size=3)
+        a = render_view(surface, base, direction, config, rng, noise_std)
+        b = render_view(surface, relative_rotation @ base, direction, config, rng, noise_std)
+        if min(len(a), len(b)) >= config.min_returns:
+            break
+    else:
+        raise ValueError(f"{mesh.name}: fewer than {config.min_returns} returns from 8 view directions")
+    # Where render_view put the sensor: config.distance bounding radii out along the view direction.
+    radius = float(np.sqrt((surface[:, :3] ** 2).sum(axis=1).max()))
+    sensor = config.distance * radius * direction / np.linalg.norm(direction)
+    returns_b = estimate_normals(b, viewpoint=sensor)
+    return (
+        _thin(estimate_normals(a, viewpoint=sensor), num_points, rng),
+        _thin(returns_b, num_points, rng),
+        returns_b,
+    )
+
+
 def view_pair(
     mesh: Mesh,
     relative_rotation: np.ndarray,
@@ -130,21 +167,9 @@ def view_pair(
     :param surface: dense surface samples ``(S, 6)`` to render from (drawn from ``mesh`` if ``None``).
     :return: ``(cloud_a, cloud_b)``, each ``(num_points, 6)``.
     """
-    config = config or ViewConfig()
-    if surface is None:
-        surface = sample_surface(mesh, config.surface_samples, rng)
-    base = random_rotations(1, rng)[0] if base_rotation is None else base_rotation
-    for _ in range(8):
-        direction = rng.normal(size=3)
-        a = render_view(surface, base, direction, config, rng, noise_std)
-        b = render_view(surface, relative_rotation @ base, direction, config, rng, noise_std)
-        if min(len(a), len(b)) >= config.min_returns:
-            break
-    else:
-        raise ValueError(f"{mesh.name}: fewer than {config.min_returns} returns from 8 view directions")
-    sensor = config.distance * direction / np.linalg.norm(direction)
-    a = _thin(estimate_normals(a, viewpoint=sensor), num_points, rng)
-    b = _thin(estimate_normals(b, viewpoint=sensor), num_points, rng)
+    a, b, _ = view_pair_returns(
+        mesh, relative_rotation, rng, num_points, noise_std, config, base_rotation, surface
+    )
     a, b, _ = normalize_pair(a, b, unit_normals=True)
     return a, b
 
