@@ -179,6 +179,10 @@ class PairGenerator:
             return float(self.rng.uniform(low, high))
         return float(self.noise_std)
 
+    def _pair(self, class_id: int, mesh: Mesh, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One pair of ``mesh`` (of class ``class_id``) turned by ``rotation``: two full-surface frames."""
+        return sample_pair(mesh, rotation, self.rng, self.num_points, self._noise())
+
     def sample(self, batch_size: int) -> PairBatch:
         class_ids = self.rng.integers(0, self.objects.num_classes, size=batch_size)
         meshes = [self.objects.mesh(int(c), self.rng) for c in class_ids]
@@ -186,10 +190,8 @@ class PairGenerator:
         rotations = self.rotations.sample(batch_size, self.rng, cap_rad=caps)
         clouds_a = np.empty((batch_size, self.num_points, 6), dtype=np.float32)
         clouds_b = np.empty_like(clouds_a)
-        for i, mesh in enumerate(meshes):
-            clouds_a[i], clouds_b[i] = sample_pair(
-                mesh, rotations[i], self.rng, self.num_points, self._noise()
-            )
+        for i, (class_id, mesh) in enumerate(zip(class_ids, meshes)):
+            clouds_a[i], clouds_b[i] = self._pair(int(class_id), mesh, rotations[i])
         return PairBatch(clouds_a, clouds_b, rotations.astype(np.float32), class_ids.astype(np.int64))
 
 

@@ -22,13 +22,7 @@ import numpy as np
 from sb3_cher.perception.objects import Mesh, ObjectSet
 from sb3_cher.perception.preprocess import estimate_normals
 from sb3_cher.perception.rotations import random_rotations
-from sb3_cher.perception.sampling import (
-    PairBatch,
-    RotationDistribution,
-    normalize_pair,
-    sample_pair,
-    sample_surface,
-)
+from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, normalize_pair, sample_surface
 
 
 @dataclass
@@ -174,7 +168,7 @@ def view_pair(
     return a, b
 
 
-class ViewPairGenerator:
+class ViewPairGenerator(PairGenerator):
     """Random pairs of partial views of an :class:`ObjectSet` (the :class:`PairGenerator` of LiDAR views).
 
     :param objects: the object set (objects uniform over classes).
@@ -199,13 +193,9 @@ class ViewPairGenerator:
     ) -> None:
         if not 0.0 <= partial_fraction <= 1.0:
             raise ValueError(f"partial_fraction must be in [0, 1], got {partial_fraction}")
+        super().__init__(objects, rotations, num_points, noise_std, seed)
         self.partial_fraction = float(partial_fraction)
-        self.objects = objects
-        self.rotations = rotations or RotationDistribution()
-        self.num_points = int(num_points)
-        self.noise_std = noise_std
         self.config = config or ViewConfig()
-        self.rng = np.random.default_rng(seed)
         self._pools: dict[int, np.ndarray] = {}
 
     def _surface(self, class_id: int, mesh: Mesh) -> np.ndarray:
@@ -220,33 +210,15 @@ class ViewPairGenerator:
         start = int(self.rng.integers(0, len(pool) - self.config.surface_samples + 1))
         return pool[start : start + self.config.surface_samples]
 
-    def _noise(self) -> float:
-        if isinstance(self.noise_std, tuple | list):
-            low, high = self.noise_std
-            return float(self.rng.uniform(low, high))
-        return float(self.noise_std)
-
-    def sample(self, batch_size: int) -> PairBatch:
-        class_ids = self.rng.integers(0, self.objects.num_classes, size=batch_size)
-        meshes = [self.objects.mesh(int(c), self.rng) for c in class_ids]
-        caps = np.array([np.nan if m.max_relative_angle is None else m.max_relative_angle for m in meshes])
-        rotations = self.rotations.sample(batch_size, self.rng, cap_rad=caps)
-        clouds_a = np.empty((batch_size, self.num_points, 6), dtype=np.float32)
-        clouds_b = np.empty_like(clouds_a)
-        partial = self.rng.random(batch_size) < self.partial_fraction
-        for i, (class_id, mesh) in enumerate(zip(class_ids, meshes)):
-            if not partial[i]:
-                clouds_a[i], clouds_b[i] = sample_pair(
-                    mesh, rotations[i], self.rng, self.num_points, self._noise()
-                )
-                continue
-            clouds_a[i], clouds_b[i] = view_pair(
-                mesh,
-                rotations[i],
-                self.rng,
-                self.num_points,
-                self._noise(),
-                self.config,
-                surface=self._surface(int(class_id), mesh),
-            )
-        return PairBatch(clouds_a, clouds_b, rotations.astype(np.float32), class_ids.astype(np.int64))
+    def _pair(self, class_id: int, mesh: Mesh, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.rng.random() >= self.partial_fraction:
+            return super()._pair(class_id, mesh, rotation)
+        return view_pair(
+            mesh,
+            rotation,
+            self.rng,
+            self.num_points,
+            self._noise(),
+            self.config,
+            surface=self._surface(class_id, mesh),
+        )
