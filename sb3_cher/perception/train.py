@@ -253,6 +253,10 @@ def train(
     model.train()
     start = time.time()
     history: list[dict] = []
+    from tqdm.auto import tqdm
+
+    # a progress bar with ETA on stderr when it is a terminal; the JSON lines stay on stdout
+    progress = tqdm(total=config.steps, initial=step, desc="train-pose", unit="step", disable=None)
     while step < config.steps:
         batch = generator.sample(config.batch_size)
         loss, errors, logits = rotation_loss(model, batch, config)
@@ -266,6 +270,7 @@ def train(
         optimizer.step()
         scheduler.step()
         step += 1
+        progress.update(1)
         if writer is not None and step % config.log_every == 0:
             writer.add_scalar("train/geodesic_loss_deg", float(np.rad2deg(output_error.item())), step)
             writer.add_scalar(
@@ -285,7 +290,9 @@ def train(
                 "heldout_sample_accuracy": round(classes.get("accuracy", float("nan")), 4),
             }
             history.append(record)
-            print(json.dumps(record), flush=True)
+            progress.set_postfix(unseen_median_deg=record["unseen_median_deg"], refresh=False)
+            with progress.external_write_mode():  # the bar steps aside for the line
+                print(json.dumps(record), flush=True)
             if writer is not None:
                 writer.add_scalar("eval/unseen_median_error_deg", unseen["median_error_deg"], step)
                 writer.add_scalar("eval/unseen_p90_error_deg", unseen["p90_error_deg"], step)
@@ -294,6 +301,7 @@ def train(
                     writer.add_scalar("eval/heldout_sample_accuracy", classes["accuracy"], step)
         if step % config.checkpoint_every == 0 or step == config.steps:
             save_checkpoint()
+    progress.close()
     if writer is not None:
         writer.close()
     weights = _write_weights(
