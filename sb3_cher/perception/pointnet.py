@@ -55,8 +55,10 @@ class PointNetConfig:
         the correspondence branch's own estimate, the identity; the best-scoring result is the output).
     :param refine_extra_iterations: iterations appended at inference (not trained): copies of the last
         trained one with its distance weight ``beta`` times ``refine_extra_beta_factor``, a sharper,
-        more local matching that closes the last degree (RPM-Net likewise runs more iterations at test
-        time than in training). See ``docs/modules/perception.md`` for how 4 and 4.0 were chosen.
+        more local matching that closes the last degree on single pairs (RPM-Net likewise runs more
+        iterations at test time than in training). Off by default: in the tracking loop the sharper
+        matching made the network's global estimates settle on symmetric copies of the satellite
+        (``docs/modules/perception.md``).
     :param refine_extra_beta_factor: see ``refine_extra_iterations``.
     """
 
@@ -71,7 +73,7 @@ class PointNetConfig:
     descriptor_channels: tuple[int, ...] = (32, 128, 64)
     refine_iterations: int = 0
     refine_hypotheses: int = 3
-    refine_extra_iterations: int = 4
+    refine_extra_iterations: int = 0
     refine_extra_beta_factor: float = 4.0
 
     def to_dict(self) -> dict:
