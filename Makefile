@@ -9,7 +9,7 @@ DEMO_OUT ?= demo_output
 .PHONY: setup demo test test-all lint docs bench clean
 
 $(STAMP): setup.cfg pyproject.toml
-	@# open3d needs libusb at import time (FACTS.md section 1).
+	@# open3d needs libusb at import time (its wheel links libusb-1.0: ImportError libusb-1.0.so.0 without it, seen on Debian).
 	@dpkg -s libusb-1.0-0 >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq libusb-1.0-0 libgomp1; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@# Install the CPU build of torch before anything pulls a CUDA build.

@@ -3,7 +3,7 @@
 Run ``python urdf/generate_dual_ur5.py`` from the repository root; the generated file is committed,
 so users never need to run this script. Every number comes from one of two sources:
 
-* the authors' MuJoCo model (``FACTS.md`` section 2): a 0.9452 m, 400 kg cube base, two 10 kg
+* the authors' MuJoCo model (SpaceRobotEnv, the authors' published MuJoCo environment): a 0.9452 m, 400 kg cube base, two 10 kg
   mounting plates centred at (0.3, +-0.5526, 0.08) m, the UR5 link masses;
 * Universal Robots' UR5 kinematics (``ur_description``): d1 0.089159, shoulder offset 0.13585,
   elbow offset -0.1197, a2 0.425, a3 0.39225, d4 = 0.13585 - 0.1197 + 0.093 = 0.10915, d5 0.09465,
@@ -41,7 +41,7 @@ UR5_D5 = 0.09465
 UR5_D6 = 0.0823
 TOOL_TIP = 0.06
 
-# (mass kg) from the authors' model (FACTS.md section 2)
+# (mass kg) from the authors' model (SpaceRobotEnv)
 UR5_MASSES = {
     "base_link": 4.0,
     "shoulder_link": 3.7,

@@ -8,7 +8,7 @@
 # - A threshold curriculum (sb3_cher.training.ThresholdCurriculumCallback): the reward's U_e of Eq. 7
 #   starts at the paper's 0.05 m and tightens by x0.8 each time 80 % of the last 50 training episodes
 #   succeed, down to 0.015 m. A sparse reward at 0.05 m gives no reason to get closer than ~0.03 m
-#   (FACTS.md section 7); starting tight is a sparser signal. Evaluation (EvalCallback, `sb3-cher eval`)
+#   (measured on a prototype of this env, docs/envs/space_robot_dual_arm.md); starting tight is a sparser signal. Evaluation (EvalCallback, `sb3-cher eval`)
 #   uses the env's default 0.05 m success test, as the paper reports.
 # - share_cost_trunk=False: the paper's separate cost network (Table 1, Fig. 3 and the shipped cher-p
 #   use it). CHER's default, cost heads on the reward trunks, is cheaper per update and learned as well
