@@ -3,8 +3,8 @@
 Run ``python urdf/generate_dual_ur5.py`` from the repository root; the generated file is committed,
 so users never need to run this script. Every number comes from one of two sources:
 
-* the authors' MuJoCo model (SpaceRobotEnv, the authors' published MuJoCo environment): a 0.9452 m, 400 kg cube base, two 10 kg
-  mounting plates centred at (0.3, +-0.5526, 0.08) m, the UR5 link masses;
+* the authors' MuJoCo model (SpaceRobotEnv, their published environment): a 0.9452 m, 400 kg
+  cube base, two 10 kg mounting plates centred at (0.3, +-0.5526, 0.08) m, the UR5 link masses;
 * Universal Robots' UR5 kinematics (``ur_description``): d1 0.089159, shoulder offset 0.13585,
   elbow offset -0.1197, a2 0.425, a3 0.39225, d4 = 0.13585 - 0.1197 + 0.093 = 0.10915, d5 0.09465,
   d6 0.0823, plus a tool tip 0.06 m beyond the flange.

@@ -14,7 +14,8 @@ BASE_SIDE = 0.9452  # m, edge of the cube satellite (the authors' SpaceRobotEnv 
 ARM_NAMES = ("left", "right")
 #: Joint names of one UR5, joints 1-6 (as the URDF generator names them, prefixed by the arm name).
 UR5_JOINTS = JOINT_NAMES
-#: Joint speed limits (rad/s) and torque limits (N m) of one UR5, joints 1-6 (the authors' SpaceRobotEnv MuJoCo model).
+#: Joint speed limits (rad/s) and torque limits (N m) of one UR5, joints 1-6
+#: (the authors' SpaceRobotEnv MuJoCo model).
 UR5_VELOCITY_LIMITS = np.array([2.0942, 2.0942, 2.0942, 3.14, 3.14, 3.14])
 UR5_TORQUE_LIMITS = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
 #: Nominal ("ready") configuration of each arm (rad): shoulder lifted away from the satellite,

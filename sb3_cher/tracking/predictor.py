@@ -185,7 +185,8 @@ class _TurnEKF(ExtendedKalmanFilter):
 
     def predict_x(self, u=0) -> None:  # noqa: ARG002  (filterpy's signature)
         # filterpy's predict() is linear (x = F x + B u): the nonlinear model goes here, and F is
-        # set to the Jacobian before predict() propagates the covariance (filterpy's ExtendedKalmanFilter.predict is linear, x = F x + B u).
+        # set to the Jacobian before predict() propagates the covariance (filterpy's
+        # ExtendedKalmanFilter documentation).
         self.x = self.motion(self.x, self.spin_rate, self.dt)
 
     def step(self, spin_rate: float) -> None:

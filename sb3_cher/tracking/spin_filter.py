@@ -77,7 +77,8 @@ class SpinFilter:
             self._kf.P = self._kf.R.copy()
         else:
             self._kf.predict()
-            self._kf.update(measured.reshape(3, 1))  # column vector (filterpy subtracts an (m, 1) prediction: a 1-D z would broadcast to (m, m))
+            # filterpy subtracts an (m, 1) prediction: a 1-D z would broadcast to (m, m).
+            self._kf.update(measured.reshape(3, 1))  # column vector
         self.n_updates += 1
         return measured
 
