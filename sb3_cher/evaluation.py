@@ -8,16 +8,16 @@ metres, mean ± std) and the episodic cost. Every evaluator here runs whole epis
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
+
+from sb3_cher.common.threads import torch_threads
 
 
 class Predictor(Protocol):
@@ -159,19 +159,3 @@ def evaluate(
         finally:
             env.close()
     return summary
-
-
-@contextlib.contextmanager
-def torch_threads(num_threads: int | None) -> Iterator[None]:
-    """Run the block with ``num_threads`` torch CPU threads (``None``: unchanged), then restore them."""
-    if num_threads is None:
-        yield
-        return
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(num_threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)

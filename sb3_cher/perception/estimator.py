@@ -18,8 +18,7 @@ Example::
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sb3_cher.common.threads import torch_threads
 from sb3_cher.perception.icp import (
     FPFHConfig,
     ICPConfig,
@@ -119,20 +119,6 @@ def load_weights(path: str | os.PathLike) -> tuple[RelativeRotationNet, list[str
     model.load_state_dict(payload["state_dict"])
     model.eval()
     return model, list(payload["class_names"]), dict(payload.get("metadata", {}))
-
-
-@contextmanager
-def _torch_threads(count: int | None) -> Iterator[None]:
-    """Run the body with ``count`` torch threads (no change for ``None``), then restore the setting."""
-    if count is None or count == torch.get_num_threads():
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(count)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 class PoseEstimator:
@@ -289,7 +275,7 @@ class PoseEstimator:
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (a, b) in enumerate(thinned):
             groups.setdefault((len(a), len(b)), []).append(i)
-        with torch.inference_mode(), _torch_threads(self.inference_threads):
+        with torch.inference_mode(), torch_threads(self.inference_threads):
             for indices in groups.values():
                 a = torch.as_tensor(np.stack([thinned[i][0] for i in indices]), dtype=torch.float32)
                 b = torch.as_tensor(np.stack([thinned[i][1] for i in indices]), dtype=torch.float32)
@@ -525,7 +511,7 @@ class PoseEstimator:
             raise ValueError("this estimator has no network with a classification head")
         a, b = self._prepare(cloud_a, cloud_b)
         assert self._inference is not None
-        with _torch_threads(self.inference_threads):
+        with torch_threads(self.inference_threads):
             _, logits, _ = self._inference(
                 torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
                 torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
