@@ -14,6 +14,14 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium_robotics.core import GoalEnv
 
+from sb3_cher.envs.validation import (
+    goal_pair,
+    non_negative_number,
+    positive_number,
+    real_array,
+    reset_options,
+)
+
 
 class ConstrainedPointGoalEnv(GoalEnv):
     r"""A 2-D point that must reach goals while a costly disc lies on the direct path.
@@ -87,21 +95,19 @@ class ConstrainedPointGoalEnv(GoalEnv):
     ) -> None:
         if reward_type not in ("sparse", "dense"):
             raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
-        if distance_threshold <= 0:
-            raise ValueError(f"distance_threshold must be > 0, got {distance_threshold}")
-        if max_speed <= 0:
-            raise ValueError(f"max_speed must be > 0, got {max_speed}")
-        if hazard_radius < 0:
-            raise ValueError(f"hazard_radius must be >= 0, got {hazard_radius}")
-        if len(hazard_center) != 2:
-            raise ValueError(f"hazard_center must have 2 coordinates, got {hazard_center!r}")
+        distance_threshold = positive_number(distance_threshold, "distance_threshold")
+        max_speed = positive_number(max_speed, "max_speed")
+        hazard_radius = non_negative_number(hazard_radius, "hazard_radius")
+        center = real_array(hazard_center, "hazard_center")
+        if center.shape != (2,) or not np.isfinite(center).all():
+            raise ValueError(f"hazard_center must be 2 finite coordinates, got {hazard_center!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.reward_type = reward_type
-        self.distance_threshold = float(distance_threshold)
-        self.max_speed = float(max_speed)
-        self.hazard_center = np.asarray(hazard_center, dtype=np.float32)
-        self.hazard_radius = float(hazard_radius)
+        self.distance_threshold = distance_threshold
+        self.max_speed = max_speed
+        self.hazard_center = center.astype(np.float32)
+        self.hazard_radius = hazard_radius
         self.render_mode = render_mode
 
         point_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -116,8 +122,13 @@ class ConstrainedPointGoalEnv(GoalEnv):
     # Goal-env API (vectorised: achieved_goal and desired_goal may be (2,) or (batch, 2))
     # ----------------------------------------------------------------------------------------------
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
-        """Reward of reaching ``achieved_goal`` when ``desired_goal`` was asked (batched)."""
-        distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        """Reward of reaching ``achieved_goal`` when ``desired_goal`` was asked (batched).
+
+        :raises ValueError: on goals that are not finite real (..., 2) arrays of one shape (or one of
+            them a single (2,) goal).
+        """
+        achieved, desired = goal_pair(achieved_goal, desired_goal, 2)
+        distance = np.linalg.norm(achieved - desired, axis=-1)
         if self.reward_type == "sparse":
             return -(distance > self.distance_threshold).astype(np.float32)
         return -distance.astype(np.float32)
@@ -127,8 +138,11 @@ class ConstrainedPointGoalEnv(GoalEnv):
 
         The cost does not depend on ``desired_goal``; the argument is there so that the signature
         matches :meth:`compute_reward`.
+
+        :raises ValueError: as :meth:`compute_reward`.
         """
-        distance = np.linalg.norm(np.asarray(achieved_goal) - self.hazard_center, axis=-1)
+        achieved, _ = goal_pair(achieved_goal, desired_goal, 2)
+        distance = np.linalg.norm(achieved - self.hazard_center, axis=-1)
         return (distance < self.hazard_radius).astype(np.float32)
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
@@ -145,15 +159,21 @@ class ConstrainedPointGoalEnv(GoalEnv):
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        reset_options(options, (), type(self).__name__)
         super().reset(seed=seed)
         self._position = self.np_random.uniform((-0.9, -0.2), (-0.7, 0.2)).astype(np.float32)
         self._goal = self.np_random.uniform((0.6, -0.3), (0.9, 0.3)).astype(np.float32)
         return self._get_obs(), self._get_info()
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        action = np.asarray(action, dtype=np.float32)
+        try:
+            action = real_array(action, "action")
+        except ValueError as error:  # a string, a complex number, a ragged list
+            raise ValueError(f"action must be 2 numbers: {error}") from error
         if action.shape != (2,):
             raise ValueError(f"action must have shape (2,), got {action.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError(f"action must be finite, got {action}")
         velocity = np.clip(action, -1.0, 1.0) * self.max_speed
         self._position = np.clip(self._position + velocity, -1.0, 1.0).astype(np.float32)
         obs = self._get_obs()

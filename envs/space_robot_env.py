@@ -11,7 +11,14 @@ from gymnasium_robotics.core import GoalEnv
 
 from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 from sb3_cher.envs.robots.dual_ur5 import NOMINAL_ARM_CONFIGURATION, DualUR5SpaceRobot
-from sb3_cher.envs.tasks.dual_arm_reach import DualArmReach, joint_range_array
+from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE, DualArmReach, joint_range_array
+from sb3_cher.envs.validation import (
+    flag,
+    integer,
+    positive_number,
+    real_number,
+    reset_options,
+)
 
 #: Observation layout: name -> slice of ``obs["observation"]``.
 OBSERVATION_LAYOUT = {
@@ -24,6 +31,10 @@ OBSERVATION_LAYOUT = {
     "base_angular_velocity": slice(40, 43),
 }
 OBSERVATION_SIZE = 43
+#: Most physics steps one ``step`` may take (``physics_freq / control_freq``): 1000 of them took 0.16 s
+#: here (2-core machine shared with other jobs, 2026-12-15), so a lower control rate makes each step a
+#: wait of seconds (``control_freq=1e-3`` at 240 Hz would be 240 000 physics steps).
+MAX_SUBSTEPS = 1000
 
 
 class SpaceRobotDualArmEnv(GoalEnv):
@@ -87,8 +98,18 @@ class SpaceRobotDualArmEnv(GoalEnv):
 
     Never terminates (HER does not recompute dones). Truncates after 100 steps (5 s): the registered
     IDs leave this to gymnasium's ``TimeLimit`` (change it with ``gym.make(id, max_episode_steps=N)``),
-    the bare class truncates itself after ``max_episode_steps``. Truncates at once if the physics
-    produces a non-finite state (``info["physics_error"]``, the last finite observation is returned).
+    the bare class truncates itself after ``max_episode_steps`` and refuses a further ``step`` until
+    ``reset``. Truncates at once if the physics produces a non-finite state (``info["physics_error"]``,
+    the last finite observation is returned).
+
+    ## Bad input
+
+    Every argument is checked before the simulator starts: a string, NaN or bool where a number
+    belongs, a non-integral pixel count, a flag that is not a bool, more than :data:`MAX_SUBSTEPS`
+    physics steps per step, a ``reset`` option this env does not read, goals of mismatched shapes or
+    with NaN in ``compute_reward``, and an ``info`` without the deviation and step index (or with NaN or
+    negative ones) in ``compute_cost`` raise ``ValueError`` naming the argument; ``step``, ``reset`` and
+    ``render`` after ``close`` raise ``RuntimeError``.
 
     ## Arguments
 
@@ -113,13 +134,15 @@ class SpaceRobotDualArmEnv(GoalEnv):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    #: Keys ``reset(options=...)`` reads (none here); any other key is refused.
+    reset_option_keys: tuple[str, ...] = ()
 
     def __init__(
         self,
         reward_type: str = "sparse",
         base_mass: float = 400.0,
         random_start: bool = False,
-        distance_threshold: float = 0.05,
+        distance_threshold: float = SUCCESS_DISTANCE,
         cost_coef: float = 0.1,
         max_episode_steps: int | None = 100,
         action_scale: float = 0.3,
@@ -137,27 +160,28 @@ class SpaceRobotDualArmEnv(GoalEnv):
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        if not (np.isfinite(action_scale) and 0 < action_scale <= 1):
+        action_scale = real_number(action_scale, "action_scale")
+        if not 0 < action_scale <= 1:
             raise ValueError(f"action_scale must be in (0, 1], got {action_scale!r}")
-        if max_episode_steps is not None and (
-            int(max_episode_steps) != max_episode_steps or max_episode_steps < 1
-        ):
-            raise ValueError(
-                f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}"
-            )
-        if not (
-            np.isfinite(control_freq) and control_freq > 0 and np.isfinite(physics_freq) and physics_freq > 0
-        ):
-            raise ValueError(
-                f"control_freq and physics_freq must be positive, got {control_freq!r}, {physics_freq!r}"
-            )
+        if max_episode_steps is not None:
+            max_episode_steps = integer(max_episode_steps, "max_episode_steps (or None)", minimum=1)
+        control_freq = positive_number(control_freq, "control_freq", " of Hz")
+        physics_freq = positive_number(physics_freq, "physics_freq", " of Hz")
         substeps = physics_freq / control_freq
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
             raise ValueError(
                 f"physics_freq ({physics_freq}) must be an integer multiple of control_freq ({control_freq})"
             )
-        if not np.isfinite(base_mass) or base_mass <= 0:
-            raise ValueError(f"base_mass must be a positive number of kg, got {base_mass!r}")
+        if round(substeps) > MAX_SUBSTEPS:
+            raise ValueError(
+                f"physics_freq / control_freq = {round(substeps)} physics steps per step; at most "
+                f"{MAX_SUBSTEPS} are allowed (control_freq {control_freq} Hz is too low)"
+            )
+        base_mass = positive_number(base_mass, "base_mass", " of kg")
+        random_start = flag(random_start, "random_start")
+        self_collision = flag(self_collision, "self_collision")
+        render_width = integer(render_width, "render_width", minimum=1)
+        render_height = integer(render_height, "render_height", minimum=1)
         start_range = joint_range_array(start_joint_range, "start_joint_range")
 
         self.render_mode = render_mode
@@ -193,6 +217,7 @@ class SpaceRobotDualArmEnv(GoalEnv):
         self._physics_failed = False
         self._goal_markers: list[int] | None = None
         self._joint_angles = self.nominal_joint_angles.copy()
+        self._closed = False
 
     # ------------------------------------------------------------------ properties
     @property
@@ -223,13 +248,18 @@ class SpaceRobotDualArmEnv(GoalEnv):
     def set_distance_threshold(self, value: float) -> None:
         """Change the reward's and the success test's per-arm distance (m), e.g. for a curriculum
         (:class:`sb3_cher.training.ThresholdCurriculumCallback`)."""
-        if not np.isfinite(value) or value <= 0:
-            raise ValueError(f"distance_threshold must be a positive distance in m, got {value!r}")
-        self.task.distance_threshold = float(value)
+        self.task.distance_threshold = positive_number(value, "distance_threshold", " of m")
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Reset the robot (base at the origin, at rest) and sample new goals with ``self.np_random``."""
+        """Reset the robot (base at the origin, at rest) and sample new goals with ``self.np_random``.
+
+        :param options: ``None`` or a dict with keys of :attr:`reset_option_keys` (none for this env).
+        :raises ValueError: on options that are not a dict or have a key this env does not read.
+        :raises RuntimeError: after :meth:`close`.
+        """
+        self._require_open("reset")
+        reset_options(options, self.reset_option_keys, type(self).__name__)
         super().reset(seed=seed)
         self.task.reset(self.np_random)
         if self.random_start:
@@ -249,7 +279,15 @@ class SpaceRobotDualArmEnv(GoalEnv):
 
     def step(self, action: np.ndarray):
         """Apply 12 normalised joint-speed commands for one control period ``dt``."""
+        self._require_open("step")
         action = self._validate_action(action)
+        if self._last_obs is None:
+            raise RuntimeError("call reset() before step()")
+        if self.max_episode_steps is not None and self._step_index >= self.max_episode_steps:
+            raise RuntimeError(
+                f"the episode was truncated after max_episode_steps={self.max_episode_steps} steps; "
+                "call reset()"
+            )
         if self._physics_failed:
             raise RuntimeError("the physics failed in this episode (see info['physics_error']); call reset()")
         self.robot.set_joint_velocity_targets(action * self._max_speeds, self.dt, self._joint_angles)
@@ -307,6 +345,7 @@ class SpaceRobotDualArmEnv(GoalEnv):
         """An RGB image of the base, the arms and the goals (red: left, green: right), TinyRenderer."""
         if self.render_mode != "rgb_array":
             return None
+        self._require_open("render")
         if self._goal_markers is None:
             # created lazily, visual only (no collision, no mass), so training never pays for them
             self._goal_markers = [
@@ -318,9 +357,10 @@ class SpaceRobotDualArmEnv(GoalEnv):
         return self.sim.render()
 
     def close(self) -> None:
-        """Disconnect the PyBullet client."""
+        """Disconnect the PyBullet client (idempotent; the env cannot be used afterwards)."""
         if getattr(self, "sim", None) is not None:
             self.sim.close()
+        self._closed = True
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict[str, Any]:
@@ -331,11 +371,18 @@ class SpaceRobotDualArmEnv(GoalEnv):
         self.__init__(**state["init_kwargs"])
 
     # ------------------------------------------------------------------ helpers
+    def _require_open(self, what: str) -> None:
+        if getattr(self, "_closed", False):
+            raise RuntimeError(f"{what}() on a closed {type(self).__name__}: make a new env")
+
     def _validate_action(self, action: Any) -> np.ndarray:
         try:
-            action = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as error:
+            array = np.asarray(action)
+        except (TypeError, ValueError) as error:  # a ragged list
             raise ValueError(f"action must be 12 numbers, got {action!r}") from error
+        if array.dtype.kind not in "iuf":  # a complex action would lose its imaginary part
+            raise ValueError(f"action must be 12 numbers of a real dtype, got {array.dtype}: {action!r:.100}")
+        action = array.astype(np.float64, copy=False)
         if action.shape != (12,):
             raise ValueError(f"action must have shape (12,), got shape {action.shape}")
         if not np.isfinite(action).all():

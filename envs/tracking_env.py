@@ -8,6 +8,7 @@ keyframes, spin centre, predictor and gate), and the predicted target positions 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,14 @@ from scipy.spatial.transform import Rotation
 from sb3_cher.envs.sensors.lidar import LidarConfig, LidarSensor, ScanDropout, check_returns
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
+from sb3_cher.envs.validation import (
+    integer,
+    non_negative_number,
+    number_in_range,
+    positive_number,
+    real_array,
+    real_number,
+)
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
 from sb3_cher.tracking.so3 import log_map
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
@@ -180,6 +189,9 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     :param kwargs: arguments of :class:`~sb3_cher.envs.space_robot_env.SpaceRobotDualArmEnv`.
     """
 
+    #: Keys ``reset(options=...)`` reads: this episode's spin rate (rad/s, signed) and axis (3,).
+    reset_option_keys: tuple[str, ...] = ("spin_rate", "axis")
+
     def __init__(
         self,
         spin_rate: float | None = None,
@@ -207,9 +219,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     ) -> None:
         init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__", "kwargs")}
         init_kwargs.update(kwargs)
-        super().__init__(max_episode_steps=max_episode_steps, **kwargs)
-        self._init_kwargs = init_kwargs  # pickling rebuilds this class with these arguments
-
+        # Every argument of this class is checked before the simulator and the robot are built.
         if rotation_source not in ROTATION_SOURCES:
             raise ValueError(
                 f"unknown rotation_source {rotation_source!r}; valid choices: {ROTATION_SOURCES}"
@@ -220,34 +230,46 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             raise ValueError(
                 f"unknown prediction_method {prediction_method!r}; valid choices: {PREDICTION_METHODS}"
             )
-        if not (np.isfinite(rotation_noise_deg) and rotation_noise_deg >= 0):
-            raise ValueError(f"rotation_noise_deg must be >= 0, got {rotation_noise_deg}")
-        if int(cloud_points) != cloud_points or cloud_points < MIN_CLOUD_POINTS:
-            raise ValueError(f"cloud_points must be an integer >= {MIN_CLOUD_POINTS}, got {cloud_points}")
-        if not (np.isfinite(cloud_noise) and cloud_noise >= 0):
-            raise ValueError(f"cloud_noise must be >= 0, got {cloud_noise}")
         if scan not in SCAN_MODES:
             raise ValueError(f"unknown scan {scan!r}; valid choices: {SCAN_MODES}")
         if scan != "lidar" and lidar_config is not None:
             raise ValueError(f"lidar_config is used only with scan='lidar', got scan={scan!r}")
-        lidar_config = LidarConfig.coerce(lidar_config) if scan == "lidar" else None
-        if not 0 <= frame_drop_probability <= 1:
-            raise ValueError(f"frame_drop_probability must be in [0, 1], got {frame_drop_probability}")
-        if target_observation_noise is not None and not target_observation_noise >= 0:
-            raise ValueError(f"target_observation_noise must be >= 0 or None, got {target_observation_noise}")
+        if spin_rate is not None:
+            real_number(spin_rate, "spin_rate", " of rad/s")  # its bound needs dt: the task checks it
+        spin_range = real_array(spin_rate_range, "spin_rate_range")
+        if spin_range.shape != (2,):
+            raise ValueError(f"spin_rate_range must be (low, high) in rad/s, got {spin_rate_range!r}")
+        real_number(axis_tilt_deg, "axis_tilt_deg", " of deg")
+        positive_number(target_radius, "target_radius", " of m")
+        rotation_noise_deg = non_negative_number(rotation_noise_deg, "rotation_noise_deg", " of deg")
+        if estimate_gate_deg is not None:
+            estimate_gate_deg = positive_number(estimate_gate_deg, "estimate_gate_deg (or None)", " of deg")
+        prediction_horizon = integer(prediction_horizon, "prediction_horizon", minimum=0)
+        for name, value in (("predictor_kwargs", predictor_kwargs), ("tracker_kwargs", tracker_kwargs)):
+            if value is not None and not isinstance(value, Mapping):
+                raise ValueError(f"{name} must be a dict of keyword arguments or None, got {value!r}")
+        cloud_points = integer(cloud_points, "cloud_points", minimum=MIN_CLOUD_POINTS)
+        cloud_noise = non_negative_number(cloud_noise, "cloud_noise", " of m")
+        frame_drop_probability = number_in_range(frame_drop_probability, "frame_drop_probability", 0, 1)
+        if target_observation_noise is not None:
+            target_observation_noise = non_negative_number(
+                target_observation_noise, "target_observation_noise (or None)", " of m"
+            )
+        integer(workspace_samples, "workspace_samples", minimum=1)
         if pose_estimator is not None and not callable(getattr(pose_estimator, "estimate", None)):
             raise TypeError(
                 "pose_estimator must have an estimate(cloud_a, cloud_b, init=None, viewpoint=None) method"
             )
+        super().__init__(max_episode_steps=max_episode_steps, **kwargs)
+        self._init_kwargs = init_kwargs  # pickling rebuilds this class with these arguments
+        lidar_config = LidarConfig.coerce(lidar_config) if scan == "lidar" else None
 
         self.rotation_source = rotation_source
         self.rotation_noise = np.deg2rad(float(rotation_noise_deg))
         self.pose_estimator = pose_estimator
-        if estimate_gate_deg is not None and not estimate_gate_deg > 0:
-            raise ValueError(f"estimate_gate_deg must be > 0 or None, got {estimate_gate_deg!r}")
         self.estimate_gate_deg = estimate_gate_deg
         self.prediction_method = prediction_method
-        self.prediction_horizon = int(prediction_horizon)
+        self.prediction_horizon = prediction_horizon
         self.predictor_kwargs = {
             "gate_deg": estimate_gate_deg,
             "relock_after": TRACKING_RELOCK_AFTER,

@@ -220,7 +220,7 @@ def test_reset_options_and_bad_arguments():
         SpaceRobotDualArmTrackingEnv(prediction_method="ukf")
     with pytest.raises(TypeError, match="estimate"):
         SpaceRobotDualArmTrackingEnv(rotation_source="estimator", pose_estimator=object())
-    with pytest.raises(ValueError, match="horizon_steps"):
+    with pytest.raises(ValueError, match="prediction_horizon"):
         SpaceRobotDualArmTrackingEnv(prediction_horizon=-1)
 
 

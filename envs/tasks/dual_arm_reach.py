@@ -9,8 +9,13 @@ from typing import Any
 import numpy as np
 
 from sb3_cher.envs.robots.dual_ur5 import DualUR5SpaceRobot
+from sb3_cher.envs.validation import goal_pair, integer, non_negative_number, positive_number, real_array
 
 REWARD_TYPES = ("sparse", "dense")
+#: The paper's success radius (m): an arm succeeds when its tool tip is this close to its goal (Eq. 7).
+#: The one definition of the number: the env's default ``distance_threshold``, the evaluation's and
+#: the experiments' success and accuracy tests import it.
+SUCCESS_DISTANCE = 0.05
 
 
 def quaternion_angle(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
@@ -22,8 +27,8 @@ def quaternion_angle(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
 def joint_range_array(value: float | Sequence[float], name: str) -> np.ndarray:
     """Validate a joint-offset half-width (rad): a scalar or 12 values in [0, pi]; return it as (12,)."""
     try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
+        array = real_array(value, name)
+    except ValueError as error:
         raise ValueError(f"{name} must be a number or 12 numbers of rad, got {value!r}") from error
     if array.shape not in ((), (12,)):
         raise ValueError(
@@ -35,17 +40,40 @@ def joint_range_array(value: float | Sequence[float], name: str) -> np.ndarray:
 
 
 def _info_values(info: Any, key: str, batch_shape: tuple[int, ...]) -> np.ndarray:
-    """Read ``key`` from one info dict, a dict of arrays, or an array/list of info dicts."""
+    """Read ``key`` from one info dict, a dict of arrays, or an array/list of info dicts, as
+    ``batch_shape`` float64 values (one per goal pair, or one value for the whole batch).
+
+    :raises ValueError: when ``info`` is missing, lacks ``key``, holds something other than real
+        numbers, or has a number of entries that is neither 1 nor the batch's.
+    """
     if info is None:
         raise ValueError(f"info is needed to compute this quantity (it reads info[{key!r}])")
-    if isinstance(info, Mapping):
-        values = np.asarray(info[key], dtype=np.float64)
-    else:
-        flat = np.asarray(info, dtype=object).reshape(-1)
-        values = np.array([float(item[key]) for item in flat], dtype=np.float64)
-    if values.size == int(np.prod(batch_shape)):
-        values = values.reshape(batch_shape)
-    return np.broadcast_to(values, batch_shape).copy()
+    try:
+        if isinstance(info, Mapping):
+            raw = info[key]
+        else:
+            flat = np.asarray(info, dtype=object).reshape(-1)
+            if not all(isinstance(item, Mapping) for item in flat):
+                raise ValueError(f"info must be a dict or a sequence of info dicts, got {info!r:.200}")
+            raw = [item[key] for item in flat]
+    except KeyError:
+        raise ValueError(
+            f"info lacks {key!r}: compute_cost reads info['base_deviation'] and info['step_index'], "
+            "which step() writes into every info dict"
+        ) from None
+    try:
+        values = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"info[{key!r}] must hold numbers, got {raw!r:.200}") from error
+    batch_size = int(np.prod(batch_shape))
+    if values.size == batch_size:
+        return values.reshape(batch_shape).copy()
+    if values.size == 1:
+        return np.full(batch_shape, float(values.reshape(-1)[0]))
+    raise ValueError(
+        f"info holds {values.size} values of {key!r} for a batch of {batch_size} goal pairs "
+        f"(shape {batch_shape}); give one per pair"
+    )
 
 
 class DualArmReach:
@@ -71,19 +99,16 @@ class DualArmReach:
         robot: DualUR5SpaceRobot,
         nominal_joint_angles: np.ndarray,
         reward_type: str = "sparse",
-        distance_threshold: float = 0.05,
+        distance_threshold: float = SUCCESS_DISTANCE,
         cost_coef: float = 0.1,
         goal_joint_range: float | Sequence[float] = 0.6,
         max_goal_tries: int = 100,
     ) -> None:
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
-        if not np.isfinite(distance_threshold) or distance_threshold <= 0:
-            raise ValueError(
-                f"distance_threshold must be a positive distance in m, got {distance_threshold!r}"
-            )
-        if not np.isfinite(cost_coef) or cost_coef < 0:
-            raise ValueError(f"cost_coef must be a non-negative number, got {cost_coef!r}")
+        distance_threshold = positive_number(distance_threshold, "distance_threshold", " of m")
+        cost_coef = non_negative_number(cost_coef, "cost_coef")
+        max_goal_tries = integer(max_goal_tries, "max_goal_tries", minimum=1)
         joint_range = joint_range_array(goal_joint_range, "goal_joint_range")
         self.robot = robot
         self.reward_type = reward_type
@@ -125,13 +150,12 @@ class DualArmReach:
     # ------------------------------------------------------------------ reward / success
     @staticmethod
     def arm_distances(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-arm distances :math:`e_1, e_2` (m) over leading batch dims of (..., 6) arrays."""
-        achieved = np.asarray(achieved_goal, dtype=np.float64)
-        desired = np.asarray(desired_goal, dtype=np.float64)
-        if achieved.shape[-1:] != (6,) or desired.shape[-1:] != (6,):
-            raise ValueError(
-                f"goals must have a last dimension of 6, got {achieved.shape} and {desired.shape}"
-            )
+        """Per-arm distances :math:`e_1, e_2` (m) over leading batch dims of (..., 6) arrays.
+
+        :raises ValueError: on goals that are not finite real (..., 6) arrays of one shape (or one
+            of them a single (6,) goal), see :func:`sb3_cher.envs.validation.goal_pair`.
+        """
+        achieved, desired = goal_pair(achieved_goal, desired_goal, 6)
         delta = achieved - desired
         delta = delta.reshape(*delta.shape[:-1], 2, 3)
         distances = np.sqrt((delta * delta).sum(axis=-1))
@@ -201,4 +225,11 @@ class DualArmReach:
         batch_shape = np.shape(e1)
         deviation = _info_values(info, "base_deviation", batch_shape)
         step_index = _info_values(info, "step_index", batch_shape)
+        # A NaN or negative deviation or step index would come back as a NaN or negative cost.
+        if not (np.isfinite(deviation).all() and (deviation >= 0).all()):
+            shown = deviation.reshape(-1)[:8]
+            raise ValueError(f"info['base_deviation'] must be finite and >= 0 (m plus rad), got {shown}")
+        if not (np.isfinite(step_index).all() and (step_index >= 0).all()):
+            shown = step_index.reshape(-1)[:8]
+            raise ValueError(f"info['step_index'] must be a step count >= 0, got {shown}")
         return self.cost_from_deviation(deviation, step_index)

@@ -14,6 +14,19 @@ from scipy.spatial.transform import Rotation
 ROTATION_ATOL = 1e-3
 
 
+def _real_array(value: object, name: str, what: str, error: type[Exception] = ValueError) -> np.ndarray:
+    """``value`` as a new float64 array if it holds real numbers; ``error`` naming ``name`` otherwise
+    (``np.asarray("z", float)`` fails with numpy's words, and a complex array would lose its imaginary
+    part)."""
+    try:
+        array = np.array(value)
+    except (TypeError, ValueError) as err:  # ragged nested sequences
+        raise error(f"{name} must be {what}, got {value!r:.100}") from err
+    if array.dtype.kind not in "iuf":
+        raise error(f"{name} must be {what} of real numbers, got dtype {array.dtype}: {value!r:.100}")
+    return array.astype(np.float64)
+
+
 def validate_rotation(matrix: np.ndarray, name: str = "rotation", atol: float = ROTATION_ATOL) -> np.ndarray:
     """Return ``matrix`` as a float64 (3, 3) rotation, or raise a ``ValueError`` saying what is wrong.
 
@@ -22,10 +35,7 @@ def validate_rotation(matrix: np.ndarray, name: str = "rotation", atol: float = 
     :param atol: tolerance on orthonormality and on the determinant.
     :return: the matrix as a new float64 array.
     """
-    try:
-        rot = np.array(matrix, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"{name} must be a numeric (3, 3) array, got {type(matrix).__name__}") from err
+    rot = _real_array(matrix, name, "a numeric (3, 3) array", TypeError)
     if rot.shape != (3, 3):
         raise ValueError(f"{name} must have shape (3, 3), got {rot.shape}")
     if not np.all(np.isfinite(rot)):
@@ -41,7 +51,7 @@ def validate_rotation(matrix: np.ndarray, name: str = "rotation", atol: float = 
 
 def validate_vector(vector: np.ndarray, name: str, size: int = 3) -> np.ndarray:
     """Return ``vector`` as a finite float64 array of shape ``(size,)``, or raise ``ValueError``."""
-    vec = np.asarray(vector, dtype=np.float64)
+    vec = _real_array(vector, name, f"a ({size},) vector")
     if vec.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {vec.shape}")
     if not np.all(np.isfinite(vec)):
@@ -51,7 +61,7 @@ def validate_vector(vector: np.ndarray, name: str, size: int = 3) -> np.ndarray:
 
 def validate_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     """Return ``points`` as a finite float64 array of shape ``(k, 3)`` with ``k >= 1``."""
-    pts = np.asarray(points, dtype=np.float64)
+    pts = _real_array(points, name, "a (k, 3) array")
     if pts.ndim == 1 and pts.shape == (3,):
         pts = pts[None, :]
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] == 0:
