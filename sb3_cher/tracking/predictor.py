@@ -57,6 +57,7 @@ from sb3_cher.tracking.so3 import (
     plane_basis,
     rotation_from_axis_angle,
     validate_points,
+    validate_real,
     validate_rotation,
     validate_vector,
 )
@@ -89,6 +90,11 @@ DEFAULT_CONSENSUS_DEG = 10.0
 #: Default fastest spin a consensus accepts (deg per step): the tracking env requires
 #: ``|spin_rate| * dt < pi / 4`` (beyond, a frame-to-frame rotation of a box is ambiguous).
 DEFAULT_MAX_STEP_DEG = 45.0
+
+#: Longest prediction horizon (control steps; 50 000 s at the env's 0.05 s): any realistic look-ahead is
+#: far shorter, and the bound keeps every predicted turn angle (at most ``pi / 4`` per step) a few
+#: million radians, where floats still resolve it to 1e-9 rad (``predict(10**300)`` would be noise).
+MAX_HORIZON_STEPS = 10**6
 
 UpdateStatus = Literal["accepted", "rejected", "pending"]
 
@@ -134,7 +140,10 @@ def _as_covariance(value: float | np.ndarray | None, dim: int, default: np.ndarr
     """A (dim, dim) symmetric positive semi-definite covariance from a scalar, a diagonal or a matrix."""
     if value is None:
         return default.copy()
-    arr = np.asarray(value, dtype=np.float64)
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must hold real numbers, got dtype {raw.dtype}: {value!r:.100}")
+    arr = raw.astype(np.float64)
     if arr.ndim == 0:
         arr = float(arr) * np.eye(dim)
     elif arr.shape == (dim,):
@@ -170,6 +179,29 @@ class _TurnEKF(ExtendedKalmanFilter):
                 [x + speed * np.cos(heading) * dt],
                 [y + speed * np.sin(heading) * dt],
                 [heading + spin_rate * dt],
+                [speed],
+            ]
+        )
+
+    @staticmethod
+    def motion_steps(state: np.ndarray, spin_rate: float, dt: float, steps: int) -> np.ndarray:
+        """Eq. 18 iterated ``steps`` times, in closed form (constant time for any horizon).
+
+        The heading advances by ``d = spin_rate dt`` per step and the position by the speed along the
+        heading, so after ``k`` steps the position has moved by ``v dt`` times the sums
+        ``sum_j cos(h + j d)`` and ``sum_j sin(h + j d)`` over ``j < k``, which are
+        ``sin(k d / 2) / sin(d / 2)`` times ``cos`` and ``sin`` of ``h + (k - 1) d / 2``.
+        """
+        x, y, heading, speed = state[:, 0]
+        turn = spin_rate * dt
+        half = 0.5 * turn
+        gain = float(steps) if half == 0.0 else np.sin(steps * half) / np.sin(half)
+        middle = heading + (steps - 1) * half
+        return np.array(
+            [
+                [x + speed * dt * gain * np.cos(middle)],
+                [y + speed * dt * gain * np.sin(middle)],
+                [heading + steps * turn],
                 [speed],
             ]
         )
@@ -268,7 +300,9 @@ class TargetPredictor:
         if method not in PREDICTION_METHODS:
             raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(PREDICTION_METHODS)}")
         self.method = method
-        self.dt = float(dt)
+        self.dt = validate_real(dt, "dt", " of s")
+        if self.dt <= 0:
+            raise ValueError(f"dt must be a positive number of s, got {dt!r}")
         self.horizon_steps = self._check_horizon(horizon_steps)
         self.spin_filter = SpinFilter(self.dt, rotation_noise=rotation_noise, spin_drift=spin_drift)
         if method == "ekf":
@@ -283,8 +317,10 @@ class TargetPredictor:
             )
         if np.min(np.linalg.eigvalsh(self.measurement_noise)) <= 0:
             raise ValueError("measurement_noise must be positive definite")
-        self.rotation_atol = float(rotation_atol)
-        if gate_deg is not None and not (np.isfinite(gate_deg) and 0 < gate_deg <= 180):
+        self.rotation_atol = validate_real(rotation_atol, "rotation_atol")
+        if self.rotation_atol <= 0:
+            raise ValueError(f"rotation_atol must be positive, got {rotation_atol!r}")
+        if gate_deg is not None and not 0 < validate_real(gate_deg, "gate_deg (or None)", " of deg") <= 180:
             raise ValueError(f"gate_deg must be in (0, 180] or None, got {gate_deg!r}")
         self.gate_deg = None if gate_deg is None else float(gate_deg)
         if isinstance(consensus, bool) or not isinstance(consensus, (int, np.integer)) or consensus < 1:
@@ -297,10 +333,10 @@ class TargetPredictor:
         ):
             raise ValueError(f"relock_after must be an integer >= consensus ({consensus}) or None")
         self.relock_after = None if relock_after is None else int(relock_after)
-        if not (np.isfinite(max_step_deg) and 0 < max_step_deg < 180):
+        if not 0 < validate_real(max_step_deg, "max_step_deg", " of deg") < 180:
             raise ValueError(f"max_step_deg must be in (0, 180), got {max_step_deg!r}")
         self.max_step = np.deg2rad(float(max_step_deg))
-        if not (np.isfinite(consensus_deg) and 0 < consensus_deg <= 180):
+        if not 0 < validate_real(consensus_deg, "consensus_deg", " of deg") <= 180:
             raise ValueError(f"consensus_deg must be in (0, 180], got {consensus_deg!r}")
         self.consensus_deg = float(consensus_deg)
         self._window = max(4 * self.consensus, self.relock_after or 0)  # estimates a consensus looks at
@@ -317,8 +353,12 @@ class TargetPredictor:
     def _check_horizon(horizon_steps: int) -> int:
         if isinstance(horizon_steps, bool) or not isinstance(horizon_steps, (int, np.integer)):
             raise TypeError(f"horizon_steps must be an int, got {type(horizon_steps).__name__}")
-        if horizon_steps < 0:
-            raise ValueError(f"horizon_steps must be >= 0, got {horizon_steps}")
+        if not 0 <= horizon_steps <= MAX_HORIZON_STEPS:
+            digits = len(str(abs(int(horizon_steps))))
+            shown = horizon_steps if digits <= 15 else f"an integer of {digits} digits"
+            raise ValueError(
+                f"horizon_steps must be in [0, MAX_HORIZON_STEPS = {MAX_HORIZON_STEPS}], got {shown}"
+            )
         return int(horizon_steps)
 
     def reset(self, points: np.ndarray, center: np.ndarray) -> None:
@@ -692,8 +732,10 @@ class TargetPredictor:
         """Predicted target positions ``horizon_steps`` control steps ahead (Eq. 21), shape (k, 3).
 
         :param horizon_steps: steps ahead; default the constructor's ``horizon_steps``. ``0`` gives
-            the filtered current positions.
+            the filtered current positions. Any horizon up to :data:`MAX_HORIZON_STEPS` takes the same
+            time: the ``"ekf"`` method iterates Eq. 18 in closed form (:meth:`_TurnEKF.motion_steps`).
         :raises RuntimeError: before the first :meth:`update`.
+        :raises ValueError: for a horizon outside ``[0, MAX_HORIZON_STEPS]``.
         """
         self._require_ready("predict")
         steps = self.horizon_steps if horizon_steps is None else self._check_horizon(horizon_steps)
@@ -702,9 +744,7 @@ class TargetPredictor:
             rate = self.spin_filter.spin_rate
             out = np.empty((len(self._filters), 3))
             for i, filt in enumerate(self._filters):
-                state = filt.x.copy()
-                for _ in range(steps):
-                    state = _TurnEKF.motion(state, rate, self.dt)
+                state = _TurnEKF.motion_steps(filt.x, rate, self.dt, steps) if steps else filt.x
                 out[i] = state[0, 0] * e1 + state[1, 0] * e2 + self._axial[i] * normal
         else:
             ahead = exp_map(self.spin_filter.angular_velocity * steps * self.dt)
@@ -712,9 +752,16 @@ class TargetPredictor:
         return out + self._center
 
     def predict_duration(self, seconds: float) -> np.ndarray:
-        """Predicted target positions ``seconds`` ahead (rounded to whole control steps for ``"ekf"``)."""
-        if not (np.isfinite(seconds) and seconds >= 0):
-            raise ValueError(f"seconds must be a non-negative number, got {seconds}")
+        """Predicted target positions ``seconds`` ahead (rounded to whole control steps for ``"ekf"``).
+
+        :raises ValueError: unless ``0 <= seconds <= MAX_HORIZON_STEPS * dt``.
+        """
+        seconds = validate_real(seconds, "seconds", " of s")
+        if not 0 <= seconds <= MAX_HORIZON_STEPS * self.dt:
+            raise ValueError(
+                f"seconds must lie in [0, {MAX_HORIZON_STEPS * self.dt:g}] (at most MAX_HORIZON_STEPS = "
+                f"{MAX_HORIZON_STEPS} control steps of {self.dt:g} s), got {seconds!r}"
+            )
         return self.predict(int(round(seconds / self.dt)))
 
     # ----------------------------------------------------------------- queries

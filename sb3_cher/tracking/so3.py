@@ -6,12 +6,28 @@ tracking code validates its inputs itself and stays importable without open3d/to
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 #: Default tolerance on ``||R R^T - I||_max`` and ``|det R - 1|`` for a matrix to count as a rotation.
 #: Estimators that project onto SO(3) by SVD are far inside it; a raw network output is not.
 ROTATION_ATOL = 1e-3
+
+
+def validate_real(value: object, name: str, unit: str = "") -> float:
+    """``value`` as a float if it is a finite real number; a ``ValueError`` naming ``name`` otherwise
+    (a bool, a string such as ``"0.05"``, NaN or inf).
+
+    :param unit: appended to the message, e.g. ``" of s"``.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number{unit}, got {value!r} ({type(value).__name__})")
+    number = float(value)
+    if not np.isfinite(number):
+        raise ValueError(f"{name} must be a finite number{unit}, got {value!r}")
+    return number
 
 
 def _real_array(value: object, name: str, what: str, error: type[Exception] = ValueError) -> np.ndarray:
@@ -101,9 +117,7 @@ def rotation_from_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
     norm = float(np.linalg.norm(axis))
     if norm < 1e-9:
         raise ValueError("axis must be a non-zero vector")
-    if not np.isfinite(angle):
-        raise ValueError(f"angle must be finite, got {angle}")
-    return exp_map(axis / norm * float(angle))
+    return exp_map(axis / norm * validate_real(angle, "angle", " of rad"))
 
 
 def minimal_rotation(from_vec: np.ndarray, to_vec: np.ndarray) -> np.ndarray:

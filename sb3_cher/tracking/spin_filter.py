@@ -20,7 +20,10 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from sb3_cher.tracking.so3 import exp_map, log_map, validate_rotation
+from sb3_cher.tracking.so3 import exp_map, log_map, validate_real, validate_rotation
+
+#: Turning angles (rad) above which :meth:`SpinFilter.rotation_over` reduces the angle modulo 2 pi.
+_REDUCE_ABOVE_RAD = 1e6
 
 
 class SpinFilter:
@@ -35,15 +38,18 @@ class SpinFilter:
     """
 
     def __init__(self, dt: float, rotation_noise: float = 0.02, spin_drift: float = 1e-3) -> None:
-        if not (np.isfinite(dt) and dt > 0):
+        dt = validate_real(dt, "dt", " of s")
+        rotation_noise = validate_real(rotation_noise, "rotation_noise", " of rad")
+        spin_drift = validate_real(spin_drift, "spin_drift", " of rad/s")
+        if dt <= 0:
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
-        if not (np.isfinite(rotation_noise) and rotation_noise > 0):
+        if rotation_noise <= 0:
             raise ValueError(f"rotation_noise must be a positive std in radians, got {rotation_noise}")
-        if not (np.isfinite(spin_drift) and spin_drift >= 0):
+        if spin_drift < 0:
             raise ValueError(f"spin_drift must be a non-negative std in rad/s, got {spin_drift}")
-        self.dt = float(dt)
-        self.rotation_noise = float(rotation_noise)
-        self.spin_drift = float(spin_drift)
+        self.dt = dt
+        self.rotation_noise = rotation_noise
+        self.spin_drift = spin_drift
         self._kf = KalmanFilter(dim_x=3, dim_z=3)
         self._kf.F = np.eye(3)
         self._kf.H = np.eye(3)
@@ -112,5 +118,21 @@ class SpinFilter:
         return self._kf.P.copy()
 
     def rotation_over(self, duration: float) -> np.ndarray:
-        """Rotation ``exp([omega]_x duration)`` the object is predicted to turn in ``duration`` seconds."""
-        return exp_map(self.angular_velocity * float(duration))
+        """Rotation ``exp([omega]_x duration)`` the object is predicted to turn in ``duration`` seconds.
+
+        :raises ValueError: if ``duration`` is not a finite number (an infinite one would give NaN).
+        """
+        duration = validate_real(duration, "duration", " of s")
+        with np.errstate(over="ignore"):  # an overflow is detected here and reduced or refused
+            rotvec = self.angular_velocity * duration
+            angle = float(np.linalg.norm(rotvec)) if np.isfinite(rotvec).all() else float("inf")
+            if angle > _REDUCE_ABOVE_RAD:
+                # The same rotation with the angle reduced modulo a full turn: a turn of 1e300 rad
+                # would overflow the rotation vector's norm to inf and come back as NaN. (At such
+                # angles the float product has lost every digit of the angle; the predictor bounds
+                # its horizons.)
+                turn = self.spin_rate * duration
+                if not np.isfinite(turn):
+                    raise ValueError(f"duration {duration!r} s is too long: the turn angle overflows")
+                rotvec = self.angular_velocity / self.spin_rate * np.fmod(turn, 2 * np.pi)
+        return exp_map(rotvec)
