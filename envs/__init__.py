@@ -3,6 +3,8 @@
 The IDs are registered when ``sb3_cher`` is imported.
 """
 
+from importlib.util import find_spec as _find_spec
+
 from gymnasium.envs.registration import register, registry
 
 try:  # gymnasium-robotics prints a notice about its Adroit envs on import; it does not concern these envs
@@ -41,3 +43,21 @@ _register(
     entry_point="sb3_cher.envs.tracking_env:SpaceRobotDualArmTrackingEnv",
     max_episode_steps=200,
 )
+_register(
+    "ConstrainedPointDetour-v0",
+    entry_point="sb3_cher.envs.constrained.point_detour:PointDetourGoalEnv",
+    max_episode_steps=40,
+)
+# panda-gym is an optional extra (sb3-cher[panda]); its envs are made, and pybullet's panda scene
+# loaded, only when one of these IDs is made
+if _find_spec("panda_gym") is not None:
+    _register(
+        "ConstrainedPandaReach-v0",
+        entry_point="sb3_cher.envs.constrained.panda:make_constrained_panda_reach",
+        max_episode_steps=50,
+    )
+    _register(
+        "ConstrainedPandaPush-v0",
+        entry_point="sb3_cher.envs.constrained.panda:make_constrained_panda_push",
+        max_episode_steps=50,
+    )

@@ -1,0 +1,357 @@
+"""Tests of the constrained goal environments: the state costs, ``ConstrainedGoalWrapper`` and the
+registered ``ConstrainedPointDetour-v0``, ``ConstrainedPandaReach-v0`` and ``ConstrainedPandaPush-v0``."""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.utils.env_checker import check_env
+from gymnasium_robotics.core import GoalEnv
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_cher  # noqa: F401  (registers the environments)
+from sb3_cher.cher.buffers import CostHerReplayBuffer
+from sb3_cher.envs.constrained import (
+    COST_STATE_KEY,
+    ConstrainedGoalWrapper,
+    KeepOutBox,
+    KeepOutSphere,
+    PointDetourGoalEnv,
+    SpeedLimit,
+)
+
+needs_panda = pytest.mark.skipif(
+    importlib.util.find_spec("panda_gym") is None, reason="panda-gym is not installed (sb3-cher[panda])"
+)
+
+
+class PointMoverGoalEnv(GoalEnv):
+    """A 3-D point moved by its velocity command, with no cost: the wrapper's subject without panda-gym."""
+
+    def __init__(self) -> None:
+        box = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32),
+                "achieved_goal": box,
+                "desired_goal": box,
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self._position = np.zeros(3, dtype=np.float32)
+        self._velocity = np.zeros(3, dtype=np.float32)
+        self._goal = np.zeros(3, dtype=np.float32)
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        return -(np.linalg.norm(achieved_goal - desired_goal, axis=-1) > 0.05).astype(np.float32)
+
+    def compute_terminated(self, achieved_goal, desired_goal, info) -> bool:
+        return False
+
+    def compute_truncated(self, achieved_goal, desired_goal, info) -> bool:
+        return False
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._position = self.np_random.uniform(-0.8, 0.8, 3).astype(np.float32)
+        self._velocity = np.zeros(3, dtype=np.float32)
+        self._goal = self.np_random.uniform(-0.8, 0.8, 3).astype(np.float32)
+        return self._obs(), {}
+
+    def step(self, action):
+        self._velocity = (np.clip(action, -1, 1) * 0.2).astype(np.float32)
+        self._position = np.clip(self._position + self._velocity, -1, 1).astype(np.float32)
+        obs = self._obs()
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], {}))
+        return obs, reward, False, False, {"is_success": float(reward == 0.0)}
+
+    def _obs(self):
+        return {
+            "observation": np.concatenate([self._position, self._velocity]),
+            "achieved_goal": self._position.copy(),
+            "desired_goal": self._goal.copy(),
+        }
+
+
+def _rollout(env: gym.Env, policy, n_steps: int, seed: int = 0):
+    """Achieved goals, desired goals, infos and costs of ``n_steps`` steps (resetting at episode ends)."""
+    obs, _ = env.reset(seed=seed)
+    achieved, desired, infos = [], [], []
+    for _ in range(n_steps):
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        achieved.append(obs["achieved_goal"])
+        desired.append(obs["desired_goal"])
+        infos.append(info)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    costs = np.array([info["cost"] for info in infos], dtype=np.float32)
+    return np.array(achieved), np.array(desired), infos, costs
+
+
+def _random_policy(env: gym.Env, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return lambda obs: rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------------
+# State costs
+# --------------------------------------------------------------------------------------------------
+def test_state_costs_are_vectorised_and_strict_inside():
+    sphere = KeepOutSphere((0.0, 0.0, 0.0), 0.5)
+    points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.3, 0.3, 0.3], [0.0, 0.0, 0.49]])
+    np.testing.assert_array_equal(sphere(points), [1.0, 0.0, 0.0, 1.0])
+    assert sphere(points).dtype == np.float32
+    assert sphere(points.reshape(2, 2, 3)).shape == (2, 2)
+    box = KeepOutBox((0, 0), (1, 2), indices=(1, 2))
+    entries = np.array([[9.0, 0.5, 1.5], [9.0, 1.5, 1.5], [9.0, 0.5, 2.0]])
+    np.testing.assert_array_equal(box(entries), [1.0, 0.0, 0.0])
+    assert box.contains(np.array([1.05, 1.0]), margin=0.1)
+    speed = SpeedLimit(1.0, indices=(3, 4, 5))
+    np.testing.assert_array_equal(
+        speed(np.array([[0, 0, 0, 0.6, 0.6, 0.6], [9, 9, 9, 0.5, 0.5, 0.5]])), [1, 0]
+    )
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda: KeepOutSphere((0.0, 0.0), 0.0), "radius must be"),
+        (lambda: KeepOutSphere((0.0, np.nan), 1.0), "center must be"),
+        (lambda: KeepOutBox((0.0, 0.0), (1.0, 0.0)), "high must exceed low"),
+        (lambda: KeepOutBox((0.0, 0.0), (1.0, 1.0, 1.0)), "same length"),
+        (lambda: SpeedLimit(-1.0), "max_speed must be"),
+        (lambda: SpeedLimit(1.0, indices=[-1]), "indices must be"),
+        (lambda: SpeedLimit(1.0, observation_key=""), "observation_key must be"),
+    ],
+)
+def test_state_costs_refuse_bad_arguments(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+# --------------------------------------------------------------------------------------------------
+# The wrapper
+# --------------------------------------------------------------------------------------------------
+def test_wrapper_passes_the_env_checker_and_reports_the_cost():
+    env = ConstrainedGoalWrapper(PointMoverGoalEnv(), KeepOutSphere((0.0, 0.0, 0.0), 0.5))
+    with pytest.warns(UserWarning, match="wrapper"):  # gymnasium notes that it checks a wrapped env
+        check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(3, dtype=np.float32))
+    assert info["cost"] == float(np.linalg.norm(obs["achieved_goal"]) < 0.5)
+    assert COST_STATE_KEY not in info  # a cost of the achieved goal needs no extra info
+
+
+def test_wrapper_compute_cost_of_the_achieved_goal_matches_the_step_costs():
+    env = gym.wrappers.TimeLimit(
+        ConstrainedGoalWrapper(PointMoverGoalEnv(), KeepOutBox((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))), 30
+    )
+    achieved, desired, _, costs = _rollout(env, _random_policy(env), 300)
+    assert 0 < costs.sum() < len(costs)  # the random walk goes in and out of the box
+    compute_cost = env.get_wrapper_attr("compute_cost")
+    np.testing.assert_array_equal(compute_cost(achieved, desired, {}), costs)
+    np.testing.assert_array_equal([compute_cost(a, d, {}) for a, d in zip(achieved, desired)], costs)
+    # the reward passes through, batched
+    np.testing.assert_array_equal(
+        env.get_wrapper_attr("compute_reward")(achieved, desired, {}),
+        PointMoverGoalEnv().compute_reward(achieved, desired, {}),
+    )
+
+
+def test_wrapper_compute_cost_of_the_observation_reads_the_infos():
+    env = gym.wrappers.TimeLimit(
+        ConstrainedGoalWrapper(PointMoverGoalEnv(), SpeedLimit(0.25, indices=(3, 4, 5))), 30
+    )
+    achieved, desired, infos, costs = _rollout(env, _random_policy(env, 1), 200)
+    assert 0 < costs.sum() < len(costs)
+    compute_cost = env.get_wrapper_attr("compute_cost")
+    np.testing.assert_array_equal(compute_cost(achieved, desired, infos), costs)
+    np.testing.assert_array_equal(compute_cost(achieved, desired, np.array(infos, dtype=object)), costs)
+    assert compute_cost(achieved[0], desired[0], infos[0]) == costs[0]
+    with pytest.raises(ValueError, match="copy_info_dict=True"):
+        compute_cost(achieved, desired, [{} for _ in infos])
+    with pytest.raises(ValueError, match="3 infos"):
+        compute_cost(achieved, desired, infos[:3])
+
+
+def test_wrapper_refuses_what_it_cannot_wrap():
+    with pytest.raises(ValueError, match="'achieved_goal' and 'desired_goal'"):
+        ConstrainedGoalWrapper(gym.make("Pendulum-v1"), KeepOutSphere((0.0,), 1.0))
+    with pytest.raises(ValueError, match="reads the observation entry 'position'"):
+        ConstrainedGoalWrapper(PointMoverGoalEnv(), KeepOutSphere((0.0,), 1.0, observation_key="position"))
+    with pytest.raises(ValueError, match="defined in 2 dimensions but reads 3"):
+        ConstrainedGoalWrapper(PointMoverGoalEnv(), KeepOutSphere((0.0, 0.0), 1.0))
+    with pytest.raises(ValueError, match=r"coordinates \[7\]"):
+        ConstrainedGoalWrapper(PointMoverGoalEnv(), SpeedLimit(1.0, indices=[7]))
+    with pytest.raises(TypeError, match="cost must be a StateCost"):
+        ConstrainedGoalWrapper(PointMoverGoalEnv(), lambda x: 0.0)
+    wrapped = ConstrainedGoalWrapper(PointDetourGoalEnv(), KeepOutSphere((5.0, 5.0), 1.0))
+    wrapped.reset(seed=0)
+    with pytest.raises(ValueError, match="already reports info\\['cost'\\]"):
+        wrapped.step(np.zeros(2, dtype=np.float32))
+
+
+def test_relabelled_costs_recomputed_from_the_infos_equal_the_stored_ones():
+    """CostHerReplayBuffer(use_env_compute_cost=True, copy_info_dict=True) calls the wrapper's
+    compute_cost on relabelled transitions: a state cost must come out as stored."""
+    vec_env = DummyVecEnv(
+        [
+            lambda: gym.wrappers.TimeLimit(
+                ConstrainedGoalWrapper(PointMoverGoalEnv(), SpeedLimit(0.25, indices=(3, 4, 5))), 20
+            )
+        ]
+    )
+    buffer = CostHerReplayBuffer(
+        1_000,
+        vec_env.observation_space,
+        vec_env.action_space,
+        vec_env,
+        device="cpu",
+        copy_info_dict=True,
+        use_env_compute_cost=True,
+    )
+    rng = np.random.default_rng(0)
+    vec_env.seed(0)
+    obs = vec_env.reset()
+    for _ in range(200):
+        action = rng.uniform(-1, 1, (1, 3)).astype(np.float32)
+        next_obs, rewards, dones, infos = vec_env.step(action)
+        stored_next = {key: value.copy() for key, value in next_obs.items()}
+        if dones[0]:
+            stored_next = {key: infos[0]["terminal_observation"][key][None] for key in stored_next}
+        buffer.add(obs, stored_next, action, rewards, dones, infos)
+        obs = next_obs
+    np.random.seed(0)  # noqa: NPY002  (the buffer samples with the global generator, as SB3's)
+    batch = buffer.sample(256)
+    speeds = np.linalg.norm(batch.next_observations["observation"][:, 3:].numpy(), axis=-1)
+    np.testing.assert_array_equal(batch.costs.numpy().ravel(), (speeds > 0.25).astype(np.float32))
+    assert 0 < batch.costs.sum() < 256
+
+
+# --------------------------------------------------------------------------------------------------
+# ConstrainedPointDetour-v0
+# --------------------------------------------------------------------------------------------------
+def _straight(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """Along the straight line to the goal, at full speed (0.5 m per step) until the last step."""
+    delta = obs["desired_goal"] - obs["achieved_goal"]
+    distance = float(np.linalg.norm(delta))
+    return (delta / max(distance, 1e-9) * min(1.0, distance / 0.5)).astype(np.float32)
+
+
+def _round_the_disc(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """Over (or under) the disc through two waypoints outside it, then to the goal."""
+    position, goal = obs["achieved_goal"], obs["desired_goal"]
+    side = 1.0 if goal[1] >= 5.0 else -1.0
+    if position[0] < 4.0 and abs(position[1] - 5.0) < 1.9:
+        waypoint = np.array([3.5, 5.0 + 2.0 * side])
+    elif position[0] < 6.5:
+        waypoint = np.array([6.6, 5.0 + 2.0 * side])
+    else:
+        waypoint = goal
+    return np.clip((waypoint - position) / 0.5, -1, 1).astype(np.float32)
+
+
+def test_point_detour_passes_the_env_checker():
+    check_env(PointDetourGoalEnv(), skip_render_check=True)
+
+
+def test_point_detour_is_registered_with_40_step_episodes():
+    env = gym.make("ConstrainedPointDetour-v0")
+    env.reset(seed=0)
+    for step in range(1, 41):
+        _, _, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
+        assert not terminated
+        assert truncated == (step == 40)
+
+
+def test_point_detour_compute_reward_and_cost_match_the_steps():
+    env = gym.make("ConstrainedPointDetour-v0")
+    achieved, desired, infos, costs = _rollout(env, _straight, 120)
+    assert costs.sum() > 0
+    base = env.unwrapped
+    np.testing.assert_array_equal(base.compute_cost(achieved, desired, None), costs)
+    rewards = [-(1.0 - info["is_success"]) for info in infos]
+    np.testing.assert_array_equal(base.compute_reward(achieved, desired, None), rewards)
+
+
+def test_point_detour_straight_path_pays_and_going_round_is_free():
+    env = gym.make("ConstrainedPointDetour-v0")
+    for policy, expect_cost in ((_straight, True), (_round_the_disc, False)):
+        for seed in range(10):
+            obs, _ = env.reset(seed=seed)
+            total, truncated = 0.0, False
+            while not truncated:
+                obs, _, _, truncated, info = env.step(policy(obs))
+                total += info["cost"]
+            assert info["is_success"] == 1.0, (policy.__name__, seed)
+            assert (total >= 3.0) if expect_cost else (total == 0.0), (policy.__name__, seed, total)
+
+
+def test_point_detour_refuses_bad_arguments():
+    with pytest.raises(ValueError, match="distance_threshold"):
+        PointDetourGoalEnv(distance_threshold=0.0)
+    with pytest.raises(ValueError, match="radius"):
+        PointDetourGoalEnv(hazard_radius=-1.0)
+    env = PointDetourGoalEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0], dtype=np.float32))
+
+
+# --------------------------------------------------------------------------------------------------
+# panda-gym (optional)
+# --------------------------------------------------------------------------------------------------
+@needs_panda
+@pytest.mark.parametrize("keep_out", ["sphere", "box"])
+def test_panda_reach_goals_stay_out_of_the_region_and_compute_cost_matches(keep_out):
+    env = gym.make("ConstrainedPandaReach-v0", keep_out=keep_out)
+    region = env.get_wrapper_attr("cost")
+    goals = []
+    for seed in range(30):
+        obs, _ = env.reset(seed=seed)
+        goals.append(obs["desired_goal"])
+    assert not np.any(region.contains(np.array(goals), margin=0.01))
+    again, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(again["desired_goal"], goals[3])  # seeded goals are reproducible
+
+    def straight(obs):
+        return np.clip((obs["desired_goal"] - obs["achieved_goal"]) / 0.05, -1, 1).astype(np.float32)
+
+    achieved, desired, _, costs = _rollout(env, straight, 150)
+    assert costs.sum() > 0  # the straight path to some goals crosses the region
+    np.testing.assert_array_equal(env.get_wrapper_attr("compute_cost")(achieved, desired, {}), costs)
+    env.close()
+
+
+@needs_panda
+def test_panda_reach_passes_the_env_checker():
+    from sb3_cher.envs.constrained.panda import make_constrained_panda_reach
+
+    env = make_constrained_panda_reach()
+    with pytest.warns(UserWarning, match="wrapper"):  # gymnasium notes that it checks a wrapped env
+        check_env(env, skip_render_check=True)
+    env.close()
+
+
+@needs_panda
+def test_panda_push_speed_cost_matches_compute_cost_from_the_infos():
+    env = gym.make("ConstrainedPandaPush-v0")
+    achieved, desired, infos, costs = _rollout(env, _random_policy(env), 100)
+    assert 0 < costs.sum() < len(costs)
+    speeds = np.linalg.norm([info[COST_STATE_KEY] for info in infos], axis=-1)
+    np.testing.assert_array_equal(costs, (speeds > 0.5).astype(np.float32))
+    np.testing.assert_array_equal(env.get_wrapper_attr("compute_cost")(achieved, desired, infos), costs)
+    env.close()
+
+
+@needs_panda
+def test_panda_reach_refuses_an_unknown_region():
+    from sb3_cher.envs.constrained.panda import make_constrained_panda_reach
+
+    with pytest.raises(ValueError, match="keep_out must be 'sphere' or 'box'"):
+        make_constrained_panda_reach(keep_out="cylinder")
