@@ -15,6 +15,8 @@ from sb3_cher.version import __version__
 
 _LAZY = {
     "CHER": "sb3_cher.cher",
+    "CostTD3": "sb3_cher.cher",
+    "CostDDPG": "sb3_cher.cher",
     "CostHerReplayBuffer": "sb3_cher.cher",
     "load_pretrained": "sb3_cher.pretrained",
     "list_pretrained": "sb3_cher.pretrained",

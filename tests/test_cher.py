@@ -64,9 +64,9 @@ def test_defaults_work_without_arguments():
     "cost_kwargs",
     [
         dict(cost_method="penalty", penalty_coef=0.5),
-        dict(cost_method="lagrangian", cost_limit=2.0, multiplier_update="qc"),
-        dict(cost_method="lagrangian", cost_limit=2.0, multiplier_update="episodic"),
-        dict(cost_method="lagrangian", cost_limit=2.0, multiplier_update="pid"),
+        dict(cost_method="lagrangian", cost_limit=2.0, lagrangian_kwargs=dict(update="qc")),
+        dict(cost_method="lagrangian", cost_limit=2.0, lagrangian_kwargs=dict(update="episodic")),
+        dict(cost_method="lagrangian", cost_limit=2.0, lagrangian_kwargs=dict(update="pid")),
         dict(cost_method="none"),
         dict(cost_method="none", reward_plus_cost=True),
     ],
@@ -148,7 +148,7 @@ def _assert_optimizer_states_equal(first, second):
 def test_save_load_round_trips_everything(tmp_path, cost_method):
     env = gym.make(ENV_ID)
     kwargs = (
-        dict(cost_limit=1.0, multiplier_update="qc", lagrangian_init=0.3)
+        dict(cost_limit=1.0, lagrangian_kwargs=dict(update="qc", initial_value=0.3))
         if cost_method == "lagrangian"
         else {}
     )
@@ -286,10 +286,10 @@ def test_orthogonal_initialisation():
         (dict(penalty_coef=-0.5), "penalty_coef"),
         (dict(mode="sac"), "mode"),
         (dict(cost_method="lagrangian"), "cost_limit"),
-        (dict(cost_method="lagrangian", cost_limit=1.0, multiplier_update="newton"), "multiplier_update"),
+        (dict(cost_method="lagrangian", cost_limit=1.0, lagrangian_kwargs=dict(update="newton")), "update"),
         (dict(cost_limit=-1.0), "cost_limit"),
         (dict(random_exploration=1.5), "random_exploration"),
-        (dict(lagrangian_lr=0.0), "lagrangian_lr"),
+        (dict(lagrangian_kwargs=dict(learning_rate=0.0)), "learning_rate"),
         (dict(cost_gamma=1.0), "cost_gamma"),
         (dict(clip_reward_q=True, reward_plus_cost=True, cost_method="none"), "clip_reward_q"),
         (dict(replay_buffer_class=HerReplayBuffer), "CostHerReplayBuffer"),

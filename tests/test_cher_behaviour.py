@@ -41,7 +41,7 @@ def test_lagrange_multiplier_follows_episodic_cost():
         ENV_ID,
         cost_method="lagrangian",
         cost_limit=2.0,
-        lagrangian_lr=0.05,
+        lagrangian_kwargs=dict(learning_rate=0.05),
         policy_kwargs=dict(net_arch=[8]),
         buffer_size=1_000,
     )

@@ -126,12 +126,10 @@ def test_env_compute_cost_recomputes_relabelled_costs():
     assert np.all(np.isin(costs[:n_virtual], [0.0, 1.0]))  # relabelled: recomputed by the env
 
 
-def test_env_compute_cost_requested_but_missing_raises():
+def test_env_compute_cost_requested_but_missing_raises_at_construction():
     vec_env = _vec_env(GoalCostFromInfoEnv)
-    buffer = _make_buffer(vec_env, use_env_compute_cost=True)
-    _fill(buffer, vec_env, 60)
     with pytest.raises(ValueError, match="no compute_cost"):
-        buffer.sample(8)
+        _make_buffer(vec_env, use_env_compute_cost=True)
 
 
 def test_missing_cost_raises_clear_error():

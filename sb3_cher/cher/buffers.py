@@ -1,13 +1,15 @@
-"""Hindsight replay buffer that stores a per-step cost next to the reward."""
+"""Replay buffers that store a per-step cost next to the reward (plain, ``Dict`` and hindsight)."""
 
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
@@ -30,7 +32,183 @@ class CostDictReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
 
 
-class CostHerReplayBuffer(HerReplayBuffer):
+MISSING_COST_MESSAGE = (
+    "The environment returned no info['cost'], but the chosen cost method needs a per-step cost: add "
+    "info['cost'] (a float) to the step info, or use cost_method='none' without reward_plus_cost"
+)
+
+
+def costs_from_infos(infos: list[dict[str, Any]], n_envs: int, require_cost: bool) -> np.ndarray:
+    """The per-env costs of one step, read from ``info["cost"]``.
+
+    :param require_cost: refuse a missing cost (else it counts as 0)
+    :raises ValueError: for a missing cost when required, and for a cost that is not a finite number
+        (a NaN cost would poison the critics' and the actor's weights without a word)
+    """
+    costs = np.zeros(n_envs, dtype=np.float32)
+    for env_idx, info in enumerate(infos):
+        cost = info.get("cost")
+        if cost is None:
+            if require_cost:
+                raise ValueError(MISSING_COST_MESSAGE)
+            continue
+        try:
+            value = float(cost)
+        except (TypeError, ValueError):
+            raise ValueError(f"info['cost'] of env {env_idx} must be a number, got {cost!r}") from None
+        if not math.isfinite(value):
+            raise ValueError(
+                f"info['cost'] of env {env_idx} is {value}: the cost must be a finite number (a NaN or "
+                "infinite cost would poison the critics' and the actor's weights)"
+            )
+        costs[env_idx] = value
+    return costs
+
+
+class CostReplayBufferSamples(NamedTuple):
+    """A minibatch of transitions with their costs (SB3's ``ReplayBufferSamples`` plus ``costs``)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    costs: th.Tensor
+    discounts: th.Tensor | None = None
+
+
+class CostStoringBuffer:
+    """What the cost buffers share: a ``costs`` array filled from ``info["cost"]`` in :meth:`add`.
+
+    :param require_cost: raise a ``ValueError`` when a transition comes without ``info["cost"]``;
+        when false, a missing cost is stored as 0
+    """
+
+    costs: np.ndarray
+    require_cost: bool
+
+
+class _CostSampling(CostStoringBuffer):
+    """Uniform sampling of a plain / ``Dict`` buffer with the stored costs (SB3's ``_get_samples``
+    draws the env indices inside, so the costs of the same transitions cannot be gathered after it)."""
+
+    def _init_costs(self, require_cost: bool) -> None:
+        if self.optimize_memory_usage:  # type: ignore[attr-defined]
+            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
+        self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)  # type: ignore[attr-defined]
+        self.require_cost = require_cost
+
+    def _take(self, storage: Any, batch_inds: np.ndarray, env_indices: np.ndarray) -> Any:
+        if isinstance(storage, dict):
+            return {key: value[batch_inds, env_indices] for key, value in storage.items()}
+        return storage[batch_inds, env_indices]
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> Any:
+        buffer: Any = self
+        env_indices = np.random.randint(0, high=buffer.n_envs, size=(len(batch_inds),))  # noqa: NPY002
+        obs = buffer._normalize_obs(self._take(buffer.observations, batch_inds, env_indices), env)
+        next_obs = buffer._normalize_obs(self._take(buffer.next_observations, batch_inds, env_indices), env)
+        dones = buffer.dones[batch_inds, env_indices] * (1 - buffer.timeouts[batch_inds, env_indices])
+        rewards = buffer._normalize_reward(buffer.rewards[batch_inds, env_indices].reshape(-1, 1), env)
+
+        def torch(value: Any) -> Any:
+            if isinstance(value, dict):
+                return {key: buffer.to_torch(item) for key, item in value.items()}
+            return buffer.to_torch(value)
+
+        fields = (
+            torch(obs),
+            buffer.to_torch(buffer.actions[batch_inds, env_indices]),
+            torch(next_obs),
+            buffer.to_torch(dones.reshape(-1, 1)),
+            buffer.to_torch(np.asarray(rewards, dtype=np.float32)),
+            buffer.to_torch(self.costs[batch_inds, env_indices].reshape(-1, 1)),
+        )
+        if isinstance(obs, dict):
+            return CostDictReplayBufferSamples(*fields)
+        return CostReplayBufferSamples(*fields)
+
+
+class CostReplayBuffer(_CostSampling, ReplayBuffer):
+    """SB3's ``ReplayBuffer`` that also stores ``info["cost"]``; samples are
+    :class:`CostReplayBufferSamples`. Arguments as ``ReplayBuffer``'s, plus ``require_cost``
+    (see :class:`CostStoringBuffer`)."""
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        require_cost: bool = True,
+    ) -> None:
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self._init_costs(require_cost)
+
+    def add(
+        self,
+        obs: Any,
+        next_obs: Any,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:  # type: ignore[override]
+        self.costs[self.pos] = costs_from_infos(infos, self.n_envs, self.require_cost)
+        super().add(obs, next_obs, action, reward, done, infos)
+
+
+class CostDictReplayBuffer(_CostSampling, DictReplayBuffer):
+    """SB3's ``DictReplayBuffer`` that also stores ``info["cost"]``; samples are
+    :class:`CostDictReplayBufferSamples`. Arguments as ``DictReplayBuffer``'s, plus ``require_cost``."""
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        require_cost: bool = True,
+    ) -> None:
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self._init_costs(require_cost)
+
+    def add(
+        self,
+        obs: Any,
+        next_obs: Any,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:  # type: ignore[override]
+        self.costs[self.pos] = costs_from_infos(infos, self.n_envs, self.require_cost)
+        super().add(obs, next_obs, action, reward, done, infos)
+
+
+class CostHerReplayBuffer(CostStoringBuffer, HerReplayBuffer):
     """Hindsight Experience Replay buffer that also stores the cost of every transition.
 
     The cost is read from ``info["cost"]`` when a transition is added. A relabelled (virtual)
@@ -115,6 +293,8 @@ class CostHerReplayBuffer(HerReplayBuffer):
         self.use_env_compute_cost = use_env_compute_cost
         self._valid_indices: np.ndarray | None = None
         self._env_has_compute_cost: bool | None = None
+        if use_env_compute_cost and env is not None:
+            self._check_env_compute_cost()
 
     # ----------------------------------------------------------------------------------------------
     def __getstate__(self) -> dict[str, Any]:
@@ -139,18 +319,7 @@ class CostHerReplayBuffer(HerReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        costs = np.zeros(self.n_envs, dtype=np.float32)
-        for env_idx, info in enumerate(infos):
-            cost = info.get("cost")
-            if cost is None:
-                if self.require_cost:
-                    raise ValueError(
-                        "The environment returned no info['cost'], but the chosen cost method needs a "
-                        "per-step cost: add info['cost'] (a float) to the step info, or use "
-                        "cost_method='none' without reward_plus_cost"
-                    )
-                continue
-            costs[env_idx] = float(cost)
+        costs = costs_from_infos(infos, self.n_envs, self.require_cost)
         # The sampleable set changes when an episode ends or an old episode is overwritten.
         if np.any(done) or np.any(self.ep_length[self.pos] > 0):
             self._valid_indices = None
@@ -238,6 +407,26 @@ class CostHerReplayBuffer(HerReplayBuffer):
                     "desired_goal, infos) method"
                 )
         return self._env_has_compute_cost
+
+    def _check_env_compute_cost(self) -> None:
+        """Refuse at construction what would fail deep in ``train()``: an env without
+        ``compute_cost``, or one whose ``compute_cost`` reads infos the buffer does not store."""
+        self._uses_env_compute_cost()
+        if self.copy_info_dict:
+            return
+        assert self.env is not None
+        achieved = self.observation_space.spaces["achieved_goal"].sample()[None]
+        desired = self.observation_space.spaces["desired_goal"].sample()[None]
+        try:
+            # what sample() passes without copy_info_dict: one empty info per relabelled transition
+            self.env.env_method("compute_cost", achieved, desired, [{}], indices=[0])
+        except (KeyError, IndexError, TypeError) as err:
+            raise ValueError(
+                "use_env_compute_cost=True: the env's compute_cost fails on the empty infos the buffer "
+                f"passes without copy_info_dict ({type(err).__name__}: {err}); pass "
+                "replay_buffer_kwargs=dict(use_env_compute_cost=True, copy_info_dict=True) if it reads "
+                "the infos"
+            ) from None
 
     def set_env(self, env: VecEnv) -> None:
         """Set the environment after loading (see ``HerReplayBuffer.set_env``)."""

@@ -19,6 +19,16 @@ from stable_baselines3.common.torch_layers import create_mlp, get_actor_critic_a
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_cher.cher.observations import (
+    BOX_KEY,
+    EncodedObservation,
+    as_dict_space,
+    flat_dim,
+    make_image_extractor,
+    network_input,
+    preprocess_entry,
+    split_observation_keys,
+)
 from sb3_cher.common.normalization import DictObservationNormalizer
 
 #: The paper's networks: 4 fully connected layers of which 3 hidden layers of 256 units.
@@ -87,6 +97,8 @@ class EnsembleQNetwork(nn.Module):
     :param ortho_init: orthogonal initialisation (as in the paper's Algorithm 1) instead of
         PyTorch's default uniform initialisation
     :param share_cost_trunk: cost heads as second outputs of the reward networks
+    :param image_extractor: encoder of the image entries (see :mod:`sb3_cher.cher.observations`),
+        whose features are appended to the flat input (``input_dim`` excludes them); shared by the heads
     """
 
     def __init__(
@@ -99,8 +111,12 @@ class EnsembleQNetwork(nn.Module):
         activation_fn: type[nn.Module] = nn.ReLU,
         ortho_init: bool = False,
         share_cost_trunk: bool = False,
+        image_extractor: nn.Module | None = None,
     ) -> None:
         super().__init__()
+        self.image_extractor = image_extractor
+        if image_extractor is not None:
+            input_dim += int(image_extractor.features_dim)
         if n_reward_critics < 1:
             raise ValueError(f"n_critics (reward critics) must be >= 1, got {n_reward_critics}")
         if n_cost_critics < 0:
@@ -136,13 +152,17 @@ class EnsembleQNetwork(nn.Module):
 
     def forward(
         self,
-        features: th.Tensor,
+        features: th.Tensor | EncodedObservation,
         actions: th.Tensor,
         heads: slice | None = None,
         detach_params: bool = False,
     ) -> th.Tensor:
-        """Evaluate the selected heads (all by default) in one pass: shape ``(n_selected, batch, 1)``."""
-        x = th.cat([features, actions], dim=1)
+        """Evaluate the selected heads (all by default) in one pass: shape ``(n_selected, batch, 1)``.
+
+        :param detach_params: no gradients for the critic's weights (image encoder included): the
+            actor loss needs the gradient with respect to the actions only
+        """
+        x = th.cat([network_input(features, self.image_extractor, no_grad=detach_params), actions], dim=1)
         last = len(self.layers) - 1
         # a contiguous range of heads is a contiguous range of members, unless the trunk is shared
         members = None if self.share_cost_trunk else heads
@@ -175,6 +195,8 @@ class DeterministicActor(nn.Module):
     :param net_arch: hidden layer sizes
     :param activation_fn: activation between layers
     :param ortho_init: orthogonal initialisation instead of PyTorch's default
+    :param image_extractor: encoder of the image entries, trained with the actor (``input_dim``
+        excludes its features)
     """
 
     def __init__(
@@ -184,8 +206,12 @@ class DeterministicActor(nn.Module):
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
         ortho_init: bool = False,
+        image_extractor: nn.Module | None = None,
     ) -> None:
         super().__init__()
+        self.image_extractor = image_extractor
+        if image_extractor is not None:
+            input_dim += int(image_extractor.features_dim)
         self.mu = nn.Sequential(
             *create_mlp(input_dim, action_dim, net_arch, activation_fn, squash_output=True)
         )
@@ -196,18 +222,22 @@ class DeterministicActor(nn.Module):
                 nn.init.orthogonal_(linear.weight, gain=gain)
                 nn.init.zeros_(linear.bias)
 
-    def forward(self, features: th.Tensor) -> th.Tensor:
-        return self.mu(features)
+    def forward(self, features: th.Tensor | EncodedObservation) -> th.Tensor:
+        return self.mu(network_input(features, self.image_extractor))
 
 
 class CHERPolicy(BasePolicy):
     """Actor, fused reward/cost critics and their target networks, with observation normalisation.
 
-    The observation normaliser (running mean/std, clipped) lives in the policy as torch buffers:
-    it is saved with the policy and applied in :meth:`predict`. Actor and critics receive the
-    normalised, concatenated observation.
+    The policy of :class:`~sb3_cher.cher.cost_td3.CostTD3`, :class:`~sb3_cher.cher.cost_ddpg.CostDDPG`
+    and :class:`~sb3_cher.cher.cher.CHER` (``"MlpPolicy"`` and ``"MultiInputPolicy"`` both name it).
+    Observations are read as :mod:`sb3_cher.cher.observations` describes: float vectors normalised
+    (running mean/std, clipped), discrete and binary entries flattened, images encoded by a NatureCNN
+    in each network. The normaliser lives in the policy as torch buffers: it is saved with the
+    policy and applied in :meth:`predict`.
 
-    :param observation_space: ``Dict`` observation space of 1-D ``Box`` entries
+    :param observation_space: a ``Box`` or a ``Dict`` of ``Box`` / ``MultiBinary`` / ``Discrete`` /
+        ``MultiDiscrete`` entries
     :param action_space: ``Box`` action space
     :param lr_schedule: learning-rate schedule (actor and critics)
     :param net_arch: hidden layers, a list (shared by actor and critics) or ``dict(pi=[...], qf=[...])``;
@@ -216,7 +246,7 @@ class CHERPolicy(BasePolicy):
     :param n_critics: number of reward critics (2: TD3's clipped double Q; 1: DDPG)
     :param n_cost_critics: number of cost critics; with 2, the maximum of the two (a pessimistic
         estimate) is used; 0 disables the cost critic
-    :param normalize_observations: normalise observations and goals with running statistics
+    :param normalize_observations: normalise the float vector entries with running statistics
     :param normalization_clip: clip range of the normalised values (OpenAI HER: 5)
     :param ortho_init: orthogonal initialisation (the paper's Algorithm 1)
     :param share_cost_trunk: give each reward critic a second output as its cost head (default;
@@ -235,7 +265,7 @@ class CHERPolicy(BasePolicy):
 
     def __init__(
         self,
-        observation_space: spaces.Dict,
+        observation_space: spaces.Space,
         action_space: spaces.Box,
         lr_schedule: Schedule,
         net_arch: list[int] | dict[str, list[int]] | None = None,
@@ -249,13 +279,9 @@ class CHERPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        if not isinstance(observation_space, spaces.Dict):
-            raise ValueError(
-                "CHER policies need a Dict observation space (a goal environment with 'observation', "
-                f"'achieved_goal' and 'desired_goal'), got {observation_space}"
-            )
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"CHER policies need a Box action space, got {action_space}")
+        self.input_keys = split_observation_keys(as_dict_space(observation_space))
         optimizer_kwargs = dict(optimizer_kwargs or {})
         if optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # the fused (single-kernel) Adam step is about 3x faster than the default per-tensor
@@ -284,35 +310,46 @@ class CHERPolicy(BasePolicy):
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
+        dict_space = as_dict_space(self.observation_space)
+        self.vector_keys, self.flat_keys, self.image_keys = self.input_keys
         self.obs_normalizer = DictObservationNormalizer(
-            self.observation_space,  # type: ignore[arg-type]
+            spaces.Dict({key: dict_space.spaces[key] for key in self.vector_keys}),
             normalize=self.normalize_observations,
             clip=self.normalization_clip,
         )
-        input_dim = self.obs_normalizer.output_dim
+        input_dim = self.obs_normalizer.output_dim + sum(
+            flat_dim(dict_space.spaces[key]) for key in self.flat_keys
+        )
         action_dim = get_action_dim(self.action_space)
-        actor_kwargs = dict(
-            input_dim=input_dim,
-            action_dim=action_dim,
-            net_arch=self.actor_arch,
-            activation_fn=self.activation_fn,
-            ortho_init=self.ortho_init,
-        )
-        critic_kwargs = dict(
-            input_dim=input_dim,
-            action_dim=action_dim,
-            n_reward_critics=self.n_critics,
-            n_cost_critics=self.n_cost_critics,
-            net_arch=self.critic_arch,
-            activation_fn=self.activation_fn,
-            ortho_init=self.ortho_init,
-            share_cost_trunk=self.share_cost_trunk,
-        )
-        self.actor = DeterministicActor(**actor_kwargs)  # type: ignore[arg-type]
-        self.actor_target = DeterministicActor(**actor_kwargs)  # type: ignore[arg-type]
+
+        def actor() -> DeterministicActor:
+            return DeterministicActor(
+                input_dim=input_dim,
+                action_dim=action_dim,
+                net_arch=self.actor_arch,
+                activation_fn=self.activation_fn,
+                ortho_init=self.ortho_init,
+                image_extractor=make_image_extractor(dict_space, self.image_keys),
+            )
+
+        def critic() -> EnsembleQNetwork:
+            return EnsembleQNetwork(
+                input_dim=input_dim,
+                action_dim=action_dim,
+                n_reward_critics=self.n_critics,
+                n_cost_critics=self.n_cost_critics,
+                net_arch=self.critic_arch,
+                activation_fn=self.activation_fn,
+                ortho_init=self.ortho_init,
+                share_cost_trunk=self.share_cost_trunk,
+                image_extractor=make_image_extractor(dict_space, self.image_keys),
+            )
+
+        self.actor = actor()
+        self.actor_target = actor()
         self.actor_target.load_state_dict(self.actor.state_dict())
-        self.critic = EnsembleQNetwork(**critic_kwargs)  # type: ignore[arg-type]
-        self.critic_target = EnsembleQNetwork(**critic_kwargs)  # type: ignore[arg-type]
+        self.critic = critic()
+        self.critic_target = critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
         # reward and cost heads share one optimiser: Adam is element-wise, so this equals one
         # optimiser per critic with the same learning rate
@@ -347,10 +384,29 @@ class CHERPolicy(BasePolicy):
         )
         return data
 
-    def normalize_obs(self, observation: PyTorchObs) -> th.Tensor:
-        """Normalised, flattened observation fed to actor and critics."""
-        assert isinstance(observation, dict)
-        return self.obs_normalizer(observation)
+    @staticmethod
+    def as_dict(observation: Any) -> dict[str, Any]:
+        """An observation as a ``Dict`` observation (a ``Box`` one under :data:`BOX_KEY`)."""
+        return observation if isinstance(observation, dict) else {BOX_KEY: observation}
+
+    def normalize_obs(self, observation: PyTorchObs) -> th.Tensor | EncodedObservation:
+        """The input of actor and critics: the normalised vector entries and flattened discrete
+        entries in one tensor, with the image entries beside it when there are any."""
+        observation = self.as_dict(observation)
+        dict_space = as_dict_space(self.observation_space)
+        parts = [self.obs_normalizer(observation)] if self.vector_keys else []
+        parts += [
+            preprocess_entry(observation[key], dict_space.spaces[key]).reshape(observation[key].shape[0], -1)
+            for key in self.flat_keys
+        ]
+        flat = th.cat(parts, dim=1) if parts else None
+        if not self.image_keys:
+            assert flat is not None
+            return flat
+        images = {key: preprocess_entry(observation[key], dict_space.spaces[key]) for key in self.image_keys}
+        if flat is None:
+            flat = th.zeros(next(iter(images.values())).shape[0], 0, device=self.device)
+        return EncodedObservation(flat, images)
 
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(observation, deterministic=deterministic)
@@ -366,4 +422,7 @@ class CHERPolicy(BasePolicy):
         self.training = mode
 
 
+#: SB3's names: the same policy reads ``Box`` and ``Dict`` observations.
+CostTD3Policy = CHERPolicy
+MlpPolicy = CHERPolicy
 MultiInputPolicy = CHERPolicy
