@@ -17,6 +17,9 @@ Example::
 
 from __future__ import annotations
 
+import hashlib
+import json
+import numbers
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,7 +48,6 @@ from sb3_cher.perception.preprocess import (
     farthest_point_indices,
     validate_pair,
 )
-from sb3_cher.perception.rotations import rotation_axis_angle
 from sb3_cher.perception.sampling import normalize_pair
 
 #: Settings of the hybrid's fast refinement: the default stages with at most 6 iterations per stage and
@@ -63,6 +65,8 @@ CASCADE_FITNESS = 0.8
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
 PRETRAINED_FILE = "pose_estimator.pt"
+#: The record of the shipped weights (how they were made, and their SHA-256).
+RECORD_FILE = "pose-estimator.json"
 
 
 @dataclass
@@ -92,6 +96,36 @@ def pretrained_weights_path() -> Path:
     return Path(str(resources.files("sb3_cher.pretrained").joinpath(PRETRAINED_FILE)))
 
 
+def recorded_sha256(path: str | os.PathLike) -> str | None:
+    """The SHA-256 that ``sb3_cher/pretrained/pose-estimator.json`` records for a shipped weights file
+    (``pose_estimator.pt`` or its initial weights ``pose_estimator_full_surface.pt``), or ``None`` for a
+    file that is not shipped."""
+    path = Path(path)
+    folder = pretrained_weights_path().parent
+    try:
+        if path.resolve().parent != folder.resolve():
+            return None
+    except OSError:
+        return None
+    if not (folder / RECORD_FILE).is_file():
+        return None
+    record = json.loads((folder / RECORD_FILE).read_text())
+    digests = {record["weights"]: record.get("sha256")}
+    initial = record.get("initial_weights") or {}
+    if "file" in initial:
+        digests[initial["file"]] = initial.get("sha256")
+    return digests.get(path.name)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def save_weights(
     path: str | os.PathLike, model: RelativeRotationNet, class_names: Sequence[str], **metadata
 ) -> None:
@@ -107,18 +141,89 @@ def save_weights(
     torch.save(payload, path)
 
 
-def load_weights(path: str | os.PathLike) -> tuple[RelativeRotationNet, list[str], dict]:
-    """Load ``(model in eval mode, class names, metadata)`` saved by :func:`save_weights`."""
+def read_weights_payload(path: str | os.PathLike, sha256: str | None = None) -> dict:
+    """Read and check a weights file written by :func:`save_weights`; return its payload dict.
+
+    Nothing in a file that fails a check reaches a model: a corrupt copy of the shipped weights (64
+    flipped bytes loaded silently and answered 31 deg off), NaN weights (which failed later, inside an
+    SVD), an empty or foreign file (``EOFError('')``, or torch's advice to load it with
+    ``weights_only=False``) are each a ``ValueError`` that says which.
+
+    :param sha256: the file's expected SHA-256 (hex); by default the one the shipped record holds for
+        a shipped file (:func:`recorded_sha256`), none for other files.
+    :raises ValueError: if the file is missing, empty, not a torch file, not in this format, has a
+        digest other than ``sha256``, or holds non-finite weights.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"weights file {path} does not exist")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if path.stat().st_size == 0:
+        raise ValueError(f"weights file {path} is empty (0 bytes)")
+    expected = sha256 if sha256 is not None else recorded_sha256(path)
+    if expected is not None:
+        actual = file_sha256(path)
+        if actual != expected.lower():
+            raise ValueError(
+                f"weights file {path} has SHA-256 {actual[:16]}..., but its record says {expected[:16]}...: "
+                "the file is corrupt or was replaced (reinstall sb3-cher to restore the shipped weights)"
+            )
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises EOFError, UnpicklingError, RuntimeError, ... on a bad file
+        raise ValueError(
+            f"{path} is not a weights file written by save_weights: torch.load failed "
+            f"({type(error).__name__})"
+        ) from error
     if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
         raise ValueError(f"{path} is not a {WEIGHTS_FORMAT} weights file")
-    model = RelativeRotationNet(PointNetConfig.from_dict(payload["model_config"]))
-    model.load_state_dict(payload["state_dict"])
+    for key, kind in (("model_config", dict), ("state_dict", dict), ("class_names", list)):
+        if not isinstance(payload.get(key), kind):
+            raise ValueError(f"{path} lacks {key!r} (a {kind.__name__}): it is not a complete weights file")
+    for name, tensor in payload["state_dict"].items():
+        if not isinstance(tensor, torch.Tensor):
+            raise ValueError(f"{path}: state_dict entry {name!r} is not a tensor")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"{path}: weights {name!r} contain NaN or inf")
+    return payload
+
+
+def load_weights(
+    path: str | os.PathLike, sha256: str | None = None
+) -> tuple[RelativeRotationNet, list[str], dict]:
+    """Load ``(model in eval mode, class names, metadata)`` saved by :func:`save_weights`.
+
+    :param sha256: see :func:`read_weights_payload` (the shipped files are checked against their record).
+    :raises ValueError: see :func:`read_weights_payload`; also when the weights do not fit the model
+        their config describes.
+    """
+    payload = read_weights_payload(path, sha256)
+    try:
+        model = RelativeRotationNet(PointNetConfig.from_dict(payload["model_config"]))
+        model.load_state_dict(payload["state_dict"])
+    except (TypeError, ValueError, RuntimeError) as error:
+        raise ValueError(
+            f"{path}: the weights do not fit the model their config describes: {error}"
+        ) from error
     model.eval()
     return model, list(payload["class_names"]), dict(payload.get("metadata", {}))
+
+
+def _fraction(value: object, name: str, allow_none: bool = False) -> float | None:
+    """A share of points in ``[0, 1]`` (or ``None`` where allowed), else a ``ValueError`` naming it."""
+    if value is None and allow_none:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not 0 <= value <= 1:
+        allowed = " or None" if allow_none else ""
+        raise ValueError(f"{name} must be a share of points in [0, 1]{allowed}, got {value!r}")
+    return float(value)
+
+
+def _count(value: object, name: str, minimum: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if not (np.isfinite(value) and value == int(value) and value >= minimum):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
 
 
 class PoseEstimator:
@@ -182,20 +287,29 @@ class PoseEstimator:
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
-        if num_points < MIN_POINTS:
-            raise ValueError(f"num_points must be at least {MIN_POINTS}, got {num_points}")
-        if int(max_input_points) != max_input_points or max_input_points < num_points:
-            raise ValueError(
-                f"max_input_points must be an integer >= num_points ({num_points}), got {max_input_points}"
-            )
-        self.max_input_points = int(max_input_points)
-        if inference_threads is not None and (
-            int(inference_threads) != inference_threads or inference_threads < 1
+        num_points = _count(num_points, "num_points", MIN_POINTS)
+        max_input_points = _count(
+            max_input_points, f"max_input_points (>= num_points = {num_points})", num_points
+        )
+        self.max_input_points = max_input_points
+        if inference_threads is not None:
+            inference_threads = _count(inference_threads, "inference_threads (or None)", 1)
+        self.inference_threads = inference_threads
+        accept_fitness = _fraction(accept_fitness, "accept_fitness")
+        switch_margin = _fraction(switch_margin, "switch_margin")
+        cascade_fitness = _fraction(cascade_fitness, "cascade_fitness", allow_none=True)
+        if cascade_rmse is not None and (
+            isinstance(cascade_rmse, (bool, np.bool_))
+            or not isinstance(cascade_rmse, numbers.Real)
+            or not (np.isfinite(cascade_rmse) and cascade_rmse > 0)
         ):
-            raise ValueError(f"inference_threads must be a positive integer or None, got {inference_threads}")
-        self.inference_threads = None if inference_threads is None else int(inference_threads)
+            raise ValueError(f"cascade_rmse must be a positive RMS residual or None, got {cascade_rmse!r}")
+        if model is not None and not isinstance(model, RelativeRotationNet):
+            raise ValueError(
+                f"model must be a RelativeRotationNet (e.g. from load_weights), got {type(model).__name__}"
+            )
         self.method = method
-        self.num_points = int(num_points)
+        self.num_points = num_points
         self.icp_config = icp_config or ICPConfig()
         self.symmetric_icp_config = symmetric_icp_config or SymmetricICPConfig()
         self.refinement_config = refinement_config or FAST_REFINEMENT
@@ -499,11 +613,6 @@ class PoseEstimator:
             raise ValueError("empty batch of clouds")
         pairs = [self._prepare(a, b) for a, b in zip(clouds_a, clouds_b)]
         return self._estimate(pairs)
-
-    def relative_axis_angle(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[np.ndarray, float]:
-        """Rotation axis and angle (Eq. 17) of :meth:`relative_rotation`."""
-        axis, angle = rotation_axis_angle(self.relative_rotation(cloud_a, cloud_b))
-        return axis, float(angle)
 
     def classify(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[str, np.ndarray]:
         """Object class from the latent ``P_c`` of a pair: ``(name, probabilities over class_names)``."""

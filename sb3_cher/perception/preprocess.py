@@ -17,17 +17,24 @@ from sb3_cher.perception.kernels import (
 )
 
 MIN_POINTS = 16  # below this neither PointNet pooling nor FPFH / ICP normals are meaningful
+#: Largest coordinate (or normal component) a cloud may hold, in any unit: far beyond any sensor's
+#: range, and far enough below float64's 1.8e308 that the squared distances and covariances of millions
+#: of points stay finite (coordinates of 1e155 overflowed them: the estimate came back as the identity or
+#: the eigen-solver failed).
+MAX_ABS_COORDINATE = 1e100
 
 
 def validate_cloud(cloud: np.ndarray, name: str = "cloud", min_points: int = MIN_POINTS) -> np.ndarray:
     """Check one ``(N, 3)`` or ``(N, 6)`` cloud and return it unchanged (as an ndarray).
 
-    :raises ValueError: if it is not a real floating array, has the wrong shape, is empty, has fewer than
-        ``min_points`` points, contains NaN/inf, has all points equal (degenerate), or has zero normals.
+    :raises ValueError: if it is not a float32/float64 array, has the wrong shape, is empty, has fewer
+        than ``min_points`` points, contains NaN/inf or values beyond :data:`MAX_ABS_COORDINATE`, has all
+        points equal (degenerate), or has zero normals.
     """
     if not isinstance(cloud, np.ndarray):
         cloud = np.asarray(cloud)
-    if cloud.dtype == object or not np.issubdtype(cloud.dtype, np.floating):
+    if cloud.dtype not in (np.float32, np.float64):
+        # float16 keeps 3 significant digits (1 mm on a 1 m object is lost), longdouble is not supported
         raise ValueError(f"{name} must be a float32 or float64 array, got dtype {cloud.dtype}")
     if cloud.ndim != 2 or cloud.shape[1] not in (3, 6):
         raise ValueError(f"{name} must have shape (N, 3) or (N, 6), got {cloud.shape}")
@@ -38,6 +45,12 @@ def validate_cloud(cloud: np.ndarray, name: str = "cloud", min_points: int = MIN
     status = cloud_status_kernel(np.ascontiguousarray(cloud, dtype=np.float64))
     if status == CLOUD_NOT_FINITE:
         raise ValueError(f"{name} contains NaN or inf coordinates")
+    largest = float(np.abs(cloud).max())
+    if largest > MAX_ABS_COORDINATE:
+        raise ValueError(
+            f"{name} has a coordinate of magnitude {largest:.3g}; at most {MAX_ABS_COORDINATE:g} is "
+            "supported (squared distances and covariances must stay finite in float64)"
+        )
     if status == CLOUD_DEGENERATE:
         raise ValueError(f"{name} is degenerate: all points are (nearly) equal")
     if status == CLOUD_ZERO_NORMAL:

@@ -323,7 +323,7 @@ def train(
 def _load_initial_weights(model: RelativeRotationNet, source: str) -> None:
     """Copy every parameter of ``source`` (a weights file, or ``"pretrained"``) whose name and shape
     match; report what was left at its initial value."""
-    from sb3_cher.perception.estimator import pretrained_weights_path
+    from sb3_cher.perception.estimator import pretrained_weights_path, read_weights_payload
 
     if source == "pretrained":
         path = pretrained_weights_path()
@@ -331,9 +331,7 @@ def _load_initial_weights(model: RelativeRotationNet, source: str) -> None:
         path = pretrained_weights_path().with_name(source.split(":", 1)[1])
     else:
         path = Path(source)
-    if not path.is_file():
-        raise ValueError(f"init_weights file {path} does not exist")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
+    payload = read_weights_payload(path)  # checked: digest of a shipped file, format, finite weights
     own = model.state_dict()
     loaded = {k: v for k, v in payload["state_dict"].items() if k in own and own[k].shape == v.shape}
     model.load_state_dict(loaded, strict=False)
