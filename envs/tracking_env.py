@@ -528,11 +528,6 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             ),
         }
 
-    @property
-    def episode_circle_centers(self) -> np.ndarray:
-        """(2, 3) centres of this episode's target circles (left arm first), e.g. for plots."""
-        return self.satellite.episode_circle_centers
-
     # -------------------------------------------------------------- rendering
     def render(self) -> np.ndarray | None:
         """RGB image: robot, satellite, true targets (red: left, green: right), predictions (yellow)."""

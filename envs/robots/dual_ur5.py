@@ -186,10 +186,6 @@ class DualUR5SpaceRobot:
         """Joint angles (12,) in rad."""
         return self.get_joint_states()[0]
 
-    def get_joint_velocities(self) -> np.ndarray:
-        """Joint speeds (12,) in rad/s."""
-        return self.get_joint_states()[1]
-
     def get_ee_positions(self) -> np.ndarray:
         """Tool-tip positions (2, 3) in the world frame (m)."""
         left, right = pybullet.getLinkStates(

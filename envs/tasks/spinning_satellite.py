@@ -146,9 +146,3 @@ class SpinningSatellite:
     def goal(self, t: float) -> np.ndarray:
         """(6,) true target positions at time ``t`` (s): the left arm's, then the right arm's (m)."""
         return self.object.target_positions(t).reshape(6)
-
-    @property
-    def episode_circle_centers(self) -> np.ndarray:
-        """(2, 3) centres of this episode's target circles (left arm first)."""
-        offset = self.object.axis * self.target_axial_offset
-        return np.stack([self.object.center + offset, self.object.center - offset])

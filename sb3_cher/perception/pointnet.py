@@ -516,9 +516,6 @@ class RelativeRotationNet(nn.Module):
             return _ranked_refined(*self._refine(cloud_a, cloud_b, matching, starts, inference=True))
         return torch.stack([project_to_so3(head + covariance), project_to_so3(covariance)], dim=1)
 
-    def num_parameters(self) -> int:
-        return sum(p.numel() for p in self.parameters())
-
 
 # ---------------------------------------------------------------------------- inference-only twin
 Layer = tuple[torch.Tensor, torch.Tensor, bool]

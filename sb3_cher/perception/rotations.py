@@ -60,15 +60,6 @@ def project_to_so3(matrices: torch.Tensor) -> torch.Tensor:
     return _SpecialProcrustes.apply(matrices)
 
 
-def project_to_so3_numpy(matrices: np.ndarray) -> np.ndarray:
-    """NumPy twin of :func:`project_to_so3` for ``(..., 3, 3)`` arrays."""
-    matrices = np.asarray(matrices, dtype=np.float64)
-    u, _, vh = np.linalg.svd(matrices)
-    det = np.linalg.det(u @ vh)
-    diag = np.stack([np.ones_like(det), np.ones_like(det), det], axis=-1)
-    return (u * diag[..., None, :]) @ vh
-
-
 def geodesic_loss(
     predicted: torch.Tensor, target: torch.Tensor, eps: float = 1e-6, reduction: str = "mean"
 ) -> torch.Tensor:
