@@ -708,14 +708,17 @@ class CostTD3(TD3):
         :raises ValueError: when the buffer's observations or actions do not have this model's shapes
             (a buffer of another env); the model keeps the buffer it had.
         """
-        previous = self.replay_buffer
+        previous = getattr(self, "replay_buffer", None)
         super().load_replay_buffer(path, truncate_last_traj=truncate_last_traj)
         mismatch = space_mismatch(
             (self.replay_buffer.observation_space, self.replay_buffer.action_space),
             (self.observation_space, self.action_space),
         )
         if mismatch:
-            self.replay_buffer = previous
+            if previous is None:
+                del self.replay_buffer
+            else:
+                self.replay_buffer = previous
             raise ValueError(f"replay buffer {path} does not fit this model (another env's?): {mismatch}")
 
     def save(self, *args: Any, **kwargs: Any) -> None:
