@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cher.envs.robots.dual_ur5 import BASE_SIDE
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 
 
@@ -59,7 +60,7 @@ def plot(goals: np.ndarray, start_tips: np.ndarray, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    half = 0.9452 / 2
+    half = BASE_SIDE / 2
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     views = [(0, 1, "x (m)", "y (m)", "top view"), (1, 2, "y (m)", "z (m)", "front view (from +x)")]
     for ax, (i, j, xlabel, ylabel, title) in zip(axes, views):

@@ -42,7 +42,6 @@ DEMO_ROTATION_SOURCES = ("icp", "estimator", "true")
 DEMO_SCANS = ("lidar", "full_surface")
 #: Prediction horizon (steps) chosen by ``sb3-cher experiment tracking`` for the CHER policy.
 DEFAULT_HORIZON = 2
-SUCCESS_GOAL = 0.05
 #: A view from above the arms' side, where the grasp points on the plates are not hidden.
 #: The GIF's and snapshots' camera: aimed between the robot's base (at the origin) and the satellite
 #: (about 0.9 m along x), so both fit in the frame (aimed at the satellite, the base was cut at the
@@ -146,6 +145,8 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _plot_errors(path: Path, trace: Any, metrics: dict[str, float], title: str) -> None:
+    from sb3_cher.tracking.runner import TRACKING_GOAL
+
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -153,7 +154,7 @@ def _plot_errors(path: Path, trace: Any, metrics: dict[str, float], title: str) 
     ax.plot(trace.time, trace.e2, lw=1, label="$e_2$ (right arm)")
     ax.plot(trace.time, trace.error_sum, color="k", lw=1.4, label="$e_1 + e_2$")
     ax.axhline(metrics["bound"], color="k", ls=":", lw=1, label=f"Theorem 1 bound ({metrics['bound']:.3f} m)")
-    ax.axhline(SUCCESS_GOAL, color="C3", ls="-.", lw=0.8, label="goal 0.05 m")
+    ax.axhline(TRACKING_GOAL, color="C3", ls="-.", lw=0.8, label=f"goal {TRACKING_GOAL} m")
     if np.isfinite(metrics["T_B"]):
         ax.axvline(metrics["T_B"], color="C2", ls="--", lw=1, label=f"$T_B$ = {metrics['T_B']:.2f} s")
     failed = np.flatnonzero(trace.estimate_failed)
@@ -189,6 +190,7 @@ def demo_main(argv: Sequence[str]) -> int:
     import torch
 
     from sb3_cher.tracking.runner import (
+        TRACKING_GOAL,
         TRACKING_LIDAR,
         episode_metrics,
         make_controller,
@@ -235,7 +237,7 @@ def demo_main(argv: Sequence[str]) -> int:
     axis_error = _angle_deg(trace.spin_axis_estimate, trace.spin_axis_true)
     rate_true = abs(trace.spin_rate)
     converged = np.isfinite(metrics["T_B"]) and metrics["T_B"] <= 0.5 * args.steps * trace.dt
-    success = bool(converged and metrics["mean_after"] <= SUCCESS_GOAL)
+    success = bool(converged and metrics["mean_after"] <= TRACKING_GOAL)
     lines = [
         "# Capture demo: tracking grasp points on a spinning failed satellite",
         "",
@@ -263,7 +265,7 @@ def demo_main(argv: Sequence[str]) -> int:
     lines += [
         "",
         f"Converged after T_B = {t_b} (e1 + e2 under the Theorem 1 bound {metrics['bound']:.3f} m "
-        f"from then on); mean e1 + e2 after that: {metrics['mean_after']:.4f} m (goal <= {SUCCESS_GOAL} m); "
+        f"from then on); mean e1 + e2 after that: {metrics['mean_after']:.4f} m (goal <= {TRACKING_GOAL} m); "
         f"prediction error {metrics['prediction']:.4f} m, policy lag {metrics['policy_lag']:.4f} m, "
         f"orientation error {metrics['orientation_deg']:.2f} deg (second half); failed scans (coasted): "
         f"{int(metrics['failed_estimates'])}.",

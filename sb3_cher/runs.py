@@ -114,6 +114,8 @@ def rolling(values: np.ndarray, window: int = 20) -> np.ndarray:
 
 def plot_learning_curves(curves: dict[str, RunCurves], path: str | Path, title: str = "") -> None:
     """Plot evaluation success and training e1/e2 against env steps and wall-clock (PNG)."""
+    from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE  # lazily: it imports pybullet
+
     plt = pyplot()
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7))
@@ -129,9 +131,9 @@ def plot_learning_curves(curves: dict[str, RunCurves], path: str | Path, title: 
                 axes[1, 1].plot(c.wall_time_at(steps) / 60, smooth, style, label=f"{name} {key}")
     for ax in axes[0]:
         ax.axhline(0.9, color="gray", lw=0.8, ls=":")
-        ax.set_ylabel("eval success rate (0.05 m)")
+        ax.set_ylabel(f"eval success rate ({SUCCESS_DISTANCE} m)")
     for ax in axes[1]:
-        ax.axhline(0.05, color="gray", lw=0.8, ls=":")
+        ax.axhline(SUCCESS_DISTANCE, color="gray", lw=0.8, ls=":")
         ax.set_ylabel("final e1 / e2 (m), training episodes")
         ax.set_yscale("log")
     for ax in axes[:, 0]:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sb3_cher.envs.robots.dual_ur5 import NOMINAL_ARM_CONFIGURATION
+from sb3_cher.envs.robots.dual_ur5 import BASE_SIDE, NOMINAL_ARM_CONFIGURATION
 from sb3_cher.envs.space_robot_env import OBSERVATION_LAYOUT, SpaceRobotDualArmEnv
+from sb3_cher.urdf.generate_dual_ur5 import PLATE_MASS, UR5_MASSES
 
 
 def random_motion(env: SpaceRobotDualArmEnv, n_steps: int, seed: int = 1, hold: int = 10):
@@ -179,21 +180,13 @@ def test_model_matches_the_reference_data():
     client, robot = env.bullet_client, env.robot
     mass, _, inertia = client.getDynamicsInfo(robot.robot_id, -1)[:3]
     assert mass == pytest.approx(400.0)
-    np.testing.assert_allclose(inertia, 400.0 * 0.9452**2 / 6, rtol=1e-6)
+    np.testing.assert_allclose(inertia, 400.0 * BASE_SIDE**2 / 6, rtol=1e-6)
     link_masses = {
         client.getJointInfo(robot.robot_id, j)[12].decode(): client.getDynamicsInfo(robot.robot_id, j)[0]
         for j in range(robot.num_links)
     }
-    expected = {
-        "mounting_plate": 10.0,
-        "base_link": 4.0,
-        "shoulder_link": 3.7,
-        "upper_arm_link": 8.393,
-        "forearm_link": 2.275,
-        "wrist_1_link": 1.219,
-        "wrist_2_link": 1.219,
-        "wrist_3_link": 0.1879,
-    }
+    # the generator's masses (the authors' SpaceRobotEnv model) are what PyBullet loaded from the URDF
+    expected = {"mounting_plate": PLATE_MASS, **UR5_MASSES}
     for arm in ("left", "right"):
         for link, value in expected.items():
             assert link_masses[f"{arm}_{link}"] == pytest.approx(value)

@@ -7,17 +7,17 @@ import pybullet
 
 from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 from sb3_cher.urdf import urdf_path
-from sb3_cher.urdf.generate_dual_ur5 import JOINT_NAMES
+from sb3_cher.urdf.generate_dual_ur5 import BASE_SIDE, JOINT_NAMES, TORQUE_LIMITS, VELOCITY_LIMITS
 
 URDF_NAME = "dual_ur5_space_robot.urdf"
-BASE_SIDE = 0.9452  # m, edge of the cube satellite (the authors' SpaceRobotEnv MuJoCo model)
 ARM_NAMES = ("left", "right")
 #: Joint names of one UR5, joints 1-6 (as the URDF generator names them, prefixed by the arm name).
 UR5_JOINTS = JOINT_NAMES
-#: Joint speed limits (rad/s) and torque limits (N m) of one UR5, joints 1-6
-#: (the authors' SpaceRobotEnv MuJoCo model).
-UR5_VELOCITY_LIMITS = np.array([2.0942, 2.0942, 2.0942, 3.14, 3.14, 3.14])
-UR5_TORQUE_LIMITS = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
+#: Joint speed limits (rad/s) and torque limits (N m) of one UR5, joints 1-6 (the authors' SpaceRobotEnv
+#: MuJoCo model), as the URDF generator writes them into the model; ``BASE_SIDE`` (m, the cube's edge)
+#: likewise comes from the generator, the one definition of the robot's physical parameters.
+UR5_VELOCITY_LIMITS = np.array(VELOCITY_LIMITS)
+UR5_TORQUE_LIMITS = np.array(TORQUE_LIMITS)
 #: Nominal ("ready") configuration of each arm (rad): shoulder lifted away from the satellite,
 #: elbow bent, wrist turned so the tool points forward (+x). Tool tips at (1.012, +-0.651, -0.029 / 0.189) m.
 NOMINAL_ARM_CONFIGURATION = np.array([0.0, -0.8, 1.6, -0.8, np.pi / 2, 0.0])

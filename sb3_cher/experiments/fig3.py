@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_cher.common.figures import pyplot, save_figure
+from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
 from sb3_cher.experiments.callbacks import read_curve
 from sb3_cher.experiments.common import (
     add_training_arguments,
@@ -76,7 +77,7 @@ def plot(algorithms: list[Algorithm], outcomes: list[RunOutcome], path: Path, ti
                 (line,) = ax.plot(episodes, mean, label=f"{algorithm.label} ({len(curves)} seeds)")
                 ax.fill_between(episodes, mean - std, mean + std, color=line.get_color(), alpha=0.2)
             if column != "cost_mean":
-                ax.axhline(0.05, color="gray", ls=":", lw=1)
+                ax.axhline(SUCCESS_DISTANCE, color="gray", ls=":", lw=1)
             if column == "cost_mean":
                 ax.set_yscale("symlog", linthresh=1.0)  # costs can be exactly 0
             elif positive:

@@ -26,10 +26,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sb3_cher.common.figures import pyplot, save_figure
+from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
 from sb3_cher.experiments.common import experiment_parser, output_dir, page_header
 
 ENV_ID = "SpaceRobotDualArm-v0"
-SUCCESS_DISTANCE = 0.05
 
 
 def nominal_base_mass() -> float:

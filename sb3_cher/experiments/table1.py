@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from sb3_cher.common.figures import pyplot, save_figure
+from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
 from sb3_cher.experiments.common import (
     add_training_arguments,
     budget_details,
@@ -32,7 +33,6 @@ from sb3_cher.experiments.common import (
 from sb3_cher.experiments.registry import MODEL_BASED, PAPER_TABLE1, REFERENCE_KEY, Algorithm, get_task
 
 #: Success threshold of the paper (m): a row's cost is valid only if e1 or e2 is within it.
-ACCURACY_THRESHOLD = 0.05
 METRICS = ("e1", "e2", "cost", "success_rate")
 
 
@@ -55,8 +55,8 @@ def min_error(row: dict[str, float]) -> float:
 
 
 def cost_is_valid(row: dict[str, float]) -> bool:
-    """The paper counts a cost only for rows with e1 or e2 <= 0.05 m."""
-    return min_error(row) <= ACCURACY_THRESHOLD
+    """The paper counts a cost only for rows with e1 or e2 within the success radius (0.05 m)."""
+    return min_error(row) <= SUCCESS_DISTANCE
 
 
 def evaluate_model_based(
@@ -110,16 +110,16 @@ def _paper_cells(label: str) -> tuple[str, str, str]:
 
 
 def check_claims(rows: dict[str, dict[str, float]]) -> list[str]:
-    """The issue's "what must hold", measured on ``rows`` (keyed by algorithm key)."""
+    """The paper's Table 1 claims, each checked on ``rows`` (keyed by algorithm key)."""
     lines = []
     cher_keys = [k for k in ("cher_l", "cher_p0", "cher_p1", "cher_p05") if k in rows]
     dense_keys = [k for k in ("wu_ddpg", "wang_ppo", "sac_d") if k in rows]
     if cher_keys and dense_keys:
-        reach = {k: max_error(rows[k]) <= ACCURACY_THRESHOLD for k in cher_keys}
-        miss = {k: max_error(rows[k]) > ACCURACY_THRESHOLD for k in dense_keys}
+        reach = {k: max_error(rows[k]) <= SUCCESS_DISTANCE for k in cher_keys}
+        miss = {k: max_error(rows[k]) > SUCCESS_DISTANCE for k in dense_keys}
         holds = all(reach.values()) and all(miss.values())
         lines.append(
-            f"- CHER variants reach e1, e2 <= {ACCURACY_THRESHOLD} m where the dense baselines do not: "
+            f"- CHER variants reach e1, e2 <= {SUCCESS_DISTANCE} m where the dense baselines do not: "
             f"**{'holds' if holds else 'does not hold'}** (larger mean error: "
             + ", ".join(f"{k} {max_error(rows[k]):.4f}" for k in cher_keys + dense_keys)
             + " m)"
@@ -135,11 +135,11 @@ def check_claims(rows: dict[str, dict[str, float]]) -> list[str]:
         )
     if "cher_p0" in rows and REFERENCE_KEY in rows:
         p0, ref = rows["cher_p0"], rows[REFERENCE_KEY]
-        comparable = max(max_error(p0), max_error(ref)) <= ACCURACY_THRESHOLD
+        comparable = max(max_error(p0), max_error(ref)) <= SUCCESS_DISTANCE
         holds = comparable and ref["cost_mean"] < p0["cost_mean"]
         lines.append(
             "- CHER-P λp=0.5 has a lower cost than λp=0 at comparable accuracy "
-            f"(both <= {ACCURACY_THRESHOLD} m): **{'holds' if holds else 'does not hold'}** "
+            f"(both <= {SUCCESS_DISTANCE} m): **{'holds' if holds else 'does not hold'}** "
             f"(cost {ref['cost_mean']:.3f} vs {p0['cost_mean']:.3f}; "
             f"error {max_error(ref):.4f} vs {max_error(p0):.4f} m)"
         )
@@ -166,7 +166,7 @@ def plot(rows: dict[str, dict[str, float]], labels: dict[str, str], path: Path, 
             zorder=3,
             label="paper" if metric == "e1" else None,
         )
-    axes[0].axhline(ACCURACY_THRESHOLD, color="gray", ls=":", lw=1)
+    axes[0].axhline(SUCCESS_DISTANCE, color="gray", ls=":", lw=1)
     axes[0].set_ylabel("final error (m), mean ± std over seeds")
     axes[0].set_yscale("log")
     costs = [rows[k]["cost_mean"] for k in keys]
@@ -182,7 +182,7 @@ def plot(rows: dict[str, dict[str, float]], labels: dict[str, str], path: Path, 
         zorder=3,
         label="paper",
     )
-    axes[1].set_ylabel("episodic cost (grey: not valid, e > 0.05 m)")
+    axes[1].set_ylabel(f"episodic cost (grey: not valid, e > {SUCCESS_DISTANCE} m)")
     axes[1].set_yscale("symlog", linthresh=1.0)  # costs can be exactly 0
     for ax in axes:
         ax.set_xticks(x, [labels[k] for k in keys], rotation=30, ha="right", fontsize=8)
@@ -238,8 +238,8 @@ def main(argv: list[str]) -> int:
         "",
         "Final errors e1, e2 (m) and episodic cost (Eq. 8, sum of c_t) of the final model on the test "
         "episodes: mean ± std over seeds of each seed's mean over the test episodes. A cost is valid only "
-        f"where e1 or e2 <= {ACCURACY_THRESHOLD} m (as in the paper); invalid ones are in parentheses. "
-        f"Success: both arms within {ACCURACY_THRESHOLD} m at the end. Paper: Table 1 of the paper "
+        f"where e1 or e2 <= {SUCCESS_DISTANCE} m (as in the paper); invalid ones are in parentheses. "
+        f"Success: both arms within {SUCCESS_DISTANCE} m at the end. Paper: Table 1 of the paper "
         "(MuJoCo, the authors' budget), for comparison of the ordering, not of the values.",
         "",
         "| algorithm | kind | seeds | e1 (m) | e2 (m) | cost | success | paper e1 | paper e2 | paper cost |",
@@ -263,7 +263,7 @@ def main(argv: list[str]) -> int:
     lines += failed_lines(outcomes)
     claims = check_claims(rows)
     if claims:
-        lines += ["", "## What the issue asks to hold, measured here", "", *claims]
+        lines += ["", "## The paper's claims, measured here", "", *claims]
     lines += [
         "",
         "Plot: `table1.png`; every seed's statistics: `table1.json`; run folders: "
