@@ -159,6 +159,11 @@ class ConstrainedPointGoalEnv(GoalEnv):
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Draw a new start and goal with ``self.np_random``.
+
+        :param options: ``None`` or an empty dict (this env reads no options).
+        :raises ValueError: on options that are not a dict or have any key.
+        """
         reset_options(options, (), type(self).__name__)
         super().reset(seed=seed)
         self._position = self.np_random.uniform((-0.9, -0.2), (-0.7, 0.2)).astype(np.float32)
@@ -166,6 +171,10 @@ class ConstrainedPointGoalEnv(GoalEnv):
         return self._get_obs(), self._get_info()
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Move the point by ``action * max_speed`` (clipped to the arena) and score the new position.
+
+        :raises ValueError: on an action that is not 2 finite real numbers.
+        """
         try:
             action = real_array(action, "action")
         except ValueError as error:  # a string, a complex number, a ragged list
