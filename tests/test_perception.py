@@ -223,6 +223,30 @@ def test_preprocess_scan_returns_fixed_count_with_oriented_normals():
 
 
 # ---------------------------------------------------------------------------- ICP
+def _reference_farthest_points(points: np.ndarray, count: int) -> np.ndarray:
+    """The textbook loop: start at point 0, then always the point farthest from those chosen."""
+    chosen = [0]
+    distance = np.sum((points - points[0]) ** 2, axis=1)
+    for _ in range(1, count):
+        chosen.append(int(np.argmax(distance)))
+        distance = np.minimum(distance, np.sum((points - points[chosen[-1]]) ** 2, axis=1))
+    return np.array(chosen)
+
+
+@pytest.mark.parametrize("size", [200, 1000])
+def test_farthest_point_sample_selects_the_farthest_points(size):
+    """open3d's sampler (used to thin the network's input) picks exactly the reference loop's points,
+    normals with them, in the cloud's own order."""
+    from sb3_cher.perception.preprocess import farthest_point_sample
+
+    rng = np.random.default_rng(size)
+    cloud = np.hstack([rng.normal(size=(size, 3)) * [1.0, 0.5, 0.2], rng.normal(size=(size, 3))])
+    sample = farthest_point_sample(cloud, 64)
+    expected = cloud[np.sort(_reference_farthest_points(cloud[:, :3], 64))]
+    np.testing.assert_array_equal(sample, expected)
+    np.testing.assert_array_equal(farthest_point_sample(cloud[:50], 64), cloud[:50])
+
+
 def test_icp_variants_recover_a_small_rotation():
     rng = np.random.default_rng(4)
     satellite = random_satellite_mesh(rng).normalized()

@@ -45,7 +45,7 @@ from sb3_cher.perception.preprocess import (
     MIN_POINTS,
     check_not_degenerate,
     estimate_normals,
-    farthest_point_indices,
+    farthest_point_sample,
     validate_pair,
 )
 from sb3_cher.perception.sampling import normalize_pair
@@ -371,9 +371,10 @@ class PoseEstimator:
         return self._prepare_scaled(cloud_a, cloud_b, viewpoint)[:2]
 
     def _thin(self, cloud: np.ndarray) -> np.ndarray:
+        """At most :attr:`num_points` points for the network, by farthest-point sampling (open3d's)."""
         if len(cloud) <= self.num_points:
             return cloud
-        return cloud[farthest_point_indices(cloud[:, :3], self.num_points)]
+        return farthest_point_sample(cloud, self.num_points)
 
     # ------------------------------------------------------------------ estimation
     def _network(
