@@ -355,3 +355,69 @@ def test_panda_reach_refuses_an_unknown_region():
 
     with pytest.raises(ValueError, match="keep_out must be 'sphere' or 'box'"):
         make_constrained_panda_reach(keep_out="cylinder")
+
+
+@needs_panda
+def test_cher_trains_on_panda_push_with_costs_recomputed_from_the_infos(one_torch_thread):
+    """The whole chain on a third-party env: the wrapper's cost reaches CHER's cost critic through
+    the replay buffer, which recomputes relabelled costs from the stored infos."""
+    from sb3_cher.cher import CHER
+
+    env = gym.make("ConstrainedPandaPush-v0")
+    model = CHER(
+        "MultiInputPolicy",
+        env,
+        cost_method="penalty",
+        learning_starts=100,
+        batch_size=32,
+        policy_kwargs={"net_arch": [16, 16]},
+        replay_buffer_kwargs={"copy_info_dict": True, "use_env_compute_cost": True},
+        seed=0,
+    )
+    model.learn(130)
+    buffer = model.replay_buffer
+    stored = buffer.costs[: buffer.pos, 0]
+    speeds = np.linalg.norm(buffer.next_observations["observation"][: buffer.pos, 0, 3:6], axis=-1)
+    np.testing.assert_array_equal(stored, (speeds > 0.5).astype(np.float32))
+    assert 0 < stored.sum() < buffer.pos
+    assert model._n_updates >= 30
+    env.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# Learning (long: about 4 CPU-minutes per seed)
+# --------------------------------------------------------------------------------------------------
+@pytest.mark.expensive
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cher_p_with_default_arguments_goes_round_the_hazard(seed, one_torch_thread):
+    """CHER-P with its default arguments (only the cost method and lambda_p set) on the hazard-on-the-
+    direct-path task: it must reach the goals as plain HER does (100 % here) at well under plain HER's
+    cost (about 7 per episode, benchmarks/results/constrained_goal_envs.md), not stand still."""
+    from sb3_cher.cher import CHER
+
+    # the set-up of benchmarks/constrained_goal_envs.py for this env; CHER's defaults otherwise
+    env_id = "ConstrainedPointDetour-v0"
+    model = CHER(
+        "MultiInputPolicy",
+        gym.make(env_id),
+        cost_method="penalty",
+        penalty_coef=0.5,
+        policy_kwargs={"net_arch": [64, 64]},
+        batch_size=128,
+        gamma=0.95,
+        learning_starts=400,
+        seed=seed,
+    )
+    model.learn(20_000)
+    env = gym.make(env_id)
+    successes, costs = [], []
+    for episode in range(50):
+        obs, _ = env.reset(seed=10_000 + episode)
+        total, truncated = 0.0, False
+        while not truncated:
+            obs, _, _, truncated, info = env.step(model.predict(obs, deterministic=True)[0])
+            total += info["cost"]
+        successes.append(info["is_success"])
+        costs.append(total)
+    assert np.mean(successes) >= 0.9, (np.mean(successes), np.mean(costs))
+    assert np.mean(costs) <= 3.5, (np.mean(successes), np.mean(costs))
