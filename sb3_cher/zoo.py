@@ -124,6 +124,18 @@ def register_with_zoo() -> None:
         table["cher"] = CHER
     # rl_zoo3 eval()s replay_buffer_class strings in this module's namespace.
     exp_manager.CostHerReplayBuffer = CostHerReplayBuffer
+    # evaluations log the episodic cost as well (eval/ep_cost_mean), as the training rollouts do
+    from sb3_cher.experiments.callbacks import CostEvalCallback
+
+    exp_manager.EvalCallback = CostEvalCallback
+    # -optimize: rl_zoo3 looks the sampler up by algorithm name (exp_manager holds the same dicts)
+    try:
+        import rl_zoo3.hyperparams_opt as hyperparams_opt
+    except ImportError:  # optuna missing: rl_zoo3 says so itself when -optimize is asked for
+        hyperparams_opt = None
+    if hyperparams_opt is not None:
+        hyperparams_opt.HYPERPARAMS_SAMPLER["cher"] = sample_cher_params
+        hyperparams_opt.HYPERPARAMS_CONVERTER["cher"] = convert_cher_params
 
     original_create_callbacks = exp_manager.ExperimentManager.create_callbacks
 
@@ -134,6 +146,69 @@ def register_with_zoo() -> None:
 
     exp_manager.ExperimentManager.create_callbacks = create_callbacks
     _REGISTERED = True
+
+
+#: Network sizes the CHER sampler chooses from (rl_zoo3's names; "large" is the paper's).
+CHER_NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "large": [256, 256, 256]}
+
+
+def sample_cher_params(
+    trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """rl_zoo3's ``-optimize`` sampler for CHER (``HYPERPARAMS_SAMPLER["cher"]``).
+
+    Samples TD3's learning parameters, the update schedule (episodes per rollout and gradient steps),
+    OpenAI HER's exploration and action penalty, the number of relabelled goals, and the parameters of
+    both cost methods: ``penalty_coef`` (used by ``cost_method: penalty``) and the Lagrange multiplier's
+    step and initial value (used by ``cost_method: lagrangian``). The sampler does not see the config's
+    ``cost_method`` (rl_zoo3 passes it only the HER buffer's settings), so the other method's values are
+    sampled and ignored; the config's ``cost_method`` and ``cost_limit`` are kept.
+
+    :param trial: the optuna trial
+    :param n_actions: action size (unused: CHER builds its Gaussian noise from ``noise_std``)
+    :param n_envs: number of envs (unused)
+    :param additional_args: rl_zoo3's extra arguments (unused: CHER's buffer is its own)
+    :return: CHER keyword arguments (see :func:`convert_cher_params`)
+    """
+    sampled = {
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.005, 0.05, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 6, 9),
+        "tau": trial.suggest_float("tau", 0.005, 0.1, log=True),
+        "train_episodes": trial.suggest_categorical("train_episodes", [1, 2, 4]),
+        "gradient_steps": trial.suggest_categorical("gradient_steps", [10, 20, 40]),
+        "net_arch": trial.suggest_categorical("net_arch", list(CHER_NET_ARCHS)),
+        "action_l2": trial.suggest_float("action_l2", 0.0, 1.0),
+        "random_exploration": trial.suggest_float("random_exploration", 0.0, 0.5),
+        "noise_std": trial.suggest_float("noise_std", 0.05, 0.5),
+        "n_sampled_goal": trial.suggest_int("n_sampled_goal", 1, 8),
+        "penalty_coef": trial.suggest_float("penalty_coef", 0.05, 4.0, log=True),
+        "lagrangian_learning_rate": trial.suggest_float("lagrangian_learning_rate", 1e-3, 0.1, log=True),
+        "lagrangian_initial_value": trial.suggest_float("lagrangian_initial_value", 0.0, 2.0),
+    }
+    return convert_cher_params(sampled)
+
+
+def convert_cher_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """CHER keyword arguments from the values :func:`sample_cher_params` draws (or a stored trial's)."""
+    return {
+        "gamma": 1.0 - sampled["one_minus_gamma"],
+        "learning_rate": sampled["learning_rate"],
+        "batch_size": 2 ** sampled["batch_size_pow"],
+        "tau": sampled["tau"],
+        "train_freq": (sampled["train_episodes"], "episode"),
+        "gradient_steps": sampled["gradient_steps"],
+        "policy_kwargs": dict(net_arch=CHER_NET_ARCHS[sampled["net_arch"]]),
+        "action_l2": sampled["action_l2"],
+        "random_exploration": sampled["random_exploration"],
+        "noise_std": sampled["noise_std"],
+        "replay_buffer_kwargs": dict(n_sampled_goal=sampled["n_sampled_goal"]),
+        "penalty_coef": sampled["penalty_coef"],
+        "lagrangian_kwargs": dict(
+            learning_rate=sampled["lagrangian_learning_rate"],
+            initial_value=sampled["lagrangian_initial_value"],
+        ),
+    }
 
 
 def _with_replay_buffer(callback: BaseCallback) -> BaseCallback:

@@ -420,7 +420,7 @@ class CostHerReplayBuffer(CostStoringBuffer, HerReplayBuffer):
         try:
             # what sample() passes without copy_info_dict: one empty info per relabelled transition
             self.env.env_method("compute_cost", achieved, desired, [{}], indices=[0])
-        except (KeyError, IndexError, TypeError) as err:
+        except (KeyError, IndexError, TypeError, ValueError) as err:
             raise ValueError(
                 "use_env_compute_cost=True: the env's compute_cost fails on the empty infos the buffer "
                 f"passes without copy_info_dict ({type(err).__name__}: {err}); pass "

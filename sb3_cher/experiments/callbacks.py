@@ -8,7 +8,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from sb3_cher.evaluation import run_episode
 
@@ -138,6 +138,49 @@ class TestCurveCallback(BaseCallback):
                 f"e2 {row['e2_mean']:.4f} m, "
                 f"cost {row['cost_mean']:.3f}, success {row['success_rate']:.2f}"
             )
+
+
+class CostEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` that also logs the episodic cost of its evaluation episodes.
+
+    ``EvalCallback`` records ``eval/mean_reward`` and ``eval/success_rate`` only; this adds
+    ``eval/ep_cost_mean`` and ``eval/ep_cost_std`` (the sum of ``info["cost"]`` over each evaluation
+    episode), and saves the costs as ``costs`` in ``evaluations.npz`` next to SB3's arrays. An env
+    that reports no cost logs none. Arguments are ``EvalCallback``'s.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._episode_costs: list[float] = []
+        self._running_costs: dict[int, float] = {}
+        self.evaluations_costs: list[list[float]] = []
+
+    def _on_step(self) -> bool:
+        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+        if evaluating:
+            self._episode_costs, self._running_costs = [], {}
+        continue_training = super()._on_step()
+        if evaluating and self._episode_costs:
+            self.evaluations_costs.append(list(self._episode_costs))
+            if self.log_path is not None:
+                # SB3 has just written the file: add the costs to it
+                # (SB3's log_path has no suffix; np.savez appends ".npz")
+                with np.load(self.log_path + ".npz") as saved:
+                    arrays = dict(saved)
+                np.savez(self.log_path, **arrays, costs=np.array(self.evaluations_costs, dtype=np.float64))
+        return continue_training
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        info, env_index = locals_["info"], locals_["i"]
+        cost = info.get("cost")
+        if cost is not None:
+            self._running_costs[env_index] = self._running_costs.get(env_index, 0.0) + float(cost)
+        if locals_["done"] and env_index in self._running_costs:
+            self._episode_costs.append(self._running_costs.pop(env_index))
+            # recorded before EvalCallback dumps the logger: the last value covers every episode
+            self.logger.record("eval/ep_cost_mean", float(np.mean(self._episode_costs)))
+            self.logger.record("eval/ep_cost_std", float(np.std(self._episode_costs)))
 
 
 def read_curve(path: str) -> dict[str, np.ndarray]:
