@@ -299,6 +299,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self._last_scan_returns = 0
         self._prediction_markers: list[int] | None = None
         self._global_estimator: Any = None
+        self._local_estimator: Any = None
         self._make_tracker(GroundTruthEstimator())  # validates tracker_kwargs now
         self.tracker: TargetTracker | None = None
         self._last_step: TrackerStep | None = None
@@ -450,12 +451,18 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
                 self._global_estimator = PoseEstimator(
                     method="hybrid", model=self.pose_estimator.model, cascade_fitness=None
                 )
+                # Once the spin is accepted, ICP from the prediction (see TargetTracker's local_estimator).
+                self._local_estimator = PoseEstimator(method="symmetric_icp")
             else:
                 self.pose_estimator = PoseEstimator(method="symmetric_icp")
         return self.pose_estimator
 
     def _make_tracker(self, estimator: Any) -> TargetTracker:
-        kwargs = {"global_estimator": self._global_estimator, **self.tracker_kwargs}
+        kwargs = {
+            "global_estimator": self._global_estimator,
+            "local_estimator": self._local_estimator,
+            **self.tracker_kwargs,
+        }
         return TargetTracker(
             estimator,
             self.dt,

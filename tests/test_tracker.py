@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from sb3_cher.tracking import SpinningObject
 from sb3_cher.tracking.so3 import log_map
@@ -22,16 +23,17 @@ def _satellite(rate: float, seed: int = 0) -> SpinningObject:
 
 
 class _Flipping:
-    """The ground truth, flipped by half a turn at the given calls (1-based), as a nearly symmetric
-    object makes an estimator do."""
+    """The ground truth, flipped by half a turn for the scans of the given steps (1-based), as a nearly
+    symmetric object makes an estimator do (every registration of such a scan is flipped, whichever
+    reference scan the tracker registers it against)."""
 
-    def __init__(self, inner: GroundTruthEstimator, flipped_calls: set[int]) -> None:
-        self.inner, self.flipped, self.calls = inner, flipped_calls, 0
+    def __init__(self, inner: GroundTruthEstimator, flipped_steps: set[int]) -> None:
+        self.inner, self.flipped, self.calls = inner, flipped_steps, 0
 
     def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
         self.calls += 1
         result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
-        if self.calls in self.flipped:
+        if round(self.inner._time_of(cloud_b, "cloud_b") / DT) in self.flipped:
             return RegistrationEstimate(FLIP @ result.rotation, FLIP @ result.translation)
         return result
 
@@ -102,6 +104,40 @@ def test_flipped_estimates_never_corrupt_the_episode(flipped):
     assert tracker.rejected == len(flipped)  # the flips, and no good estimate
     assert tracker.predictor.n_updates == 60 - len(flipped) and "rejected" not in statuses[: max(flipped) - 1]
     assert np.nanmax(errors[20:]) < 1e-3 and errors[-1] < 1e-4
+
+
+class _SlidingAgainstNewest:
+    """The ground truth, except that registrations against the newest keyframe slide 40 deg off for the
+    scans of the given steps (as ICP does on a view dominated by one face)."""
+
+    def __init__(self, inner: GroundTruthEstimator, steps: set[int]) -> None:
+        self.inner, self.steps, self.tracker = inner, steps, None
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        step = round(self.inner._time_of(cloud_b, "cloud_b") / DT)
+        if step in self.steps and cloud_a is self.tracker._keyframes[-1].cloud:
+            slide = Rotation.from_rotvec(np.deg2rad(40.0) * AXIS).as_matrix()
+            return RegistrationEstimate(slide @ result.rotation, result.translation)
+        return result
+
+
+def test_a_registration_that_slides_against_one_keyframe_is_outvoted():
+    """Once the spin is accepted each scan is registered against several reference scans; the best fit
+    within the gate wins, so one sliding registration is neither fused nor a rejection. With one
+    candidate keyframe (and the last accepted scan being that keyframe) the same scans are rejected."""
+    obj = _satellite(1.5, seed=3)
+    rejected = {}
+    for candidates in (1, 2):
+        truth = GroundTruthEstimator()
+        sliding = _SlidingAgainstNewest(truth, set(range(20, 26)))
+        tracker = TargetTracker(sliding, DT, candidate_keyframes=candidates)
+        sliding.tracker = tracker
+        errors, statuses = _track_truth(obj, tracker, truth, 40)
+        rejected[candidates] = tracker.rejected
+        assert np.nanmax(errors[15:]) < 1e-3  # rejected or outvoted, the slide never reaches the filters
+    assert rejected[2] == 0 and rejected[1] >= 3, rejected
+    assert tracker.registrations >= 40 + 30  # two reference scans per step once the spin is accepted
 
 
 def test_dropouts_coast_and_missing_steps_are_coasted_too():

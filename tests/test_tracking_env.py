@@ -256,19 +256,23 @@ def test_gym_make_with_the_registered_id():
 
 
 class _FlippingEstimator:
-    """Symmetric ICP that returns a 180-degree flip on every fifth call (as nearly symmetric objects
-    make a learned estimator do), the first call included."""
+    """Symmetric ICP that returns a 180-degree flip for every fifth scan (as nearly symmetric objects
+    make a learned estimator do), the first scan included: every registration of such a scan is
+    flipped, whichever reference the tracker registers it against."""
 
     def __init__(self):
         from sb3_cher.perception.estimator import PoseEstimator
 
         self.inner = PoseEstimator(method="symmetric_icp")
-        self.calls = 0
+        self.scans = 0
+        self._last_scan = None
 
     def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
-        self.calls += 1
+        if cloud_b is not self._last_scan:
+            self.scans += 1
+            self._last_scan = cloud_b
         result = self.inner.estimate(cloud_a, cloud_b, init=init, viewpoint=viewpoint)
-        if self.calls % 5 == 1:
+        if self.scans % 5 == 1:
             flip = np.diag([1.0, -1.0, -1.0])
             return RegistrationEstimate(flip @ result.rotation, flip @ result.translation, 1.0, "icp")
         return result

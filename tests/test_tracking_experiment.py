@@ -134,22 +134,19 @@ def test_experiment_writes_table_plot_and_json(tmp_path):
     assert np.isfinite(cher["mean_second_half"]) and cher["bound"] >= 0.1
 
 
-def test_each_speed_takes_its_best_horizon_of_the_sweep_on_the_selection_seeds(tmp_path):
+def test_the_sweep_picks_one_setting_whose_worst_speed_is_best_on_the_selection_seeds(tmp_path):
     argv = ["--speeds", "0.5", "3.0", "--steps", "20", "--horizons", "1", "3", "--seeds", "1"]
-    argv += [
-        "--selection-seeds",
-        "1",
-        "--rotation-source",
-        "true",
-        "--output",
-        str(tmp_path),
-        "--no-progress",
-    ]
+    argv += ["--action-scales", "0.3", "0.45", "--selection-seeds", "1", "--rotation-source", "true"]
+    argv += ["--output", str(tmp_path), "--no-progress"]
     assert main(argv) == 0
     record = json.loads((tmp_path / "tracking.json").read_text())
     sweep = record["sweep"]
-    for speed, chosen in record["horizon_by_speed"].items():
-        best = min(("1", "3"), key=lambda h, speed=speed: sweep[h][speed]["mean_second_half"])
-        assert chosen == int(best)
+    assert sorted(sweep) == ["0.3/1", "0.3/3", "0.45/1", "0.45/3"]
+    best = min(sweep, key=lambda k: max(sweep[k][w]["mean_second_half"] for w in ("0.5", "3.0")))
+    assert f"{record['action_scale']:g}/{record['horizon']}" == best
+    for speed in ("0.5", "3.0"):  # one setting for every speed unless --per-speed
+        assert record["horizon_by_speed"][speed] == record["horizon"]
+        assert record["action_scale_by_speed"][speed] == record["action_scale"]
     assert record["selection_seeds"] == [100] and record["seeds"] == [1000]
-    assert "selection seeds 100..100" in (tmp_path / "tracking.md").read_text()
+    text = (tmp_path / "tracking.md").read_text()
+    assert "selection seeds 100..100" in text and "**chosen**" in text

@@ -15,9 +15,14 @@ estimator``), and writes
 - ``tracking.json``: the same numbers, machine-readable.
 
 First a short sweep with exact rotations (``rotation_source="true"``, which isolates the policy's lag
-from perception) picks the prediction horizon that tracks best (``--horizons``); ``--horizon`` skips it.
+from perception) picks the setting that tracks best: the prediction horizon (``--horizons``) and the
+env's ``action_scale`` (``--action-scales``: the fraction of the joint speed limits that action 1.0
+commands; the policy was trained at 0.3, where the tips are barely faster than a target at 3 rad/s),
+one setting for every speed (the one whose worst speed tracks best) unless ``--per-speed``;
+``--horizon`` skips it (the action scale is then ``--action-scale``, default
+:data:`~sb3_cher.tracking.runner.TRACKING_ACTION_SCALE`).
 
-**Seeds.** Settings are chosen on seeds that are not evaluated: the horizon sweep runs on
+**Seeds.** Settings are chosen on seeds that are not evaluated: the sweep runs on
 ``--selection-seeds`` (default 2, seeds 100 and 101), the evaluation on ``--seeds`` episodes per speed
 from ``--first-seed`` (default 1000). The goal (mean ``e1 + e2`` after convergence <= 0.05 m) must hold
 for every evaluated seed, so the report gives each speed's worst seed.
@@ -38,6 +43,7 @@ arm) and ``eps_pg`` the 95 % quantile of the prediction error after the first se
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,7 +56,9 @@ from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.tracking.runner import (  # the runner and its metrics live with tracking
     CONTROLLERS,
     PAPER_SPIN_RATES,
+    REACH_ACTION_SCALE,
     TRACKER_COUNTERS,
+    TRACKING_ACTION_SCALE,
     TRACKING_GOAL,
     TRACKING_LIDAR,
     EpisodeTrace,
@@ -66,6 +74,15 @@ EXPERIMENT_SPIN_RATES = (*PAPER_SPIN_RATES, 3.0)
 SELECTION_FIRST_SEED = 100
 #: The LiDAR of the experiment (and the demo): see :data:`sb3_cher.tracking.runner.TRACKING_LIDAR`.
 EXPERIMENT_LIDAR = TRACKING_LIDAR
+#: Action scales of the sweep: the trained one and faster joints.
+SWEPT_ACTION_SCALES = (REACH_ACTION_SCALE, 0.45, 0.6)
+#: One setting of the sweep: ``(action_scale, horizon)``.
+Setting = tuple[float, int]
+
+
+def _key(setting: Setting) -> str:
+    """A setting as a JSON key, e.g. ``"0.45/1"``."""
+    return f"{setting[0]:g}/{setting[1]}"
 
 
 # ------------------------------------------------------------------- the experiment
@@ -93,15 +110,29 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--output", default="docs/results", help="folder of tracking.md/.png/.json")
     parser.add_argument("--speeds", type=float, nargs="+", default=None, help="spin speeds (rad/s)")
     parser.add_argument("--steps", type=int, default=None, help="steps per episode (default 200; quick 60)")
-    parser.add_argument("--horizon", type=int, default=None, help="prediction horizon; skips the sweep")
+    parser.add_argument("--horizon", type=int, default=None, help="prediction horizon; skips its sweep")
     parser.add_argument(
-        "--horizons", type=int, nargs="+", default=[1, 2, 3, 4, 5], help="horizons of the sweep (1: paper)"
+        "--horizons", type=int, nargs="+", default=[1, 2, 3], help="horizons of the sweep (1: paper)"
     )
     parser.add_argument(
-        "--one-horizon",
-        dest="horizon_per_speed",
-        action="store_false",
-        help="one horizon for every speed (default: each speed its best of the sweep)",
+        "--action-scale",
+        type=float,
+        default=None,
+        help=f"the env's action_scale with --horizon (default {TRACKING_ACTION_SCALE})",
+    )
+    parser.add_argument(
+        "--action-scales",
+        type=float,
+        nargs="+",
+        default=list(SWEPT_ACTION_SCALES),
+        help=f"action scales of the sweep (default {' '.join(map(str, SWEPT_ACTION_SCALES))}; "
+        f"{REACH_ACTION_SCALE}: the one the policy was trained with)",
+    )
+    parser.add_argument(
+        "--per-speed",
+        dest="setting_per_speed",
+        action="store_true",
+        help="each speed its own best setting of the sweep (default: one setting for every speed)",
     )
     parser.add_argument(
         "--rotation-source",
@@ -129,6 +160,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         args.speeds = [0.5, 3.0] if args.quick else list(EXPERIMENT_SPIN_RATES)
     if args.quick and args.horizon is None:
         args.horizons = args.horizons[:2]
+        args.action_scales = args.action_scales[:2]
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     if not 10 <= args.steps <= 200:
@@ -136,6 +168,9 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     for h in [args.horizon] if args.horizon is not None else args.horizons:
         if h < 1:
             raise ValueError(f"horizons must be at least 1 step, got {h}")
+    for scale in [args.action_scale] if args.action_scale is not None else args.action_scales:
+        if not (np.isfinite(scale) and 0 < scale <= 1):
+            raise ValueError(f"action scales must be in (0, 1], got {scale}")
     for w in args.speeds:
         if not (np.isfinite(w) and 0 < w <= 2.5 * 1.5):
             raise ValueError(f"spin speeds must be in (0, 3.75] rad/s, got {w}")
@@ -147,7 +182,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
 
 def _run_cells(
     controller: str,
-    horizon: int,
+    setting: Setting,
     rotation_source: str,
     speeds: Sequence[float],
     seeds: Sequence[int],
@@ -155,14 +190,17 @@ def _run_cells(
     bar: tqdm,
     env_kwargs: dict | None = None,
 ) -> dict[float, list[EpisodeTrace]]:
-    env = make_tracking_env(horizon, rotation_source, **dict(env_kwargs or {}))
+    scale, horizon = setting
+    env = make_tracking_env(horizon, rotation_source, action_scale=scale, **dict(env_kwargs or {}))
     try:
         policy = make_controller(controller, env)
         out: dict[float, list[EpisodeTrace]] = {}
         for w in speeds:
             out[w] = []
             for seed in seeds:
-                bar.set_postfix_str(f"{controller} {rotation_source} h={horizon} {w} rad/s seed {seed}")
+                bar.set_postfix_str(
+                    f"{controller} {rotation_source} scale={scale} h={horizon} {w} rad/s seed {seed}"
+                )
                 out[w].append(run_tracking_episode(env, policy, w, seed, steps))
                 bar.update(1)
         return out
@@ -262,7 +300,12 @@ def main(argv: Sequence[str]) -> int:
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    sweep = [] if args.horizon is not None else list(args.horizons)
+    # The sweep: every (action scale, horizon) pair; --horizon skips it (with --action-scale, or the
+    # tracking default).
+    scales = [args.action_scale] if args.action_scale is not None else list(args.action_scales)
+    sweep: list[Setting] = []
+    if args.horizon is None:
+        sweep = list(itertools.product(scales, args.horizons))
     selection = list(range(SELECTION_FIRST_SEED, SELECTION_FIRST_SEED + args.selection_seeds))
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     env_kwargs = {"scan": args.scan}
@@ -274,32 +317,31 @@ def main(argv: Sequence[str]) -> int:
     bar = tqdm(total=total, desc="tracking", disable=args.no_progress)
     threshold = 0.05
 
-    # 1. Horizon sweep with exact rotations: the policy's lag alone decides the horizon.
-    sweep_rows: dict[int, dict[float, dict[str, float]]] = {}
-    sweep_traces: dict[int, dict[float, list[EpisodeTrace]]] = {}
-    for h in sweep:
-        sweep_traces[h] = _run_cells("cher", h, "true", args.speeds, selection, args.steps, bar, env_kwargs)
-        sweep_rows[h] = {w: _mean_metrics(sweep_traces[h][w], threshold) for w in args.speeds}
+    # 1. Sweep with exact rotations: the policy's lag and the prediction alone decide the setting.
+    sweep_rows: dict[Setting, dict[float, dict[str, float]]] = {}
+    for setting in sweep:
+        traces = _run_cells("cher", setting, "true", args.speeds, selection, args.steps, bar, env_kwargs)
+        sweep_rows[setting] = {w: _mean_metrics(traces[w], threshold) for w in args.speeds}
     if sweep:
-        horizon = min(
-            sweep, key=lambda h: np.mean([sweep_rows[h][w]["mean_second_half"] for w in args.speeds])
-        )
+        # The goal must hold at every speed: the setting whose worst speed tracks best.
+        setting = min(sweep, key=lambda k: max(sweep_rows[k][w]["mean_second_half"] for w in args.speeds))
     else:
-        horizon = args.horizon
-    # The policy lags more behind a faster target: with --horizon-per-speed each speed takes its own
-    # best horizon of the sweep (a schedule of the spin rate, which the tracker estimates).
-    by_speed = {w: horizon for w in args.speeds}
-    if sweep and args.horizon_per_speed:
+        scale = TRACKING_ACTION_SCALE if args.action_scale is None else args.action_scale
+        setting = (scale, args.horizon)
+    # With --per-speed each speed takes its own best setting of the sweep (a schedule of the spin
+    # rate, which the tracker estimates).
+    by_speed = {w: setting for w in args.speeds}
+    if sweep and args.setting_per_speed:
         by_speed = {
-            w: min(sweep, key=lambda h, w=w: sweep_rows[h][w]["mean_second_half"]) for w in args.speeds
+            w: min(sweep, key=lambda k, w=w: sweep_rows[k][w]["mean_second_half"]) for w in args.speeds
         }
 
-    # 2. The experiment at the chosen horizons, plus CHER with exact rotations (the pose share).
+    # 2. The experiment at the chosen settings, plus CHER with exact rotations (the pose share).
     def run_all(controller: str, source: str) -> dict[float, list[EpisodeTrace]]:
         out: dict[float, list[EpisodeTrace]] = {}
-        for h in sorted(set(by_speed.values())):
-            speeds = [w for w in args.speeds if by_speed[w] == h]
-            out.update(_run_cells(controller, h, source, speeds, seeds, args.steps, bar, env_kwargs))
+        for chosen in sorted(set(by_speed.values())):
+            speeds = [w for w in args.speeds if by_speed[w] == chosen]
+            out.update(_run_cells(controller, chosen, source, speeds, seeds, args.steps, bar, env_kwargs))
         return {w: out[w] for w in args.speeds}
 
     cells: dict[str, dict[float, list[EpisodeTrace]]] = {}
@@ -317,11 +359,13 @@ def main(argv: Sequence[str]) -> int:
 
     if "cher" in cells:
         _plot(out / "tracking.png", cells, metrics, args.speeds)
-    lines = _report(args, argv, horizon, by_speed, sweep_rows, metrics, elapsed, provenance)
+    lines = _report(args, argv, setting, by_speed, sweep_rows, metrics, elapsed, provenance)
     (out / "tracking.md").write_text("\n".join(lines) + "\n")
     payload = {
-        "horizon": horizon,
-        "horizon_by_speed": {str(w): h for w, h in by_speed.items()},
+        "horizon": setting[1],
+        "action_scale": setting[0],
+        "horizon_by_speed": {str(w): k[1] for w, k in by_speed.items()},
+        "action_scale_by_speed": {str(w): k[0] for w, k in by_speed.items()},
         "rotation_source": args.rotation_source,
         "seeds": seeds,
         "selection_seeds": selection,
@@ -329,7 +373,7 @@ def main(argv: Sequence[str]) -> int:
         "lidar_config": args.lidar_config,
         "steps": args.steps,
         "speeds": args.speeds,
-        "sweep": {str(h): {str(w): m for w, m in rows.items()} for h, rows in sweep_rows.items()},
+        "sweep": {_key(k): {str(w): m for w, m in rows.items()} for k, rows in sweep_rows.items()},
         "metrics": {n: {str(w): m for w, m in rows.items()} for n, rows in metrics.items()},
         "wall_time_s": elapsed,
     }
@@ -339,7 +383,7 @@ def main(argv: Sequence[str]) -> int:
     return 0
 
 
-def _report(args, argv, horizon, by_speed, sweep_rows, metrics, elapsed, provenance) -> list[str]:
+def _report(args, argv, setting, by_speed, sweep_rows, metrics, elapsed, provenance) -> list[str]:
     lines = ["# Tracking target points on a spinning satellite (Fig. 5b)", ""]
     lines += provenance(
         "tracking",
@@ -357,10 +401,13 @@ def _report(args, argv, horizon, by_speed, sweep_rows, metrics, elapsed, provena
                 "from the prediction, the network when that fit is poor or on re-acquisition); predictor "
                 "`spin`, centre from the registrations' transforms"
             ),
-            "Prediction horizon": (
-                f"{horizon} step(s)"
+            "Setting": (
+                f"action scale {setting[0]:g}, prediction horizon {setting[1]} step(s), every speed"
                 if len(set(by_speed.values())) == 1
-                else ", ".join(f"{by_speed[w]} at {w} rad/s" for w in args.speeds)
+                else ", ".join(
+                    f"action scale {by_speed[w][0]:g} and horizon {by_speed[w][1]} at {w} rad/s"
+                    for w in args.speeds
+                )
             )
             + (
                 f" (chosen by the sweep below, on the selection seeds {SELECTION_FIRST_SEED}.."
@@ -374,28 +421,33 @@ def _report(args, argv, horizon, by_speed, sweep_rows, metrics, elapsed, provena
     lines += ["", "![e1 + e2 over time](tracking.png)", ""]
     if sweep_rows:
         lines += [
-            "## Prediction horizon (CHER, exact rotations)",
+            "## Setting: action scale and prediction horizon (CHER, exact rotations)",
             "",
             "Mean $e_1 + e_2$ (m) over the second half of the selection seeds' episodes; "
             "`rotation_source='true'`, so only the prediction and the policy's lag matter. "
             + (
-                "Each speed uses its best horizon (bold) below."
-                if args.horizon_per_speed
-                else "The best horizon (lowest mean over speeds) is used below."
+                "Each speed uses its best setting (bold) below."
+                if args.setting_per_speed
+                else "The setting whose worst speed is lowest (**chosen**) is used below at every speed."
             ),
             "",
-            "| horizon | " + " | ".join(f"{w} rad/s" for w in args.speeds) + " |",
-            "|---|" + "---|" * len(args.speeds),
+            "| action scale | horizon | " + " | ".join(f"{w} rad/s" for w in args.speeds) + " | worst |",
+            "|---|---|" + "---|" * (len(args.speeds) + 1),
         ]
-        for h, rows in sweep_rows.items():
-            mark = " (paper)" if h == 1 else ""
-            mark += " **chosen**" if h == horizon and not args.horizon_per_speed else ""
+        for key, rows in sweep_rows.items():
+            mark = " (trained)" if key[0] == REACH_ACTION_SCALE else ""
+            chosen = " **chosen**" if key == setting and not args.setting_per_speed else ""
 
-            def cell(w: float, h: int = h, rows: dict = rows) -> str:
+            def cell(w: float, key: Setting = key, rows: dict = rows) -> str:
                 text = _fmt(rows[w]["mean_second_half"])
-                return f"**{text}**" if args.horizon_per_speed and by_speed[w] == h else text
+                return f"**{text}**" if args.setting_per_speed and by_speed[w] == key else text
 
-            lines.append(f"| {h}{mark} | " + " | ".join(cell(w) for w in args.speeds) + " |")
+            worst = max(rows[w]["mean_second_half"] for w in args.speeds)
+            lines.append(
+                f"| {key[0]:g}{mark} | {key[1]}{' (paper)' if key[1] == 1 else ''}{chosen} | "
+                + " | ".join(cell(w) for w in args.speeds)
+                + f" | {_fmt(worst)} |"
+            )
         lines.append("")
     lines += [
         "## Tracking error and convergence",

@@ -39,6 +39,13 @@ CONTROLLERS = ("cher", "jacobian")
 #: instead of 4.3. Chosen on the synthetic check of ``docs/modules/tracking.md`` (3 rad/s, none of the
 #: evaluated seeds): 1.3-1.5 deg mean orientation error against 5-8 deg with the env's default grid.
 TRACKING_LIDAR = {"horizontal_fov_deg": 100.0, "vertical_fov_deg": 70.0, "ray_budget": 2000}
+#: The action scale the shipped policy was trained with (``SpaceRobotDualArm-v0``'s default): action
+#: 1.0 commands this fraction of the joint speed limits.
+REACH_ACTION_SCALE = 0.3
+#: The action scale of the tracking experiment and the demo: faster joints than in training, so the
+#: tips outrun a target on a 0.15 m circle at 3 rad/s (0.45 m/s). Chosen by the experiment's sweep on
+#: its selection seeds (``docs/results/tracking.md``).
+TRACKING_ACTION_SCALE = 0.45
 #: The tracker's counters an :class:`EpisodeTrace` keeps from the env's last ``info``.
 TRACKER_COUNTERS = (
     "network_calls",
@@ -243,13 +250,26 @@ def episode_metrics(trace: EpisodeTrace, success_threshold: float = 0.05) -> dic
     }
 
 
-def make_tracking_env(horizon: int, rotation_source: str, render: bool = False, **kwargs: Any) -> gym.Env:
-    """``SpaceRobotDualArmTracking-v0`` with the given prediction horizon and rotation source."""
+def make_tracking_env(
+    horizon: int,
+    rotation_source: str,
+    render: bool = False,
+    action_scale: float = TRACKING_ACTION_SCALE,
+    **kwargs: Any,
+) -> gym.Env:
+    """``SpaceRobotDualArmTracking-v0`` with the given prediction horizon, rotation source and action
+    scale (default :data:`TRACKING_ACTION_SCALE`)."""
     import sb3_cher  # noqa: F401  (registers the env IDs)
 
     if render:
         kwargs["render_mode"] = "rgb_array"
-    return gym.make(ENV_ID, prediction_horizon=horizon, rotation_source=rotation_source, **kwargs)
+    return gym.make(
+        ENV_ID,
+        prediction_horizon=horizon,
+        rotation_source=rotation_source,
+        action_scale=action_scale,
+        **kwargs,
+    )
 
 
 def make_controller(name: str, env: gym.Env) -> Policy:
@@ -269,7 +289,9 @@ __all__ = [
     "CONTROLLERS",
     "ENV_ID",
     "PAPER_SPIN_RATES",
+    "REACH_ACTION_SCALE",
     "TRACKER_COUNTERS",
+    "TRACKING_ACTION_SCALE",
     "TRACKING_GOAL",
     "TRACKING_LIDAR",
     "EpisodeTrace",

@@ -194,6 +194,16 @@ class TargetTracker:
     :param global_estimator: what re-acquisition asks for a global estimate (``init=None``); default
         ``estimator``. For the shipped hybrid, a network-first twin
         (``PoseEstimator(method="hybrid", model=..., cascade_fitness=None)``) makes it the network's.
+    :param local_estimator: what registers a scan from the prediction once the spin is accepted;
+        default ``estimator``. A prediction within a degree or two of the truth is what ICP needs, so
+        an ICP-only twin (``PoseEstimator(method="symmetric_icp")``) spares the network calls whose
+        global estimates on partial views are less accurate than ICP from the prediction.
+    :param candidate_keyframes: keyframes registered each step once the spin is accepted (the nearest
+        to the predicted orientation first). The estimate kept is the best fit among those within the
+        predictor's gate: a view dominated by one face (a plate seen face-on) lets ICP slide against
+        one keyframe while another one still pins it down (measured on a development episode: 34 deg
+        off with fitness 0.84 against the nearest keyframe, 0.2 deg off against the first). When none
+        is within the gate, the last accepted scan, one step away, is registered too.
     """
 
     def __init__(
@@ -212,6 +222,8 @@ class TargetTracker:
         reacquire_after: int = 3,
         max_keyframes: int = 64,
         global_estimator: Any = None,
+        local_estimator: Any = None,
+        candidate_keyframes: int = 2,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -237,7 +249,14 @@ class TargetTracker:
                 f"global_estimator must have an estimate method, got {type(global_estimator).__name__}"
             )
         self.global_estimator = estimator if global_estimator is None else global_estimator
-        self._takes_translation = "init_translation" in inspect.signature(estimator.estimate).parameters
+        if local_estimator is not None and not callable(getattr(local_estimator, "estimate", None)):
+            raise TypeError(
+                f"local_estimator must have an estimate method, got {type(local_estimator).__name__}"
+            )
+        self.local_estimator = estimator if local_estimator is None else local_estimator
+        if int(candidate_keyframes) != candidate_keyframes or candidate_keyframes < 1:
+            raise ValueError(f"candidate_keyframes must be a positive integer, got {candidate_keyframes!r}")
+        self.candidate_keyframes = int(candidate_keyframes)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -274,7 +293,9 @@ class TargetTracker:
         self._keyframes = [_Keyframe(scan, np.eye(3))]
         self._last_keyframe = 0
         self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
+        self._last_scan: _Keyframe | None = None  # the last accepted scan, at its estimated orientation
         self.network_calls = 0
+        self.registrations = 0
         self.icp_estimates = 0
         self.network_estimates = 0
         self.other_estimates = 0
@@ -328,6 +349,7 @@ class TargetTracker:
         """The episode's counts: estimates by source, network calls, rejections, dropouts, keyframes."""
         return {
             "network_calls": self.network_calls,
+            "registrations": self.registrations,
             "icp_estimates": self.icp_estimates,
             "network_estimates": self.network_estimates,
             "other_estimates": self.other_estimates,
@@ -373,15 +395,15 @@ class TargetTracker:
 
         calls_before = self.network_calls
         try:
-            index, result = self._estimate(cloud, viewpoint)
+            reference, index, result = self._estimate(cloud, viewpoint)
             relative = validate_rotation(result.rotation, "estimated rotation")
             translation = validate_vector(np.asarray(result.translation, dtype=float), "translation")
         except (ValueError, TypeError) as error:  # a failed estimate: coast on the prediction
             self.failed_estimates += 1
             return self._coast(f"estimate failed: {error}")
-        key = self._keyframes[index]
         calls = self.network_calls - calls_before
         source = str(getattr(result, "source", ""))
+        self._count_source(source)
         fitness = float(getattr(result, "fitness", 1.0))
         if fitness < self.min_fitness:
             self.predictor.coast()
@@ -389,7 +411,7 @@ class TargetTracker:
             reason = f"estimate rejected: fitness {fitness:.2f} < {self.min_fitness}"
             return self._step("rejected", reason, source, fitness, calls, index)
 
-        orientation = relative @ key.orientation
+        orientation = relative @ reference.orientation
         center = None if self.known_center is None else self.known_center
         outcome = self.predictor.update(
             orientation, observed_points=observed_points, center=center, relative_to="reset"
@@ -398,13 +420,15 @@ class TargetTracker:
         gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
-            key.uses += 1
-            self._last_keyframe = index
+            reference.uses += 1
+            if index >= 0:
+                self._last_keyframe = index
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
                 self._center_estimator.add(relative, translation)
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
+            self._last_scan = _Keyframe(cloud, orientation)
             nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
             # A keyframe passes its error on to every scan registered against it, turn after turn:
             # only estimates close to the prediction become keyframes.
@@ -413,37 +437,70 @@ class TargetTracker:
                 self._add_keyframe(cloud, orientation)
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
 
-    def _estimate(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> tuple[int, Any]:
-        """Register the scan: ``(keyframe index, the estimator's result)``.
+    def _estimate(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> tuple[_Keyframe, int, Any]:
+        """Register the scan: ``(the reference scan, its keyframe index or -1 for the last accepted
+        scan, the estimator's result)``.
 
-        Tracking: against the keyframe nearest the predicted orientation, ICP from the prediction.
-        Before the spin is accepted: against the last keyframe from the estimator's own start
-        (``init=None``). After ``reacquire_after`` dropped scans in a row: the global estimate against
-        the last keyframe, kept if the gate accepts it (checked against the coasted prediction, which
-        also picks the right one of the satellite's nearly symmetric copies), else ICP from the
-        prediction."""
+        Tracking: against the ``candidate_keyframes`` keyframes nearest the predicted orientation, ICP
+        from the prediction; the best fit within the gate is kept (else the last accepted scan is
+        tried too). Before the spin is accepted: against the last keyframe from the estimator's own
+        start (``init=None``). After ``reacquire_after`` dropped scans in a row: the global estimate
+        against the last keyframe, kept if the gate accepts it (checked against the coasted
+        prediction, which also picks the right one of the satellite's nearly symmetric copies), else
+        the tracking registration."""
         predictor = self.predictor
         if not predictor.ready:
             # Before the consensus, the last held-back estimate, carried on at its own rate, starts ICP:
             # at 3 rad/s the scan is 34 deg from the first one after 4 steps, too far for ICP from the
             # identity (measured: a quarter-turn copy won the consensus without this).
             index = self._last_keyframe
-            return index, self._register(self.estimator, index, cloud, self._provisional_guess(), viewpoint)
+            key = self._keyframes[index]
+            return (
+                key,
+                index,
+                self._register(self.estimator, key, cloud, self._provisional_guess(), viewpoint),
+            )
         predicted = predictor.predicted_orientation(1)
+        gate = predictor.gate_deg
         if predictor.consecutive_coasts >= self.reacquire_after:
             index = self._last_keyframe
-            result = self._register(self.global_estimator, index, cloud, None, viewpoint)
-            gate = predictor.gate_deg
-            estimated = (
-                validate_rotation(result.rotation, "estimated rotation") @ self._keyframes[index].orientation
-            )
+            key = self._keyframes[index]
+            result = self._register(self.global_estimator, key, cloud, None, viewpoint)
+            estimated = validate_rotation(result.rotation, "estimated rotation") @ key.orientation
             if gate is None or np.degrees(_angle(estimated, predicted)) <= gate:
-                return index, result
-        index = min(
+                return key, index, result
+        order = sorted(
             range(len(self._keyframes)), key=lambda i: _angle(self._keyframes[i].orientation, predicted)
         )
-        init = predicted @ self._keyframes[index].orientation.T
-        return index, self._register(self.estimator, index, cloud, init, viewpoint)
+        candidates = [(self._keyframes[i], i) for i in order[: self.candidate_keyframes]]
+        best = self._best_registration(candidates, cloud, predicted, viewpoint, gate)
+        if best[3] or self._last_scan is None or any(self._last_scan.cloud is k.cloud for k, _ in candidates):
+            return best[:3]
+        fallback = self._best_registration([(self._last_scan, -1)], cloud, predicted, viewpoint, gate)
+        return fallback[:3] if fallback[3] else best[:3]
+
+    def _best_registration(
+        self,
+        candidates: list[tuple[_Keyframe, int]],
+        cloud: np.ndarray,
+        predicted: np.ndarray,
+        viewpoint: np.ndarray | None,
+        gate: float | None,
+    ) -> tuple[_Keyframe, int, Any, bool]:
+        """Register ``cloud`` against each candidate from the prediction: the best fit among those within
+        the gate, or the one nearest the prediction when none is; the flag says whether it is within."""
+        scored = []
+        for key, index in candidates:
+            result = self._register(
+                self.local_estimator, key, cloud, predicted @ key.orientation.T, viewpoint
+            )
+            estimated = validate_rotation(result.rotation, "estimated rotation") @ key.orientation
+            deviation = np.degrees(_angle(estimated, predicted))
+            fitness = float(getattr(result, "fitness", 1.0))
+            inside = (gate is None or deviation <= gate) and fitness >= self.min_fitness
+            scored.append((inside, fitness if inside else -deviation, key, index, result))
+        inside, _, key, index, result = max(scored, key=lambda item: (item[0], item[1]))
+        return key, index, result, inside
 
     def _provisional_guess(self) -> np.ndarray | None:
         """The rotation since the reset that the last held-back estimate implies for this step."""
@@ -456,28 +513,29 @@ class TargetTracker:
         return exp_map(rate * (self.predictor.steps + 1))
 
     def _register(
-        self, estimator: Any, index: int, cloud: np.ndarray, init: np.ndarray | None, viewpoint
+        self, estimator: Any, reference: _Keyframe, cloud: np.ndarray, init: np.ndarray | None, viewpoint
     ) -> Any:
-        """One ``estimator.estimate`` of keyframe ``index`` to ``cloud``, counted by source."""
+        """One ``estimator.estimate`` of the reference scan to ``cloud`` (network calls counted)."""
         extra = {}
         if init is not None:
             init = exp_map(log_map(init))  # re-orthonormalised: products of rotations drift
-            if self._takes_translation:
+            if "init_translation" in inspect.signature(estimator.estimate).parameters:
                 # With partial views the clouds' centroids are no guess of the translation; the
                 # predicted rotation about the centre estimate is.
                 extra["init_translation"] = (np.eye(3) - init) @ self.center
-        result = estimator.estimate(
-            self._keyframes[index].cloud, cloud, init=init, viewpoint=viewpoint, **extra
-        )
+        result = estimator.estimate(reference.cloud, cloud, init=init, viewpoint=viewpoint, **extra)
         self.network_calls += int(getattr(result, "network_calls", 0))
-        source = str(getattr(result, "source", ""))
+        self.registrations += 1
+        return result
+
+    def _count_source(self, source: str) -> None:
+        """Count the estimate the tracker used by where it came from."""
         if source == "icp":
             self.icp_estimates += 1
         elif source == "network":
             self.network_estimates += 1
         else:
             self.other_estimates += 1
-        return result
 
     def _add_keyframe(self, cloud: np.ndarray, orientation: np.ndarray) -> None:
         self._keyframes.append(_Keyframe(cloud, orientation))
