@@ -47,6 +47,7 @@ class NaNCostEnv(ConstrainedPointGoalEnv):
         (dict(tau=float("nan")), "tau must be a finite number"),
         (dict(gamma=1.5), r"gamma .*\[0, 1\]"),
         (dict(gamma=-0.1), r"gamma .*\[0, 1\]"),
+        (dict(gamma=1.0, clip_reward_q=True), "unbounded at gamma=1"),
         (dict(batch_size=0), "batch_size must be an int >= 1"),
         (dict(batch_size=32.5), "batch_size must be an int >= 1"),
         (dict(buffer_size=0), "buffer_size must be an int >= 1"),

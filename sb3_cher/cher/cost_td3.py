@@ -208,6 +208,10 @@ class CostTD3(TD3):
         if episode_length is not None and episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {episode_length}")
         clip_reward_q = _clip_bounds_argument(clip_reward_q, reward_plus_cost)
+        if clip_reward_q is True and float(gamma) == 1.0:
+            raise ValueError(
+                "clip_reward_q=True clips to [-1/(1-gamma), 0], unbounded at gamma=1: pass (low, high)"
+            )
         if collapse_window is not None:
             CollapseMonitor(collapse_window)  # validates the window
         lagrangian_kwargs = _lagrangian_options(lagrangian_kwargs)
