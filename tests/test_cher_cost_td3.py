@@ -163,3 +163,57 @@ def test_files_saved_with_the_old_keywords_load_their_multiplier(tmp_path):
     assert loaded.lagrangian_kwargs["learning_rate"] == 0.3 and loaded.multiplier_update == "pid"
     assert loaded.lagrange.rule == "pid"
     assert th.isfinite(th.tensor(loaded.lagrange.value))
+
+
+def test_cost_td3_collects_with_two_envs():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env(lambda: _pendulum(), n_envs=2)
+    model = CostTD3(
+        "MlpPolicy",
+        env,
+        learning_starts=60,
+        batch_size=16,
+        buffer_size=500,
+        policy_kwargs=dict(net_arch=[16]),
+    )
+    model.learn(200)
+    assert model.num_timesteps == 200 and len(model.ep_cost_buffer) == 4
+
+
+def test_policy_reads_every_entry_kind_sb3_preprocesses():
+    """Box vectors normalised; Discrete / MultiDiscrete one-hot, MultiBinary as floats, not normalised."""
+    from sb3_cher.cher.policies import CHERPolicy
+
+    space = gym.spaces.Dict(
+        {
+            "position": gym.spaces.Box(-1, 1, (3,)),
+            "mode": gym.spaces.Discrete(3),
+            "switches": gym.spaces.MultiDiscrete([2, 3]),
+            "bits": gym.spaces.MultiBinary(4),
+        }
+    )
+    policy = CHERPolicy(space, gym.spaces.Box(-1, 1, (2,)), lambda _: 1e-3, net_arch=[8])
+    assert policy.vector_keys == ["position"] and policy.flat_keys == ["bits", "mode", "switches"]
+    assert policy.actor.mu[0].in_features == 3 + 4 + 3 + 5
+    obs = {
+        "position": np.zeros(3, np.float32),
+        "mode": 2,
+        "switches": np.array([1, 2]),
+        "bits": np.array([1, 0, 1, 1], np.int8),
+    }
+    action, _ = policy.predict(obs, deterministic=True)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+    features = policy.normalize_obs(policy.obs_to_tensor(obs)[0])
+    # the flat part: bits as they are, then the one-hots of mode (2) and switches (1, 2)
+    np.testing.assert_array_equal(features[0, 3:].numpy(), [1, 0, 1, 1, 0, 0, 1, 0, 1, 0, 0, 1])
+
+
+def test_non_box_actions_and_unreadable_entries_are_refused():
+    from sb3_cher.cher.policies import CHERPolicy
+
+    with pytest.raises(ValueError, match="Box action space"):
+        CHERPolicy(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Discrete(2), lambda _: 1e-3)
+    nested = gym.spaces.Dict({"inner": gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (1,))})})
+    with pytest.raises(ValueError, match="observation entry 'inner' is a Dict"):
+        CHERPolicy(nested, gym.spaces.Box(-1, 1, (2,)), lambda _: 1e-3)
