@@ -12,7 +12,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import pybullet
 from scipy.spatial.transform import Rotation
 
 from sb3_cher.envs.sensors.lidar import LidarConfig, LidarSensor, ScanDropout, check_returns
@@ -332,26 +331,17 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         return self.satellite.spin_rate
 
     def _create_object_body(self, obj: SpinningObject) -> int:
-        client = self.bullet_client
         boxes = obj.boxes
         # Silver bus, blue booms and plates, orange antenna: distinct from the robot's golden base.
         colours = (
             [[0.6, 0.6, 0.65, 1.0]] + [[0.25, 0.35, 0.85, 1.0]] * (len(boxes) - 2) + [[0.95, 0.5, 0.1, 1.0]]
         )
-        visual = client.createVisualShapeArray(
-            shapeTypes=[pybullet.GEOM_BOX] * len(boxes),
-            halfExtents=boxes[:, 3:].tolist(),
-            visualFramePositions=boxes[:, :3].tolist(),
-            rgbaColors=colours,
-        )
         # No collision shape and no mass: the satellite is seen, never touched, and not simulated.
-        return client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual)
+        return self.sim.create_visual_boxes(boxes, colours)
 
     def _place_object(self, t: float) -> None:
         quat = Rotation.from_matrix(self.object.orientation(t)).as_quat()  # x, y, z, w
-        self.bullet_client.resetBasePositionAndOrientation(
-            self._object_body, self.object.center.tolist(), quat.tolist()
-        )
+        self.sim.set_base_pose(self._object_body, self.object.center.tolist(), quat.tolist())
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

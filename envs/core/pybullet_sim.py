@@ -44,6 +44,9 @@ class PyBulletSim:
         self.render_width = int(render_width)
         self.render_height = int(render_height)
         self.bullet_client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        # the raw id for the per-step module-function calls (see the methods below)
+        self._client_id = self.bullet_client._client
+        self._cid = {"physicsClientId": self._client_id}
         _OPEN_SIMS.add(self)
         self.bullet_client.setGravity(0.0, 0.0, 0.0)
         self.bullet_client.setTimeStep(self.timestep)
@@ -64,10 +67,136 @@ class PyBulletSim:
 
     def step(self) -> None:
         """Advance the physics by one control period (``substeps`` physics steps)."""
-        client_id = self.bullet_client._client
+        client_id = self._client_id
         step_simulation = pybullet.stepSimulation
         for _ in range(self.substeps):
             step_simulation(physicsClientId=client_id)
+
+    # ------------------------------------------------------------------ bodies and their set-up
+    # The robot, the controllers and the tasks reach the engine through these methods only (as in
+    # panda-gym). The per-step queries call PyBullet's module functions with the client id:
+    # ``BulletClient.__getattr__`` builds a ``functools.partial`` on every call, which the per-step
+    # path would pay a dozen times per step.
+
+    def load_urdf(self, path: str, self_collision: bool, base_position=(0.0, 0.0, 0.0)) -> int:
+        """Load a floating-base URDF with the file's inertias; return its body id.
+
+        :param self_collision: let its links collide with each other (except parent-child pairs, which
+            touch at every joint by construction).
+        """
+        flags = pybullet.URDF_USE_INERTIA_FROM_FILE
+        if self_collision:
+            flags |= pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+        return self.bullet_client.loadURDF(
+            path, basePosition=list(base_position), useFixedBase=False, flags=flags
+        )
+
+    def num_joints(self, body: int) -> int:
+        """Number of joints (= links besides the base) of a body."""
+        return self.bullet_client.getNumJoints(body)
+
+    def joint_info(self, body: int, joint: int) -> tuple:
+        """PyBullet's ``getJointInfo`` tuple (name at 1, type at 2, limits at 8-9, link name at 12)."""
+        return self.bullet_client.getJointInfo(body, joint)
+
+    def movable_joints(self, body: int) -> list[int]:
+        """Indices of the joints that are not fixed, in PyBullet's degree-of-freedom order."""
+        return [
+            j for j in range(self.num_joints(body)) if self.joint_info(body, j)[2] != pybullet.JOINT_FIXED
+        ]
+
+    def change_dynamics(self, body: int, link: int, **parameters) -> None:
+        """PyBullet's ``changeDynamics`` (``mass``, ``localInertiaDiagonal``, dampings, ...) of one link."""
+        self.bullet_client.changeDynamics(body, link, **parameters)
+
+    def dynamics_info(self, body: int, link: int) -> tuple:
+        """PyBullet's ``getDynamicsInfo`` tuple of one link (mass at 0, local inertia diagonal at 2)."""
+        return self.bullet_client.getDynamicsInfo(body, link)
+
+    def create_visual_boxes(self, boxes: np.ndarray, colours: list[list[float]]) -> int:
+        """A visual-only body (no collision shape, no mass) of boxes ``(k, 6)`` (centre, half extents)."""
+        client = self.bullet_client
+        visual = client.createVisualShapeArray(
+            shapeTypes=[pybullet.GEOM_BOX] * len(boxes),
+            halfExtents=np.asarray(boxes)[:, 3:].tolist(),
+            visualFramePositions=np.asarray(boxes)[:, :3].tolist(),
+            rgbaColors=colours,
+        )
+        return client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual)
+
+    # ------------------------------------------------------------------ teleports
+    def set_base_pose(self, body: int, position, orientation) -> None:
+        """Teleport a body's base to ``position`` (3,) and quaternion ``orientation`` (x, y, z, w)."""
+        pybullet.resetBasePositionAndOrientation(body, list(position), list(orientation), **self._cid)
+
+    def set_base_velocity(self, body: int, linear, angular) -> None:
+        """Set a body's base linear (m/s) and angular (rad/s) velocity."""
+        pybullet.resetBaseVelocity(body, list(linear), list(angular), **self._cid)
+
+    def set_joint_angles(self, body: int, joints: list[int], angles: list[float]) -> None:
+        """Teleport joints to ``angles`` (rad) with zero joint velocity."""
+        for joint, angle in zip(joints, angles):
+            pybullet.resetJointState(body, int(joint), float(angle), 0.0, **self._cid)
+
+    def perform_collision_detection(self) -> None:
+        """Update the contact points without stepping the physics (after a teleport)."""
+        pybullet.performCollisionDetection(**self._cid)
+
+    # ------------------------------------------------------------------ per-step actuation and state
+    def set_joint_velocity_targets(
+        self, body: int, joints: list[int], velocities: list[float], forces: list[float]
+    ) -> None:
+        """Velocity servos (``VELOCITY_CONTROL``) of ``joints`` to ``velocities`` with torques bounded by
+        ``forces`` (plain lists: this runs every step)."""
+        pybullet.setJointMotorControlArray(
+            body, joints, pybullet.VELOCITY_CONTROL, targetVelocities=velocities, forces=forces, **self._cid
+        )
+
+    def joint_states(self, body: int, joints: list[int]) -> tuple:
+        """PyBullet's ``getJointStates``: per joint (angle, speed, reaction forces, applied torque)."""
+        return pybullet.getJointStates(body, joints, **self._cid)
+
+    def link_states(self, body: int, links: list[int], velocities: bool = False) -> tuple:
+        """PyBullet's ``getLinkStates`` with forward kinematics (centre of mass at 0-1, link frame at
+        4-5, velocities at 6-7 with ``velocities=True``)."""
+        return pybullet.getLinkStates(
+            body, links, computeLinkVelocity=int(velocities), computeForwardKinematics=1, **self._cid
+        )
+
+    def base_pose(self, body: int) -> tuple:
+        """A body's base position (3,) and orientation quaternion (x, y, z, w)."""
+        return pybullet.getBasePositionAndOrientation(body, **self._cid)
+
+    def base_velocity(self, body: int) -> tuple:
+        """A body's base linear (m/s) and angular (rad/s) velocity, world frame."""
+        return pybullet.getBaseVelocity(body, **self._cid)
+
+    def contact_points(self, body_a: int, body_b: int) -> tuple:
+        """Contact points between two bodies after the last step or collision detection (PyBullet's
+        tuples: link indices at 3-4, distance at 8, negative when penetrating)."""
+        return pybullet.getContactPoints(bodyA=body_a, bodyB=body_b, **self._cid)
+
+    # ------------------------------------------------------------------ model queries (controllers)
+    def closest_points(self, body_a: int, body_b: int, distance: float, link_a: int, link_b: int) -> tuple:
+        """Closest points between two links closer than ``distance`` (point on A at 5, normal from B to
+        A at 7, distance at 8)."""
+        return pybullet.getClosestPoints(
+            body_a, body_b, distance, linkIndexA=link_a, linkIndexB=link_b, **self._cid
+        )
+
+    def mass_matrix(self, body: int, positions: list[float]) -> np.ndarray:
+        """The joint-space mass matrix at ``positions`` (base degrees of freedom first for a floating
+        base)."""
+        return np.asarray(pybullet.calculateMassMatrix(body, positions, **self._cid), dtype=np.float64)
+
+    def jacobian(self, body: int, link: int, positions: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Linear and angular Jacobians of a link's centre of mass at ``positions`` (zero velocities and
+        accelerations)."""
+        zeros = [0.0] * len(positions)
+        linear, angular = pybullet.calculateJacobian(
+            body, link, [0.0, 0.0, 0.0], positions, zeros, zeros, **self._cid
+        )
+        return np.asarray(linear, dtype=np.float64), np.asarray(angular, dtype=np.float64)
 
     def create_marker(self, radius: float, rgba: tuple[float, float, float, float]) -> int:
         """Create a visual-only sphere (no collision shape, no mass) and return its body id.
@@ -91,7 +220,7 @@ class PyBulletSim:
     def set_marker_position(self, body_id: int, position: np.ndarray) -> None:
         """Move a marker created by :meth:`create_marker`."""
         position = np.asarray(position, dtype=np.float64).reshape(3)
-        self.bullet_client.resetBasePositionAndOrientation(body_id, position.tolist(), [0, 0, 0, 1])
+        self.set_base_pose(body_id, position.tolist(), [0, 0, 0, 1])
         radius, rgb, _ = self._markers[body_id]
         self._markers[body_id] = (radius, rgb, position)
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-import pybullet
+from scipy.spatial.transform import Rotation
 
 from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 from sb3_cher.urdf import urdf_path
@@ -45,18 +45,11 @@ class DualUR5SpaceRobot:
             raise ValueError(f"base_mass must be a positive number of kg, got {base_mass!r}")
         self.sim = sim
         self.base_mass = float(base_mass)
-        client = sim.bullet_client
-        flags = pybullet.URDF_USE_INERTIA_FROM_FILE
-        if self_collision:
-            # Parent-child pairs touch at every joint by construction; all other pairs may collide.
-            flags |= pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
-        self.robot_id = client.loadURDF(
-            urdf_path(URDF_NAME), basePosition=[0, 0, 0], useFixedBase=False, flags=flags
-        )
-        self.num_links = client.getNumJoints(self.robot_id)
+        self.robot_id = sim.load_urdf(urdf_path(URDF_NAME), self_collision=self_collision)
+        self.num_links = sim.num_joints(self.robot_id)
         names = {}
         for j in range(self.num_links):
-            info = client.getJointInfo(self.robot_id, j)
+            info = sim.joint_info(self.robot_id, j)
             names[info[1].decode()] = j
             names[info[12].decode()] = j  # link name -> same index as its parent joint
         #: PyBullet joint indices, shape (2, 6): row 0 left arm, row 1 right arm.
@@ -70,14 +63,8 @@ class DualUR5SpaceRobot:
         self._joint_index_list = self.joint_indices.tolist()
         self._torque_limit_list = self.joint_torque_limits.tolist()
         self._ee_link_list = self.ee_link_indices.tolist()
-        # the raw module functions with the client id: BulletClient.__getattr__ builds a partial per call
-        self._cid = {"physicsClientId": client._client}
-        self.joint_lower_limits = np.array(
-            [client.getJointInfo(self.robot_id, j)[8] for j in self.joint_indices]
-        )
-        self.joint_upper_limits = np.array(
-            [client.getJointInfo(self.robot_id, j)[9] for j in self.joint_indices]
-        )
+        self.joint_lower_limits = np.array([sim.joint_info(self.robot_id, j)[8] for j in self.joint_indices])
+        self.joint_upper_limits = np.array([sim.joint_info(self.robot_id, j)[9] for j in self.joint_indices])
         # Links rigidly attached to the satellite (mounting plates, arm base links) belong to the base.
         self.base_link_indices = {-1} | {
             names[f"{arm}_{part}"] for arm in ARM_NAMES for part in ("mounting_plate", "base_link")
@@ -86,21 +73,13 @@ class DualUR5SpaceRobot:
             set(range(names[f"{arm}_shoulder_link"], names[f"{arm}_tool_tip"] + 1)) for arm in ARM_NAMES
         ]
         for link in range(-1, self.num_links):
-            client.changeDynamics(
-                self.robot_id, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
-            )
+            sim.change_dynamics(self.robot_id, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
         self.set_base_mass(base_mass)
-        self._link_masses = np.array(
-            [client.getDynamicsInfo(self.robot_id, j)[0] for j in range(self.num_links)]
-        )
+        self._link_masses = np.array([sim.dynamics_info(self.robot_id, j)[0] for j in range(self.num_links)])
         self._link_inertias = np.array(
-            [client.getDynamicsInfo(self.robot_id, j)[2] for j in range(self.num_links)]
+            [sim.dynamics_info(self.robot_id, j)[2] for j in range(self.num_links)]
         )
-
-    @property
-    def bullet_client(self):
-        """The PyBullet client the robot lives in."""
-        return self.sim.bullet_client
+        self._all_links = list(range(self.num_links))
 
     def set_base_mass(self, base_mass: float) -> None:
         """Change the base mass (kg), scaling its inertia as a uniform cube of the same edge."""
@@ -108,16 +87,15 @@ class DualUR5SpaceRobot:
             raise ValueError(f"base_mass must be a positive number of kg, got {base_mass!r}")
         self.base_mass = float(base_mass)
         inertia = base_mass * BASE_SIDE**2 / 6.0
-        self.bullet_client.changeDynamics(
+        self.sim.change_dynamics(
             self.robot_id, -1, mass=self.base_mass, localInertiaDiagonal=[inertia, inertia, inertia]
         )
 
     # ------------------------------------------------------------------ resets
     def reset_base(self) -> None:
         """Put the base at the world origin, axes aligned with the world, at rest."""
-        client = self.bullet_client
-        client.resetBasePositionAndOrientation(self.robot_id, [0, 0, 0], [0, 0, 0, 1])
-        client.resetBaseVelocity(self.robot_id, [0, 0, 0], [0, 0, 0])
+        self.sim.set_base_pose(self.robot_id, [0, 0, 0], [0, 0, 0, 1])
+        self.sim.set_base_velocity(self.robot_id, [0, 0, 0], [0, 0, 0])
 
     def set_joint_angles(self, joint_angles: np.ndarray) -> None:
         """Reset the 12 joint angles (rad) with zero joint velocities (teleport, no dynamics).
@@ -127,9 +105,7 @@ class DualUR5SpaceRobot:
         joint_angles = np.asarray(joint_angles, dtype=np.float64).reshape(-1)
         if joint_angles.shape != (12,) or not np.all(np.isfinite(joint_angles)):
             raise ValueError(f"joint_angles must be 12 finite values, got {joint_angles!r}")
-        client = self.bullet_client
-        for joint, angle in zip(self.joint_indices, joint_angles):
-            client.resetJointState(self.robot_id, int(joint), float(angle), 0.0)
+        self.sim.set_joint_angles(self.robot_id, self._joint_index_list, joint_angles.tolist())
 
     def tip_positions_at(self, joint_angles: np.ndarray) -> tuple[np.ndarray, bool]:
         """Tool-tip positions (2, 3) and collision flag of a configuration on the nominal base pose.
@@ -140,7 +116,7 @@ class DualUR5SpaceRobot:
         """
         self.reset_base()
         self.set_joint_angles(joint_angles)
-        self.bullet_client.performCollisionDetection()
+        self.sim.perform_collision_detection()
         return self.get_ee_positions(), self.in_collision()
 
     # ------------------------------------------------------------------ actuation
@@ -164,22 +140,15 @@ class DualUR5SpaceRobot:
         lower = np.maximum(-self.joint_velocity_limits, (self.joint_lower_limits - angles) / control_dt)
         upper = np.minimum(self.joint_velocity_limits, (self.joint_upper_limits - angles) / control_dt)
         velocities = np.minimum(np.maximum(velocities, lower), upper)
-        pybullet.setJointMotorControlArray(
-            self.robot_id,
-            self._joint_index_list,
-            pybullet.VELOCITY_CONTROL,
-            targetVelocities=velocities.tolist(),
-            forces=self._torque_limit_list,
-            **self._cid,
+        self.sim.set_joint_velocity_targets(
+            self.robot_id, self._joint_index_list, velocities.tolist(), self._torque_limit_list
         )
         return velocities
 
     # ------------------------------------------------------------------ state
     def get_joint_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint angles (rad), speeds (rad/s) and applied motor torques (N m), each (12,), in one call."""
-        angles, speeds, _, torques = zip(
-            *pybullet.getJointStates(self.robot_id, self._joint_index_list, **self._cid)
-        )
+        angles, speeds, _, torques = zip(*self.sim.joint_states(self.robot_id, self._joint_index_list))
         return np.array(angles), np.array(speeds), np.array(torques)
 
     def get_joint_angles(self) -> np.ndarray:
@@ -188,19 +157,17 @@ class DualUR5SpaceRobot:
 
     def get_ee_positions(self) -> np.ndarray:
         """Tool-tip positions (2, 3) in the world frame (m)."""
-        left, right = pybullet.getLinkStates(
-            self.robot_id, self._ee_link_list, computeForwardKinematics=1, **self._cid
-        )
+        left, right = self.sim.link_states(self.robot_id, self._ee_link_list)
         return np.array((left[4], right[4]), dtype=np.float64)
 
     def get_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Base centre position (3,) in m and orientation quaternion (x, y, z, w) (4,)."""
-        position, orientation = pybullet.getBasePositionAndOrientation(self.robot_id, **self._cid)
+        position, orientation = self.sim.base_pose(self.robot_id)
         return np.array(position, dtype=np.float64), np.array(orientation, dtype=np.float64)
 
     def get_base_velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """Base linear (m/s) and angular (rad/s) velocity, each (3,), world frame."""
-        linear, angular = pybullet.getBaseVelocity(self.robot_id, **self._cid)
+        linear, angular = self.sim.base_velocity(self.robot_id)
         return np.array(linear, dtype=np.float64), np.array(angular, dtype=np.float64)
 
     def get_collision_pairs(self) -> list[tuple[int, int]]:
@@ -208,12 +175,12 @@ class DualUR5SpaceRobot:
 
         Parent-child pairs are excluded (they touch at their joint by construction).
         """
-        contacts = self.bullet_client.getContactPoints(bodyA=self.robot_id, bodyB=self.robot_id)
+        contacts = self.sim.contact_points(self.robot_id, self.robot_id)
         return sorted({(min(c[3], c[4]), max(c[3], c[4])) for c in contacts if c[8] < 0.0})
 
     def in_collision(self) -> bool:
         """Whether an arm touches the base, the other arm, or a non-adjacent link of itself."""
-        contacts = pybullet.getContactPoints(bodyA=self.robot_id, bodyB=self.robot_id, **self._cid)
+        contacts = self.sim.contact_points(self.robot_id, self.robot_id)
         return any(c[8] < 0.0 for c in contacts)
 
     def momentum(self) -> tuple[np.ndarray, np.ndarray]:
@@ -222,17 +189,14 @@ class DualUR5SpaceRobot:
         Sums :math:`m_i v_i` and :math:`m_i r_i \\times v_i + R_i I_i R_i^T \\omega_i` over the base and
         every link, with centre-of-mass positions and velocities from PyBullet.
         """
-        client = self.bullet_client
-        position, orientation = client.getBasePositionAndOrientation(self.robot_id)
-        linear, angular = client.getBaseVelocity(self.robot_id)
-        base_inertia = np.array(client.getDynamicsInfo(self.robot_id, -1)[2])
+        position, orientation = self.sim.base_pose(self.robot_id)
+        linear, angular = self.sim.base_velocity(self.robot_id)
+        base_inertia = np.array(self.sim.dynamics_info(self.robot_id, -1)[2])
         positions = [position]
         orientations = [orientation]
         velocities = [linear]
         omegas = [angular]
-        states = client.getLinkStates(
-            self.robot_id, list(range(self.num_links)), computeLinkVelocity=1, computeForwardKinematics=1
-        )
+        states = self.sim.link_states(self.robot_id, self._all_links, velocities=True)
         for s in states:
             positions.append(s[0])
             orientations.append(s[1])
@@ -243,7 +207,6 @@ class DualUR5SpaceRobot:
         positions, velocities, omegas = map(np.asarray, (positions, velocities, omegas))
         linear_momentum = (masses[:, None] * velocities).sum(axis=0)
         angular_momentum = (masses[:, None] * np.cross(positions, velocities)).sum(axis=0)
-        for quat, inertia, omega in zip(orientations, inertias, omegas):
-            rotation = np.array(client.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        for rotation, inertia, omega in zip(Rotation.from_quat(orientations).as_matrix(), inertias, omegas):
             angular_momentum += rotation @ (inertia * (rotation.T @ omega))
         return linear_momentum, angular_momentum

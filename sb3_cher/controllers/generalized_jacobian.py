@@ -37,8 +37,12 @@ Neither call reads the simulator's current state (only the joint angles passed i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sb3_cher.envs.core.pybullet_sim import PyBulletSim
 
 #: Number of base degrees of freedom PyBullet puts first in floating-base Jacobians and mass matrices.
 BASE_DOFS = 6
@@ -62,24 +66,22 @@ def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:
 class FreeFloatingKinematics:
     """Momentum-aware (generalized) and fixed-base Jacobians of the tool tips of a floating-base body.
 
-    :param bullet_client: a PyBullet client in which ``robot_id`` is loaded with a floating base.
+    :param sim: the simulator (:class:`~sb3_cher.envs.core.pybullet_sim.PyBulletSim`) in which
+        ``robot_id`` is loaded with a floating base.
     :param robot_id: PyBullet body id.
     :param joint_indices: PyBullet joint indices of the actuated joints, in action order (n,).
     :param ee_link_indices: link indices of the end effectors (tool tips), one per arm (k,).
     """
 
-    def __init__(self, bullet_client, robot_id: int, joint_indices: np.ndarray, ee_link_indices: np.ndarray):
-        self.bullet_client = bullet_client
+    def __init__(
+        self, sim: PyBulletSim, robot_id: int, joint_indices: np.ndarray, ee_link_indices: np.ndarray
+    ):
+        self.sim = sim
         self.robot_id = int(robot_id)
         self.joint_indices = np.asarray(joint_indices, dtype=int).reshape(-1)
         self.ee_link_indices = np.asarray(ee_link_indices, dtype=int).reshape(-1)
-        client = bullet_client
         # PyBullet orders the degrees of freedom by joint index over the movable joints only.
-        movable = [
-            j
-            for j in range(client.getNumJoints(self.robot_id))
-            if client.getJointInfo(self.robot_id, j)[2] != client.JOINT_FIXED
-        ]
+        movable = sim.movable_joints(self.robot_id)
         if not set(self.joint_indices) <= set(movable):
             raise ValueError(f"joint_indices {self.joint_indices.tolist()} include non-movable joints")
         if len(movable) != len(self.joint_indices):
@@ -89,7 +91,6 @@ class FreeFloatingKinematics:
             )
         #: column of each actuated joint (in ``joint_indices`` order) among PyBullet's joint columns
         self._dof_columns = np.array([movable.index(j) for j in self.joint_indices])
-        self._zeros = [0.0] * len(movable)
 
     @property
     def num_joints(self) -> int:
@@ -112,8 +113,7 @@ class FreeFloatingKinematics:
         :param joint_angles: (n,) joint angles in rad, in ``joint_indices`` order.
         """
         positions = self._pybullet_positions(joint_angles)
-        client = self.bullet_client
-        mass_matrix = np.asarray(client.calculateMassMatrix(self.robot_id, positions), dtype=np.float64)
+        mass_matrix = self.sim.mass_matrix(self.robot_id, positions)
         expected = BASE_DOFS + self.num_joints
         if mass_matrix.shape != (expected, expected):
             raise RuntimeError(
@@ -125,10 +125,8 @@ class FreeFloatingKinematics:
         rows = []
         for link in self.ee_link_indices:
             # the tool-tip links have their centre of mass at the link origin, so localPosition = 0
-            linear, _ = client.calculateJacobian(
-                self.robot_id, int(link), [0.0, 0.0, 0.0], positions, self._zeros, self._zeros
-            )
-            rows.append(np.asarray(linear, dtype=np.float64)[:, columns])
+            linear, _ = self.sim.jacobian(self.robot_id, int(link), positions)
+            rows.append(linear[:, columns])
         jacobian = np.vstack(rows)
         return (
             mass_matrix[:BASE_DOFS, :BASE_DOFS],
@@ -232,10 +230,9 @@ class ClearanceModel:
         self.obstacle_links = sorted({int(link) for link in obstacle_links})
 
     def _pose(self, joint_angles: np.ndarray) -> None:
-        client, body = self.kinematics.bullet_client, self.kinematics.robot_id
-        client.resetBasePositionAndOrientation(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
-        for joint, angle in zip(self.kinematics.joint_indices, joint_angles):
-            client.resetJointState(body, int(joint), float(angle), 0.0)
+        sim, body = self.kinematics.sim, self.kinematics.robot_id
+        sim.set_base_pose(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+        sim.set_joint_angles(body, self.kinematics.joint_indices.tolist(), list(joint_angles))
 
     def constraints(
         self, joint_angles: np.ndarray, base_reaction: np.ndarray, margin: float
@@ -252,7 +249,7 @@ class ClearanceModel:
         """
         self._pose(joint_angles)
         kin = self.kinematics
-        client, body = kin.bullet_client, kin.robot_id
+        sim, body = kin.sim, kin.robot_id
         positions = kin._pybullet_positions(joint_angles)
         columns = np.concatenate([np.arange(BASE_DOFS), BASE_DOFS + kin._dof_columns])
         rows, distances = [], []
@@ -262,18 +259,15 @@ class ClearanceModel:
             closest = [
                 c
                 for obstacle in self.obstacle_links
-                for c in client.getClosestPoints(body, body, margin, linkIndexA=link, linkIndexB=obstacle)
+                for c in sim.closest_points(body, body, margin, link, obstacle)
             ]
             if not closest:
                 continue
             nearest = min(closest, key=lambda c: c[8])
             point, normal = np.asarray(nearest[5]), np.asarray(nearest[7])  # on A; normal from B to A
-            centre = np.asarray(client.getLinkState(body, link, computeForwardKinematics=1)[0])
-            linear, angular = client.calculateJacobian(
-                body, link, [0.0, 0.0, 0.0], positions, kin._zeros, kin._zeros
-            )
-            linear = np.asarray(linear, dtype=np.float64)[:, columns]
-            angular = np.asarray(angular, dtype=np.float64)[:, columns]
+            centre = np.asarray(sim.link_states(body, [link])[0][0])
+            linear, angular = sim.jacobian(body, link, positions)
+            linear, angular = linear[:, columns], angular[:, columns]
             # velocity of a point off the centre of mass: v_p = v_c + w x (p - c)
             point_jacobian = linear - skew(point - centre) @ angular
             generalized = point_jacobian[:, BASE_DOFS:] + point_jacobian[:, :BASE_DOFS] @ base_reaction

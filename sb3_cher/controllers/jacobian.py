@@ -127,7 +127,7 @@ class JacobianController:
         # then never touches (or depends on) the state of the env it was built from.
         self._model = DualUR5SpaceRobot(PyBulletSim(), base_mass=robot.base_mass, self_collision=True)
         self.kinematics = FreeFloatingKinematics(
-            self._model.bullet_client,
+            self._model.sim,
             self._model.robot_id,
             self._model.arm_joint_indices.reshape(-1),
             self._model.ee_link_indices,
