@@ -309,18 +309,19 @@ class SpaceRobotDualArmEnv(GoalEnv):
             base_position, base_orientation, self._initial_base_position, self._initial_base_orientation
         )
         # one distance computation serves success, reward and info; compute_reward runs the same code
-        e1, e2 = self.task.arm_distances(obs["achieved_goal"], obs["desired_goal"])
+        # (the observations are finite here, so the step skips compute_reward's checks)
+        e1, e2 = self.task.distances_unchecked(obs["achieved_goal"], obs["desired_goal"])
+        reward, success = self.task.step_outcome(e1, e2)
         info.update(
-            is_success=float(self.task.success_from_distances(e1, e2)),
+            is_success=success,
             e1=float(e1),
             e2=float(e2),
             base_deviation=deviation,
             step_index=self._step_index,
-            cost=float(self.task.cost_from_deviation(deviation, self._step_index)),
+            cost=self.task.cost_scalar(deviation, self._step_index),
             collision=self.robot.in_collision(),
             joint_torques=torques,
         )
-        reward = float(self.task.reward_from_distances(e1, e2))
         return obs, reward, False, truncated, info
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any = None):
@@ -376,6 +377,11 @@ class SpaceRobotDualArmEnv(GoalEnv):
             raise RuntimeError(f"{what}() on a closed {type(self).__name__}: make a new env")
 
     def _validate_action(self, action: Any) -> np.ndarray:
+        if type(action) is np.ndarray and action.shape == (12,) and action.dtype.kind == "f":
+            # the common case (a policy's float array): the checks below without the conversions
+            if not np.isfinite(action).all():
+                raise ValueError(f"action must be finite, got {action}")
+            return np.clip(action.astype(np.float64, copy=False), -1.0, 1.0)
         try:
             array = np.asarray(action)
         except (TypeError, ValueError) as error:  # a ragged list

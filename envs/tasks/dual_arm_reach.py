@@ -155,11 +155,23 @@ class DualArmReach:
         :raises ValueError: on goals that are not finite real (..., 6) arrays of one shape (or one
             of them a single (6,) goal), see :func:`sb3_cher.envs.validation.goal_pair`.
         """
-        achieved, desired = goal_pair(achieved_goal, desired_goal, 6)
-        delta = achieved - desired
+        return DualArmReach.distances_unchecked(*goal_pair(achieved_goal, desired_goal, 6))
+
+    @staticmethod
+    def distances_unchecked(achieved: np.ndarray, desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`arm_distances` of goals known to be finite (..., 6) arrays of one shape (the env's own
+        observations, every step), without the checks."""
+        delta = np.asarray(achieved, dtype=np.float64) - np.asarray(desired, dtype=np.float64)
         delta = delta.reshape(*delta.shape[:-1], 2, 3)
         distances = np.sqrt((delta * delta).sum(axis=-1))
         return distances[..., 0], distances[..., 1]
+
+    def step_outcome(self, e1: float, e2: float) -> tuple[float, float]:
+        """``(reward, success)`` of one step as plain floats, equal to :meth:`reward_from_distances` and
+        :meth:`success_from_distances` of the same distances (numpy on scalars costs microseconds)."""
+        e1, e2 = float(e1), float(e2)
+        success = 1.0 if (e1 <= self.distance_threshold and e2 <= self.distance_threshold) else 0.0
+        return (success - 1.0 if self.reward_type == "sparse" else -(e1 + e2)), success
 
     def success_from_distances(self, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
         """1.0 where both per-arm distances are within the threshold, else 0.0."""
@@ -201,8 +213,10 @@ class DualArmReach:
         initial_orientation: np.ndarray,
     ) -> float:
         """:meth:`base_deviation` for one pose, in plain floats (it runs every step)."""
-        dx, dy, dz = (float(a) - float(b) for a, b in zip(base_position, initial_position))
-        dot = abs(sum(float(a) * float(b) for a, b in zip(base_orientation, initial_orientation)))
+        (px, py, pz), (ix, iy, iz) = np.asarray(base_position).tolist(), np.asarray(initial_position).tolist()
+        dx, dy, dz = px - ix, py - iy, pz - iz
+        qa, qb = np.asarray(base_orientation).tolist(), np.asarray(initial_orientation).tolist()
+        dot = abs(sum(a * b for a, b in zip(qa, qb)))
         return math.sqrt(dx * dx + dy * dy + dz * dz) + 2.0 * math.acos(min(1.0, dot))
 
     def cost_from_deviation(self, deviation: np.ndarray, step_index: np.ndarray) -> np.ndarray:
@@ -212,6 +226,10 @@ class DualArmReach:
             * np.asarray(step_index, dtype=np.float64)
             * np.asarray(deviation, dtype=np.float64)
         )
+
+    def cost_scalar(self, deviation: float, step_index: int) -> float:
+        """:meth:`cost_from_deviation` for one step, in plain floats."""
+        return self.cost_coef * float(step_index) * float(deviation)
 
     def compute_cost(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """Batch Eq. 8 cost from ``info["base_deviation"]`` and ``info["step_index"]``.
