@@ -432,3 +432,26 @@ def test_good_input_still_runs(tracking):
     env.close()
     _, info = tracking.reset(seed=0, options={"spin_rate": np.float64(0.7), "axis": (0, 1, 0)})
     assert info["spin_rate_true"] == pytest.approx(0.7)
+
+
+# ------------------------------------------------------------------ the tracking env's LiDAR settings
+LIDAR_CONFIGS = [
+    ({"max_range": "3"}, TypeError, r"max_range must be a number, got str"),
+    ({"max_range": -1.0}, ValueError, r"max_range must be positive"),
+    ({"max_range": float("nan")}, ValueError, r"max_range must be finite"),
+    ({"range_noise_std": -0.1}, ValueError, r"range_noise_std must be >= 0"),
+    ({"min_returns": 2.5}, TypeError, r"min_returns must be an integer, got 2.5"),
+    ({"ray_budget": 0}, ValueError, r"ray_budget must be positive"),
+    ({"horizontal_fov_deg": 400.0}, ValueError, r"horizontal_fov_deg must be in \(0, 180\) degrees"),
+    ({"angular_resolution_deg": 0.0}, ValueError, r"angular_resolution_deg must be positive"),
+    ({"mount_position": (0.0, 0.0)}, ValueError, r"mount_position must have 3 values"),
+    ({"mount_position": "front"}, TypeError, r"mount_position must be 3 numbers, got 'front'"),
+    ({"mount_orientation": (1.0, 0.0, 0.0)}, ValueError, r"mount_orientation must have 4 values"),
+    ({"fov": 3}, TypeError, r"unknown LidarConfig fields \['fov'\]"),
+]
+
+
+@pytest.mark.parametrize("lidar_config, error, message", LIDAR_CONFIGS, ids=lambda v: repr(v)[:40])
+def test_lidar_settings_are_refused(lidar_config, error, message):
+    with pytest.raises(error, match=message):
+        SpaceRobotDualArmTrackingEnv(rotation_source="true", workspace_samples=8, lidar_config=lidar_config)
