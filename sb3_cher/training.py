@@ -8,6 +8,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import safe_mean
 
+from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
+
 #: Model attribute holding the curriculum's current threshold (saved with the model).
 CURRICULUM_ATTRIBUTE = "curriculum_distance_threshold"
 
@@ -29,7 +31,7 @@ class ThresholdCurriculumCallback(BaseCallback):
               initial: 0.05
               final: 0.015
 
-    :param initial: first threshold (m).
+    :param initial: first threshold (m); by default the env's success radius, 0.05 m.
     :param final: tightest threshold (m).
     :param factor: multiplicative step in (0, 1).
     :param success_rate: training success rate (over ``window`` episodes) that triggers a step.
@@ -40,7 +42,7 @@ class ThresholdCurriculumCallback(BaseCallback):
 
     def __init__(
         self,
-        initial: float = 0.05,
+        initial: float = SUCCESS_DISTANCE,
         final: float = 0.015,
         factor: float = 0.8,
         success_rate: float = 0.8,
