@@ -309,6 +309,21 @@ CLOUD_CALLS = [
         r"init_translation must be a finite \(3,\) vector and needs init",
     ),
     (
+        "init a string",
+        lambda e: e.estimate(CLOUD, CLOUD, init="eye"),
+        r"init must hold real numbers, got dtype <U3",
+    ),
+    (
+        "viewpoint a string",
+        lambda e: e.estimate(CLOUD, CLOUD, viewpoint="sensor"),
+        r"viewpoint must hold real numbers",
+    ),
+    (
+        "init complex",
+        lambda e: e.estimate(CLOUD, CLOUD, init=np.eye(3) + 0j),
+        r"init must hold real numbers, got dtype complex128",
+    ),
+    (
         "batch lengths differ",
         lambda e: e.relative_rotations([CLOUD] * 2, [CLOUD]),
         r"got 2 clouds a but 1 clouds b",

@@ -218,6 +218,19 @@ def _fraction(value: object, name: str, allow_none: bool = False) -> float | Non
     return float(value)
 
 
+def _real_array(value: object, name: str) -> np.ndarray:
+    """``value`` as a float64 array if it holds real numbers, else a ``ValueError`` naming ``name``
+    (``np.asarray("eye", dtype=float)`` fails with numpy's words; a complex array would lose its
+    imaginary part)."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as error:  # ragged nested sequences
+        raise ValueError(f"{name} must be an array of real numbers, got {value!r:.100}") from error
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}: {value!r:.100}")
+    return array.astype(np.float64)
+
+
 def _count(value: object, name: str, minimum: int) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -543,17 +556,17 @@ class PoseEstimator:
         """
         start = None
         if init is not None:
-            start = np.asarray(init, dtype=np.float64)
+            start = _real_array(init, "init")
             if start.shape != (3, 3) or not np.all(np.isfinite(start)):
                 raise ValueError(f"init must be a finite (3, 3) rotation, got shape {start.shape}")
             if np.abs(start @ start.T - np.eye(3)).max() > 1e-4 or np.linalg.det(start) < 0:
                 raise ValueError("init is not a rotation matrix (orthonormal with determinant +1)")
         if viewpoint is not None:
-            viewpoint = np.asarray(viewpoint, dtype=np.float64)
+            viewpoint = _real_array(viewpoint, "viewpoint")
             if viewpoint.shape != (3,) or not np.all(np.isfinite(viewpoint)):
                 raise ValueError(f"viewpoint must be a finite (3,) position, got {viewpoint!r}")
         if init_translation is not None:
-            init_translation = np.asarray(init_translation, dtype=np.float64)
+            init_translation = _real_array(init_translation, "init_translation")
             if start is None or init_translation.shape != (3,) or not np.all(np.isfinite(init_translation)):
                 raise ValueError("init_translation must be a finite (3,) vector and needs init")
         a, b, centroid_a, centroid_b, scale = self._prepare_scaled(cloud_a, cloud_b, viewpoint)
