@@ -280,7 +280,7 @@ def load_results(runs_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(runs_dir.glob("*.json"))]
 
 
-def write_report(results: list[dict[str, Any]], output: Path, target: float) -> str:
+def write_report(results: list[dict[str, Any]], output: Path, target: float, notes: list[str] = ()) -> str:
     by_env: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for r in results:
         by_env.setdefault(r["spec"]["env_id"], {}).setdefault(r["spec"]["label"], []).append(r)
@@ -294,6 +294,7 @@ def write_report(results: list[dict[str, Any]], output: Path, target: float) -> 
         "Code (sb3_cher commit) of the runs: "
         + ", ".join(sorted({r.get("code", "(not recorded)") for r in results})),
         "",
+        *[line for note in notes for line in (note, "")],
         f"Report written {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC from "
         f"{len(results)} runs; machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs, "
         "one torch thread per run. Network 64x64 (actor and critics), CHER's defaults otherwise "
@@ -379,7 +380,9 @@ def plot_env(env_id: str, runs: dict[str, list[dict[str, Any]]], path: Path, tar
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for label, rows in sorted(runs.items()):
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for index, (label, rows) in enumerate(sorted(runs.items())):
+        color = colors[index % len(colors)]  # one colour per run in every panel
         n = min(len(r["curve"]) for r in rows)
         if n == 0:
             continue
@@ -388,8 +391,8 @@ def plot_env(env_id: str, runs: dict[str, list[dict[str, Any]]], path: Path, tar
             if key == "multiplier" and rows[0]["spec"]["method"] != "CHER-L":
                 continue
             values = np.array([[p[key] for p in r["curve"][:n]] for r in rows])
-            (line,) = ax.plot(steps, values.mean(axis=0), label=f"{label} ({len(rows)} seeds)")
-            ax.fill_between(steps, values.min(axis=0), values.max(axis=0), color=line.get_color(), alpha=0.15)
+            ax.plot(steps, values.mean(axis=0), color=color, label=f"{label} ({len(rows)} seeds)")
+            ax.fill_between(steps, values.min(axis=0), values.max(axis=0), color=color, alpha=0.15)
     axes[0].axhline(target, color="gray", lw=0.8, ls=":")
     axes[0].set_ylabel("eval success")
     axes[1].set_ylabel("eval episodic cost")
@@ -422,6 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="runs at the same time (processes)")
     parser.add_argument("--runs-dir", default="logs/constrained_goal_envs")
     parser.add_argument("--output", default="benchmarks/results")
+    parser.add_argument("--note", action="append", default=[], help="a paragraph for the report's header")
     parser.add_argument(
         "--report-only", action="store_true", help="only write the report from the runs found"
     )
@@ -453,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
                     _run_one_star, [(s, str(runs_dir), command) for s in todo]
                 ):
                     print(message, flush=True)
-    print(write_report(load_results(runs_dir), output, args.target))
+    print(write_report(load_results(runs_dir), output, args.target, args.note))
     return 0
 
 
