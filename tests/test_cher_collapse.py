@@ -46,15 +46,39 @@ def test_monitor_stays_quiet_without_the_whole_signature(episodes, action, why):
     assert not any(_feed(CollapseMonitor(window=4), episodes, action)), why
 
 
+def test_monitor_declares_a_policy_that_never_approaches_with_large_actions():
+    """Pushing against a wall: the actions are large, the episodes end as far from the goal as they began."""
+    monitor = CollapseMonitor(window=4)
+    declared = []
+    for success, cost in [(0.0, 3.0)] * 4 + [(0.0, 0.0)] * 12:
+        monitor.add_action_magnitude(0.9)
+        declared.append(monitor.add_episode(success, cost, progress=0.02))
+    assert declared.index(True) == 10
+    approaching = CollapseMonitor(window=4)
+    for success, cost in [(0.0, 3.0)] * 4 + [(0.0, 0.0)] * 12:
+        approaching.add_action_magnitude(0.9)
+        assert not approaching.add_episode(success, cost, progress=0.6)
+
+
+def test_goal_progress_of_an_episode():
+    from sb3_cher.cher.collapse import goal_distance, goal_progress
+
+    start = {"achieved_goal": [[0.0, 0.0]], "desired_goal": [[3.0, 4.0]]}
+    assert goal_distance(start, 0) == 5.0 and goal_distance([0.0, 1.0]) is None
+    assert goal_progress(5.0, 1.0) == pytest.approx(0.8)
+    assert goal_progress(5.0, 6.0) == pytest.approx(-0.2)  # moved away
+    assert goal_progress(0.0, 1.0) is None and goal_progress(None, 1.0) is None
+
+
 def test_monitor_refuses_a_bad_window():
     with pytest.raises(ValueError, match="collapse window"):
         CollapseMonitor(window=0)
 
 
-def _point_model(**kwargs) -> CHER:
+def _point_model(env=POINT, **kwargs) -> CHER:
     return CHER(
         "MultiInputPolicy",
-        POINT,
+        env,
         policy_kwargs=dict(net_arch=[16]),
         learning_starts=100,
         batch_size=32,
@@ -75,17 +99,28 @@ def test_a_collapsed_run_warns_naming_the_arguments_to_look_at():
     message = str(next(w.message for w in caught if "never approach" in str(w.message)))
     assert "action_l2 and penalty_coef" in message and "action_l2=100.0" in message
     assert model.collapse_monitor.reported and model.collapse_monitor.mean_action_magnitude <= 0.1
+    # the point barely moved toward its goals: the episodes' goal progress was measured
+    assert len(model.collapse_monitor.progresses) == 5 and model.collapse_monitor.mean_progress < 0.1
     assert model.logger.name_to_value["train/actor_action_abs_mean"] <= 0.1
 
 
-def test_a_run_that_keeps_moving_does_not_warn():
-    """Same run without the action penalty and with OpenAI HER's random actions: the actor keeps moving."""
-    model = _point_model(cost_method="penalty", penalty_coef=4.0, action_l2=0.0)
+def test_a_run_that_succeeds_does_not_warn():
+    """The same constructed settings on goals the point starts within: every episode succeeds, which
+    resets the check (the env's is_success reaches the monitor)."""
+    import gymnasium as gym
+
+    from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
+
+    env = gym.wrappers.TimeLimit(ConstrainedPointGoalEnv(distance_threshold=3.0), 50)
+    model = _point_model(
+        env=env, cost_method="penalty", penalty_coef=4.0, action_l2=100.0, random_exploration=0.0
+    )
     with warnings.catch_warnings():
         warnings.filterwarnings("error", message=".*never approach.*")
         model.learn(1_500)
-    assert not model.collapse_monitor.reported
-    assert model.collapse_monitor.mean_action_magnitude > 0.1
+    assert not model.collapse_monitor.reported and list(model.collapse_monitor.successes) == [1.0] * 5
+    # it stood still all the same: only the success keeps the warning off
+    assert model.collapse_monitor.mean_action_magnitude <= 0.1
 
 
 def test_collapse_window_none_disables_the_check():

@@ -27,7 +27,7 @@ from sb3_cher.cher.buffers import (
     CostReplayBuffer,
     CostStoringBuffer,
 )
-from sb3_cher.cher.collapse import CollapseMonitor
+from sb3_cher.cher.collapse import CollapseMonitor, goal_distance, goal_progress
 from sb3_cher.cher.lagrange import LagrangeMultiplier
 from sb3_cher.cher.observations import EncodedObservation
 from sb3_cher.cher.policies import CHERPolicy, MlpPolicy, MultiInputPolicy
@@ -313,6 +313,7 @@ class CostTD3(TD3):
         self._normalizer_pending: list[dict[str, np.ndarray]] = []
         self._ep_cost_running: np.ndarray | None = None
         self._pending_episode_costs: list[float] = []
+        self._episode_start_distances: dict[int, float | None] = {}
         self.collapse_monitor = (
             None if self.collapse_window is None else CollapseMonitor(self.collapse_window)
         )
@@ -583,6 +584,8 @@ class CostTD3(TD3):
             }
         if reset_num_timesteps or self._ep_cost_running is None:
             self._ep_cost_running = None
+            # a new run resets the envs: episodes start again
+            self._episode_start_distances = {}
         if (
             self.policy.normalize_observations
             and self.policy.vector_keys
@@ -606,6 +609,9 @@ class CostTD3(TD3):
             cost = info.get("cost")
             if cost is not None:
                 self._ep_cost_running[idx] += _finite_cost(cost, idx)
+            if idx not in self._episode_start_distances:
+                # the observation this step started from: the episode's first one (goal envs)
+                self._episode_start_distances[idx] = goal_distance(self._last_obs, idx)
             if dones[idx]:
                 episode_cost = None
                 if cost is not None:
@@ -618,20 +624,27 @@ class CostTD3(TD3):
                         self.final_error_buffers.setdefault(
                             key, deque(maxlen=self._stats_window_size)
                         ).append(float(info[key]))
-                self._check_collapse(info.get("is_success"), episode_cost)
+                progress = goal_progress(
+                    self._episode_start_distances.pop(idx, None),
+                    goal_distance(info.get("terminal_observation")),
+                )
+                self._check_collapse(info.get("is_success"), episode_cost, progress)
 
-    def _check_collapse(self, success: Any, episode_cost: float | None) -> None:
+    def _check_collapse(
+        self, success: Any, episode_cost: float | None, progress: float | None = None
+    ) -> None:
         monitor = self.collapse_monitor
         if monitor is None or not monitor.add_episode(
-            None if success is None else float(success), episode_cost
+            None if success is None else float(success), episode_cost, progress
         ):
             return
         message = (
             f"{type(self).__name__} looks collapsed to 'never approach': no success in the last "
-            f"{monitor.window} episodes while the actor's mean |action| fell to "
-            f"{monitor.mean_action_magnitude:.3f} and the episodic cost to {monitor.mean_cost:.3g} (peak "
-            f"{monitor.peak_cost:.3g}), for {monitor.window} episodes more. The cost term and the action "
-            "penalty outweigh a reward that is never reached: look at "
+            f"{monitor.window} episodes, the episodic cost fell to {monitor.mean_cost:.3g} (peak "
+            f"{monitor.peak_cost:.3g}), and the policy stands still (actor's mean |action| "
+            f"{monitor.mean_action_magnitude:.3f}, episodes cover {monitor.mean_progress:.2f} of their "
+            f"goal distance), for {monitor.window} episodes more. The cost term and the action penalty "
+            "outweigh a reward that is never reached: look at "
             f"{COLLAPSE_CAUSES[self.cost_method]} (now action_l2={self.action_l2}, "
             f"lambda={self.lagrange_multiplier:.3g}, cost_limit={self.cost_limit})"
         )
@@ -735,6 +748,7 @@ class CostTD3(TD3):
             *super()._excluded_save_params(),
             "lagrange",
             "collapse_monitor",
+            "_episode_start_distances",
             "_online_params",
             "_target_params",
             "_normalizer_pending",
