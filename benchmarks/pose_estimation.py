@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sb3_cher.common.so3 import random_rotations, random_rotations_with_angle
 from sb3_cher.perception import (
     PoseEstimator,
     angular_distance,
@@ -58,7 +59,6 @@ from sb3_cher.perception.benchmark_pairs import (
 )
 from sb3_cher.perception.estimator import CASCADE_FITNESS, load_weights, pretrained_weights_path
 from sb3_cher.perception.objects import Mesh, default_object_split
-from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, sample_pair
 from sb3_cher.perception.views import ViewConfig, ViewPairGenerator
 

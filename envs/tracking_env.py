@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from sb3_cher.common.so3 import log_map
 from sb3_cher.envs.sensors.lidar import LidarConfig, LidarSensor, ScanDropout, check_returns
 from sb3_cher.envs.space_robot_env import SpaceRobotDualArmEnv
 from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
@@ -26,7 +27,6 @@ from sb3_cher.envs.validation import (
     real_number,
 )
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
-from sb3_cher.tracking.so3 import log_map
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
 from sb3_cher.tracking.tracker import GroundTruthEstimator, TargetTracker, TrackerStep
 

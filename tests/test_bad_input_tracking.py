@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
+from sb3_cher.common.so3 import exp_map
 from sb3_cher.tracking import SpinFilter, TargetPredictor
 from sb3_cher.tracking.predictor import MAX_HORIZON_STEPS, PREDICTION_METHODS, _TurnEKF
-from sb3_cher.tracking.so3 import exp_map
 
 DT = 0.05
 POINTS = np.array([[0.15, 0.0, 0.0], [0.0, 0.15, 0.1]])

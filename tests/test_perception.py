@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from sb3_cher.common.so3 import random_rotations_with_angle
 from sb3_cher.perception import (
     ObjectSet,
     PoseEstimator,
@@ -29,7 +30,6 @@ from sb3_cher.perception import (
 from sb3_cher.perception.icp import batched_symmetric_icp, symmetric_icp_pair
 from sb3_cher.perception.objects import box_mesh
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
-from sb3_cher.perception.rotations import random_rotations_with_angle
 from sb3_cher.perception.sampling import normalize_pair, transform_cloud
 
 torch.set_num_threads(1)

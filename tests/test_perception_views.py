@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from sb3_cher.common.so3 import random_rotations, random_rotations_with_angle
 from sb3_cher.perception import PoseEstimator, angular_distance, cube_mesh, satellite_mesh
 from sb3_cher.perception.objects import ObjectSet
 from sb3_cher.perception.pointnet import (
@@ -16,7 +17,6 @@ from sb3_cher.perception.pointnet import (
     weighted_procrustes,
 )
 from sb3_cher.perception.preprocess import check_not_degenerate
-from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle
 from sb3_cher.perception.sampling import RotationDistribution, sample_surface
 from sb3_cher.perception.views import ViewConfig, ViewPairGenerator, render_view, view_pair
 

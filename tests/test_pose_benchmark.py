@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sb3_cher.common.so3 import random_rotations_with_angle, rotation_angle
 from sb3_cher.perception import PoseEstimator, angular_distance, random_satellite_mesh
 from sb3_cher.perception.benchmark_pairs import (
     RPMNetProtocol,
@@ -19,7 +20,6 @@ from sb3_cher.perception.benchmark_pairs import (
     view_pair_with_truth,
 )
 from sb3_cher.perception.objects import box_mesh
-from sb3_cher.perception.rotations import random_rotations_with_angle, rotation_angle
 from sb3_cher.perception.views import view_pair
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "pose_estimation.py"

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from sb3_cher.common.so3 import log_map
 from sb3_cher.tracking import SpinningObject
-from sb3_cher.tracking.so3 import log_map
 from sb3_cher.tracking.tracker import GroundTruthEstimator, RegistrationEstimate, TargetTracker
 
 DT = 0.05

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from sb3_cher.common.so3 import exp_map, random_rotation, validate_rotation
 from sb3_cher.tracking import (
     SpinCenterEstimator,
     SpinFilter,
@@ -17,7 +18,6 @@ from sb3_cher.tracking import (
     prediction_error_bound,
     tracking_error_bound,
 )
-from sb3_cher.tracking.so3 import exp_map, random_rotation, validate_rotation
 
 DT = 0.05
 

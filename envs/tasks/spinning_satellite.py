@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cher.common.so3 import plane_basis, validate_vector
 from sb3_cher.envs.tasks.dual_arm_reach import DualArmReach
-from sb3_cher.tracking.so3 import plane_basis, validate_vector
 from sb3_cher.tracking.spinning_object import PAPER_TARGET_RADIUS, SpinningObject
 
 

@@ -235,7 +235,7 @@ def _fmt(value: float, digits: int = 3) -> str:
 def _plot(path: Path, cells: dict[str, dict[float, list[EpisodeTrace]]], metrics: dict, speeds) -> None:
     plt = pyplot()
 
-    from sb3_cher.tracking.so3 import plane_basis
+    from sb3_cher.common.so3 import plane_basis
 
     fig, axes = plt.subplots(2, len(speeds), figsize=(3.4 * len(speeds), 6.4), squeeze=False)
     styles = {"cher": ("C0", "-"), "jacobian": ("C1", "--")}

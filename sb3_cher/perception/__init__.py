@@ -11,6 +11,13 @@ Main entry points::
 open3d is imported lazily (only by the functions that need it).
 """
 
+from sb3_cher.common.so3 import (
+    angular_distance,
+    axis_angle_to_matrix,
+    random_rotations,
+    rotation_angle,
+    rotation_axis_angle,
+)
 from sb3_cher.perception.estimator import (
     METHODS,
     PoseEstimate,
@@ -48,15 +55,7 @@ from sb3_cher.perception.pointnet import (
     RelativeRotationNet,
 )
 from sb3_cher.perception.preprocess import estimate_normals, preprocess_scan, validate_cloud, validate_pair
-from sb3_cher.perception.rotations import (
-    angular_distance,
-    axis_angle_to_matrix,
-    geodesic_loss,
-    project_to_so3,
-    random_rotations,
-    rotation_angle,
-    rotation_axis_angle,
-)
+from sb3_cher.perception.rotations import geodesic_loss, project_to_so3
 from sb3_cher.perception.sampling import (
     PairGenerator,
     RotationDistribution,

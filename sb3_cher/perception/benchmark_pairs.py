@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from sb3_cher.common.so3 import random_rotations, random_rotations_with_angle, rotation_angle
 from sb3_cher.perception.objects import Mesh
-from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle, rotation_angle
 from sb3_cher.perception.sampling import normalize_pair, sample_surface, transform_cloud
 from sb3_cher.perception.views import ViewConfig, view_pair_returns
 

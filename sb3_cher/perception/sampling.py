@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_cher.common.so3 import random_rotations, random_rotations_with_angle
 from sb3_cher.perception.kernels import normalize_pair_kernel
 from sb3_cher.perception.objects import Mesh, ObjectSet
-from sb3_cher.perception.rotations import random_rotations, random_rotations_with_angle
 
 
 def sample_surface(mesh: Mesh, count: int, rng: np.random.Generator) -> np.ndarray:

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_cher.common.so3 import random_rotations
 from sb3_cher.perception.objects import Mesh, ObjectSet
 from sb3_cher.perception.preprocess import estimate_normals
-from sb3_cher.perception.rotations import random_rotations
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution, normalize_pair, sample_surface
 
 

@@ -14,6 +14,7 @@
 - :mod:`sb3_cher.tracking.bounds`: Theorem 1 (Eq. 22).
 """
 
+from sb3_cher.common.so3 import axis_angle, validate_rotation
 from sb3_cher.tracking.bounds import (
     convergence_time_bound,
     measured_convergence_time,
@@ -22,7 +23,6 @@ from sb3_cher.tracking.bounds import (
 )
 from sb3_cher.tracking.center import SpinCenterEstimator, TransformCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor, UpdateOutcome
-from sb3_cher.tracking.so3 import axis_angle, validate_rotation
 from sb3_cher.tracking.spin_filter import SpinFilter
 from sb3_cher.tracking.spinning_object import PAPER_SPIN_SPEEDS, PAPER_TARGET_RADIUS, SpinningObject
 from sb3_cher.tracking.tracker import GroundTruthEstimator, RegistrationEstimate, TargetTracker, TrackerStep

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_cher.tracking.so3 import validate_rotation, validate_vector
+from sb3_cher.common.so3 import validate_rotation, validate_vector
 
 
 class SpinCenterEstimator:

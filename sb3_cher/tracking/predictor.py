@@ -49,7 +49,7 @@ from typing import Literal
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 
-from sb3_cher.tracking.so3 import (
+from sb3_cher.common.so3 import (
     ROTATION_ATOL,
     exp_map,
     log_map,

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from sb3_cher.tracking.so3 import exp_map, log_map, validate_real, validate_rotation
+from sb3_cher.common.so3 import exp_map, log_map, validate_real, validate_rotation
 
 #: Turning angles (rad) above which :meth:`SpinFilter.rotation_over` reduces the angle modulo 2 pi.
 _REDUCE_ABOVE_RAD = 1e6

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sb3_cher.tracking.so3 import (
+from sb3_cher.common.so3 import (
     exp_map,
     minimal_rotation,
     validate_points,

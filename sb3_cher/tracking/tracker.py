@@ -40,9 +40,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from sb3_cher.common.so3 import exp_map, log_map, validate_points, validate_rotation, validate_vector
 from sb3_cher.tracking.center import TransformCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
-from sb3_cher.tracking.so3 import exp_map, log_map, validate_points, validate_rotation, validate_vector
 
 #: Fewer points than this in a scan count as a dropout (the sensor saw almost nothing).
 MIN_SCAN_POINTS = 16

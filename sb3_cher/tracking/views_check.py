@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cher.tracking.so3 import log_map
+from sb3_cher.common.so3 import log_map
 from sb3_cher.tracking.spinning_object import SpinningObject
 from sb3_cher.tracking.tracker import TargetTracker
 
