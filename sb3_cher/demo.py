@@ -5,10 +5,12 @@ satellite spins near the dual-arm space robot about an axis the controller is no
 control step the servicer's LiDAR (on its base, ray cast: a partial, self-occluded view with range
 noise, ``scan="lidar"`` of the tracking env) scans it, and a
 :class:`~sb3_cher.tracking.TargetTracker` registers the scan against its keyframes with the shipped
-learned estimator (``PoseEstimator.pretrained(method="hybrid")``: symmetric ICP from the predicted
-rotation, the PointNet's global estimate when that fit is poor or after dropped scans), estimates
-the spin axis, rate and centre, and predicts the two grasp points; the shipped CHER policy
-(``cher-p``) drives both arms to the predicted points.
+learned estimator (``PoseEstimator.pretrained(method="hybrid")``: until the spin is accepted, ICP and
+the PointNet's estimate where ICP cannot fit; then symmetric ICP from the predicted rotation against
+the two nearest keyframes; the PointNet's global estimate again after dropped scans), estimates the
+spin axis, rate and centre, and predicts the two grasp points; the shipped CHER policy (``cher-p``)
+drives both arms to the predicted points, with faster joints than it was trained with (action scale
+``TRACKING_ACTION_SCALE``, 0.45 against 0.3) so that the tips outrun the target.
 
 It prints a short report (estimated against true spin axis and speed, ``e1`` and ``e2`` over time,
 how many estimates came from ICP and from the network, how many were rejected and how many scans
@@ -35,13 +37,15 @@ from typing import Any
 import numpy as np
 
 from sb3_cher.common.figures import pyplot, save_figure
+from sb3_cher.tracking.runner import TRACKING_ACTION_SCALE, TRACKING_HORIZON
 
 #: Sources of the rotation estimate offered by the demo (see ``SpaceRobotDualArmTracking-v0``).
 DEMO_ROTATION_SOURCES = ("icp", "estimator", "true")
 #: Scans offered by the demo: the LiDAR's partial views (default) or the paper's whole-surface samples.
 DEMO_SCANS = ("lidar", "full_surface")
-#: Prediction horizon (steps) chosen by ``sb3-cher experiment tracking`` for the CHER policy.
-DEFAULT_HORIZON = 2
+#: Prediction horizon (steps) chosen by ``sb3-cher experiment tracking`` for the CHER policy (with the
+#: action scale :data:`~sb3_cher.tracking.runner.TRACKING_ACTION_SCALE`, which the demo's env uses).
+DEFAULT_HORIZON = TRACKING_HORIZON
 #: A view from above the arms' side, where the grasp points on the plates are not hidden.
 #: The GIF's and snapshots' camera: aimed between the robot's base (at the origin) and the satellite
 #: (about 0.9 m along x), so both fit in the frame (aimed at the satellite, the base was cut at the
@@ -244,7 +248,8 @@ def demo_main(argv: Sequence[str]) -> int:
         f"Command: `sb3-cher demo {' '.join(argv)}`  ",
         f"Perception: {_chain_text(args)}.  ",
         f"Pose estimate: `{args.rotation_source}`; prediction horizon: {args.horizon} step(s); "
-        f"policy: shipped `cher-p`; seed {args.seed}; run time {elapsed:.0f} s.",
+        f"policy: shipped `cher-p` at action scale {TRACKING_ACTION_SCALE:g}; seed {args.seed}; "
+        f"run time {elapsed:.0f} s.",
         "",
         "| | true | estimated |",
         "|---|---|---|",

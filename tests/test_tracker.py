@@ -125,7 +125,7 @@ class _SlidingAgainstNewest:
 def test_a_registration_that_slides_against_one_keyframe_is_outvoted():
     """Once the spin is accepted each scan is registered against several reference scans; the best fit
     within the gate wins, so one sliding registration is neither fused nor a rejection. With one
-    candidate keyframe (and the last accepted scan being that keyframe) the same scans are rejected."""
+    candidate keyframe the same scans are rejected."""
     obj = _satellite(1.5, seed=3)
     rejected = {}
     for candidates in (1, 2):

@@ -46,6 +46,8 @@ REACH_ACTION_SCALE = 0.3
 #: tips outrun a target on a 0.15 m circle at 3 rad/s (0.45 m/s). Chosen by the experiment's sweep on
 #: its selection seeds (``docs/results/tracking.md``).
 TRACKING_ACTION_SCALE = 0.45
+#: The prediction horizon (steps) of the demo, chosen with :data:`TRACKING_ACTION_SCALE` by the same sweep.
+TRACKING_HORIZON = 1
 #: The tracker's counters an :class:`EpisodeTrace` keeps from the env's last ``info``.
 TRACKER_COUNTERS = (
     "network_calls",
@@ -292,6 +294,7 @@ __all__ = [
     "REACH_ACTION_SCALE",
     "TRACKER_COUNTERS",
     "TRACKING_ACTION_SCALE",
+    "TRACKING_HORIZON",
     "TRACKING_GOAL",
     "TRACKING_LIDAR",
     "EpisodeTrace",

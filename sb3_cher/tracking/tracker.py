@@ -202,8 +202,11 @@ class TargetTracker:
         to the predicted orientation first). The estimate kept is the best fit among those within the
         predictor's gate: a view dominated by one face (a plate seen face-on) lets ICP slide against
         one keyframe while another one still pins it down (measured on a development episode: 34 deg
-        off with fitness 0.84 against the nearest keyframe, 0.2 deg off against the first). When none
-        is within the gate, the last accepted scan, one step away, is registered too.
+        off with fitness 0.84 against the nearest keyframe, 0.2 deg off against the first). Only
+        keyframes are references: registering the last accepted scan as well, when no keyframe fit
+        was within the gate, kept a wrong state alive (it agrees with the prediction it was fused
+        into; measured on the demo's satellite at +1.774 rad/s, seed 0: 12.8 deg orientation error
+        with it, 0.85 deg without).
     """
 
     def __init__(
@@ -293,7 +296,6 @@ class TargetTracker:
         self._keyframes = [_Keyframe(scan, np.eye(3))]
         self._last_keyframe = 0
         self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
-        self._last_scan: _Keyframe | None = None  # the last accepted scan, at its estimated orientation
         self.network_calls = 0
         self.registrations = 0
         self.icp_estimates = 0
@@ -421,14 +423,12 @@ class TargetTracker:
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
             reference.uses += 1
-            if index >= 0:
-                self._last_keyframe = index
+            self._last_keyframe = index
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
                 self._center_estimator.add(relative, translation)
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
-            self._last_scan = _Keyframe(cloud, orientation)
             nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
             # A keyframe passes its error on to every scan registered against it, turn after turn:
             # only estimates close to the prediction become keyframes.
@@ -438,16 +438,14 @@ class TargetTracker:
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
 
     def _estimate(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> tuple[_Keyframe, int, Any]:
-        """Register the scan: ``(the reference scan, its keyframe index or -1 for the last accepted
-        scan, the estimator's result)``.
+        """Register the scan: ``(the keyframe, its index, the estimator's result)``.
 
         Tracking: against the ``candidate_keyframes`` keyframes nearest the predicted orientation, ICP
-        from the prediction; the best fit within the gate is kept (else the last accepted scan is
-        tried too). Before the spin is accepted: against the last keyframe from the estimator's own
-        start (``init=None``). After ``reacquire_after`` dropped scans in a row: the global estimate
-        against the last keyframe, kept if the gate accepts it (checked against the coasted
-        prediction, which also picks the right one of the satellite's nearly symmetric copies), else
-        the tracking registration."""
+        from the prediction; the best fit within the gate is kept. Before the spin is accepted:
+        against the last keyframe from the estimator's own start (``init=None``). After
+        ``reacquire_after`` dropped scans in a row: the global estimate against the last keyframe,
+        kept if the gate accepts it (checked against the coasted prediction, which also picks the
+        right one of the satellite's nearly symmetric copies), else the tracking registration."""
         predictor = self.predictor
         if not predictor.ready:
             # Before the consensus, the last held-back estimate, carried on at its own rate, starts ICP:
@@ -473,11 +471,7 @@ class TargetTracker:
             range(len(self._keyframes)), key=lambda i: _angle(self._keyframes[i].orientation, predicted)
         )
         candidates = [(self._keyframes[i], i) for i in order[: self.candidate_keyframes]]
-        best = self._best_registration(candidates, cloud, predicted, viewpoint, gate)
-        if best[3] or self._last_scan is None or any(self._last_scan.cloud is k.cloud for k, _ in candidates):
-            return best[:3]
-        fallback = self._best_registration([(self._last_scan, -1)], cloud, predicted, viewpoint, gate)
-        return fallback[:3] if fallback[3] else best[:3]
+        return self._best_registration(candidates, cloud, predicted, viewpoint, gate)
 
     def _best_registration(
         self,
@@ -486,9 +480,10 @@ class TargetTracker:
         predicted: np.ndarray,
         viewpoint: np.ndarray | None,
         gate: float | None,
-    ) -> tuple[_Keyframe, int, Any, bool]:
-        """Register ``cloud`` against each candidate from the prediction: the best fit among those within
-        the gate, or the one nearest the prediction when none is; the flag says whether it is within."""
+    ) -> tuple[_Keyframe, int, Any]:
+        """Register ``cloud`` against each candidate keyframe from the prediction: the best fit among
+        those within the gate, or the one nearest the prediction when none is (the predictor's gate then
+        rejects it)."""
         scored = []
         for key, index in candidates:
             result = self._register(
@@ -499,8 +494,8 @@ class TargetTracker:
             fitness = float(getattr(result, "fitness", 1.0))
             inside = (gate is None or deviation <= gate) and fitness >= self.min_fitness
             scored.append((inside, fitness if inside else -deviation, key, index, result))
-        inside, _, key, index, result = max(scored, key=lambda item: (item[0], item[1]))
-        return key, index, result, inside
+        _, _, key, index, result = max(scored, key=lambda item: (item[0], item[1]))
+        return key, index, result
 
     def _provisional_guess(self) -> np.ndarray | None:
         """The rotation since the reset that the last held-back estimate implies for this step."""
