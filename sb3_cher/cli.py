@@ -210,6 +210,7 @@ def load_policy(model: str, algo: str, env_id: str, env_kwargs: dict[str, Any]):
     :raises ValueError: naming what ``model`` is not, or what is wrong with the model file.
     """
     from sb3_cher.cher.cher import check_saved_model
+    from sb3_cher.controllers import CONTROLLERS
     from sb3_cher.pretrained import list_pretrained, load_pretrained, pretrained_metadata
     from sb3_cher.zoo import algorithm_class
 
@@ -233,16 +234,6 @@ def load_policy(model: str, algo: str, env_id: str, env_kwargs: dict[str, Any]):
         f"--model {model!r} is neither a model file, a shipped policy {sorted(policies)} "
         f"nor a controller {sorted(CONTROLLERS)}"
     )
-
-
-def _jacobian_controller(env: gym.Env):
-    from sb3_cher.controllers import JacobianController
-
-    return JacobianController(env)
-
-
-#: Model-based controllers accepted in place of a model by ``eval`` and the experiments.
-CONTROLLERS: dict[str, Callable[[gym.Env], Any]] = {"jacobian": _jacobian_controller}
 
 
 def _int_at_least(minimum: int) -> Callable[[str], int]:

@@ -256,8 +256,8 @@ def test_controller_from_another_env_drives_evaluate(controller):
 
 
 def test_cli_controller_entry(env):
-    """``sb3-cher eval --model jacobian`` builds the controller through the CLI's CONTROLLERS table."""
-    from sb3_cher.cli import CONTROLLERS
+    """``sb3-cher eval --model jacobian`` builds the controller through sb3_cher.controllers.CONTROLLERS."""
+    from sb3_cher.controllers import CONTROLLERS
 
     policy = CONTROLLERS["jacobian"](gym.make(ENV_ID))
     assert isinstance(policy, JacobianController)

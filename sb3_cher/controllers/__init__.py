@@ -11,7 +11,12 @@ from sb3_cher.controllers.generalized_jacobian import (
 )
 from sb3_cher.controllers.jacobian import JACOBIAN_TYPES, JacobianController
 
+#: The model-based controllers by name: the one registry that ``sb3-cher eval --model``, Table 1's
+#: model-based rows and the tracking experiment's ``--controllers`` take names from. Each takes the env.
+CONTROLLERS = {"jacobian": JacobianController}
+
 __all__ = [
+    "CONTROLLERS",
     "JACOBIAN_TYPES",
     "ClearanceModel",
     "FreeFloatingKinematics",

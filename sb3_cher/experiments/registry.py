@@ -5,7 +5,7 @@ Every learned algorithm is a zoo algorithm name plus a committed rl-zoo config f
 baselines train on the task's dense env and every algorithm is tested on the same episodes of the
 task's sparse env, which reports the final
 per-arm errors ``e1``, ``e2`` and the per-step cost ``c_t`` (Eq. 8) in its infos whatever the reward.
-Model-based rows (controllers from :data:`sb3_cher.cli.CONTROLLERS`) need no training.
+Model-based rows (controllers from :data:`sb3_cher.controllers.CONTROLLERS`) need no training.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class Algorithm:
 
 @dataclass(frozen=True)
 class ModelBased:
-    """A model-based row: a controller of :data:`sb3_cher.cli.CONTROLLERS` (no training)."""
+    """A model-based row: a controller of :data:`sb3_cher.controllers.CONTROLLERS` (no training)."""
 
     label: str
     key: str

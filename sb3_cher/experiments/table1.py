@@ -62,19 +62,20 @@ def cost_is_valid(row: dict[str, float]) -> bool:
 def evaluate_model_based(
     controller: str, env_id: str, episodes: int, seed: int, cache_dir: Path, progress: bool
 ) -> dict[str, Any] | str:
-    """Test a controller of ``sb3_cher.cli.CONTROLLERS`` on the test episodes (cached); a str is why not."""
+    """Test a controller of ``sb3_cher.controllers.CONTROLLERS`` on the test episodes (cached); a str
+    is why not."""
     cache = cache_dir / f"{controller}-{env_id}-{episodes}ep-seed{seed}.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     import gymnasium as gym
     import torch
 
-    from sb3_cher.cli import CONTROLLERS
+    from sb3_cher.controllers import CONTROLLERS
     from sb3_cher.evaluation import evaluate
 
     torch.set_num_threads(1)  # per-step evaluation: more threads only contend (see fig4)
     if controller not in CONTROLLERS:
-        return f"no controller {controller!r} in sb3_cher.cli.CONTROLLERS"
+        return f"no controller {controller!r} in sb3_cher.controllers.CONTROLLERS"
     try:
         policy = CONTROLLERS[controller](gym.make(env_id))
     except (ImportError, ValueError, TypeError) as err:

@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from sb3_cher.controllers import CONTROLLERS as MODEL_BASED_CONTROLLERS
 from sb3_cher.tracking.bounds import (
     convergence_time_bound,
     measured_convergence_time,
@@ -28,12 +29,15 @@ from sb3_cher.tracking.bounds import (
 from sb3_cher.tracking.spinning_object import PAPER_SPIN_SPEEDS
 
 #: The paper's spin speeds (rad/s, Fig. 5b).
-PAPER_SPIN_RATES = PAPER_SPIN_SPEEDS
-#: The issue's goal for the mean ``e1 + e2`` after convergence (m).
+PAPER_SPIN_RATES = PAPER_SPIN_SPEEDS  # one definition, in spinning_object.py
+#: The tracking goal: mean ``e1 + e2`` after convergence at most this (m), for every seed (the sum over
+#: both arms, not the per-arm success radius of the reach task, although both are 5 cm).
 TRACKING_GOAL = 0.05
 #: Time (s) excluded from ``eps_pg`` while the filters start up.
 WARMUP_SECONDS = 1.0
-CONTROLLERS = ("cher", "jacobian")
+#: The tracking episodes' controllers: the shipped CHER policy and the model-based ones of
+#: :data:`sb3_cher.controllers.CONTROLLERS`.
+CONTROLLERS = ("cher", *MODEL_BASED_CONTROLLERS)
 #: The LiDAR of the tracking experiment and the demo: a field of view fitted to the satellite
 #: (100 x 70 deg instead of the env's default 150 x 100) and 2000 rays, about 1.9 deg between rays
 #: instead of 4.3. Chosen on the synthetic check of ``docs/modules/tracking.md`` (3 rad/s, none of the
@@ -280,10 +284,8 @@ def make_controller(name: str, env: gym.Env) -> Policy:
         from sb3_cher.pretrained import load_pretrained
 
         return load_pretrained("cher-p", env=env, device="cpu")
-    if name == "jacobian":
-        from sb3_cher.controllers import JacobianController
-
-        return JacobianController(env)
+    if name in MODEL_BASED_CONTROLLERS:
+        return MODEL_BASED_CONTROLLERS[name](env)
     raise ValueError(f"unknown controller {name!r}; valid choices: {CONTROLLERS}")
 
 
