@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -241,6 +242,21 @@ def main() -> None:
         write_report(args.output, rows, env_rows, args.seeds, args.env_seeds, env_methods, elapsed)
 
 
+def _code_version() -> str:
+    """The git commit the benchmark ran from, marked when the tracked files differ from it."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (not a git checkout)"
+    return f"commit {commit}" + (" with uncommitted changes" if dirty else "")
+
+
 #: What each synthetic observation mode feeds the predictor (the report's section headers say it).
 MODE_TEXT = {
     "dead_reckoning": "two-frame estimates chained: each step the true rotation from the previous frame "
@@ -279,7 +295,8 @@ def write_report(
         + f"--output {path}`  ",
         f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
         "machine: 2-core CPU (shared), "
-        f"{platform.python_implementation()} {platform.python_version()}; run time {elapsed:.0f} s.",
+        f"{platform.python_implementation()} {platform.python_version()}; run time {elapsed:.0f} s; "
+        f"code: {_code_version()}.",
         "",
         "## Synthetic rotation estimates",
         "",
@@ -375,6 +392,14 @@ def write_report(
                     + f" | {np.mean([r['ms'] for r in cells]):.1f} |"
                 )
         lines.append("")
+        hybrid = [r for r in env_rows if r["source"] == "estimator (hybrid)"]
+        if hybrid and sum(r["network_calls"] for r in hybrid) == 0:
+            lines += [
+                "The hybrid called its network in none of these episodes: its cascade accepted ICP's answer "
+                "each time it was asked (before the spin was accepted), and ICP from the prediction did the "
+                "rest, so its rows are ICP's (up to timing).",
+                "",
+            ]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
     print(f"wrote {path}")
