@@ -140,13 +140,19 @@ def test_vec_normalize_with_chers_normaliser_warns():
     venv = VecNormalize(make_vec_env(POINT, 1))
     with pytest.warns(UserWarning, match="VecNormalize.*normalize_observations=False"):
         _model(venv)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", UserWarning)
+    # VecNormalize alone: its goal statistics are separate, which hindsight relabelling mixes up
+    with pytest.warns(UserWarning, match="achieved_goal and desired_goal with separate running statistics"):
         _model(
             VecNormalize(make_vec_env(POINT, 1)),
             policy_kwargs=dict(net_arch=[16], normalize_observations=False),
         )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
         _model(VecNormalize(make_vec_env(POINT, 1), norm_obs=False, norm_reward=False))
+        _model(
+            VecNormalize(make_vec_env(POINT, 1), norm_obs_keys=["observation"]),
+            policy_kwargs=dict(net_arch=[16], normalize_observations=False),
+        )
 
 
 # --- evaluation cost -----------------------------------------------------------------------------
@@ -230,3 +236,44 @@ def test_optimize_runs_a_two_trial_study_with_chers_sampler(tmp_path, monkeypatc
     for trial in study.trials:
         assert {"penalty_coef", "action_l2", "lagrangian_learning_rate"} <= set(trial.params)
         assert np.isfinite(trial.value)
+
+
+def _success_after_training(normalisation: str, seed: int, steps: int = 20_000) -> float:
+    """Plain HER with cher.yml's ConstrainedPointGoal-v0 settings; test success on 100 fixed episodes."""
+    venv = make_vec_env(POINT, 1, seed=seed)
+    if normalisation in ("stacked", "vecnormalize"):
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        model = CHER(
+            "MultiInputPolicy",
+            venv,
+            learning_starts=500,
+            batch_size=256,
+            train_freq=(1, "episode"),
+            gradient_steps=10,
+            cost_method="none",
+            seed=seed,
+            policy_kwargs=dict(net_arch=[64, 64], normalize_observations=normalisation != "vecnormalize"),
+        )
+        model.learn(steps)
+    env, successes = gym.make(POINT), []
+    for episode in range(100):
+        obs, _ = env.reset(seed=10_000 + episode)
+        done = False
+        while not done:
+            seen = venv.normalize_obs(obs) if isinstance(venv, VecNormalize) else obs
+            obs, _, terminated, truncated, info = env.step(model.predict(seen, deterministic=True)[0])
+            done = terminated or truncated
+        successes.append(info["is_success"])
+    return float(np.mean(successes))
+
+
+@pytest.mark.expensive
+@pytest.mark.parametrize("seed", [0, 1])
+def test_vec_normalize_goals_break_hindsight_relabelling(seed):
+    """The measurement the VecNormalize warning quotes: 100 % / 0 % / 0 % test success for both seeds
+    (CHER's normaliser / both / VecNormalize alone); the six runs took 36 min on the shared 2-core CPU."""
+    assert _success_after_training("own", seed) >= 0.9
+    assert _success_after_training("stacked", seed) <= 0.1
+    assert _success_after_training("vecnormalize", seed) <= 0.1

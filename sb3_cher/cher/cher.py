@@ -240,6 +240,26 @@ class CHER(CostTD3):
                     f"{sorted(missing)}"
                 )
         super()._setup_model()
+        self._warn_vec_normalized_goals()
+
+    def _warn_vec_normalized_goals(self) -> None:
+        """VecNormalize's goal statistics are one per key, which hindsight relabelling mixes up."""
+        vec_normalize = self._vec_normalize_env
+        if vec_normalize is None or not vec_normalize.norm_obs:
+            return
+        if not issubclass(self.replay_buffer_class, HerReplayBuffer):
+            return
+        if {"achieved_goal", "desired_goal"} <= set(vec_normalize.norm_obs_keys or []):
+            warnings.warn(
+                "VecNormalize normalises achieved_goal and desired_goal with separate running statistics, "
+                "so the achieved goals hindsight relabelling puts in place of desired goals reach the "
+                "networks on another scale. Measured on ConstrainedPointGoal-v0 (plain HER, 2 seeds x 20k "
+                "steps): 0 % success with VecNormalize (with or without CHER's normaliser) against 100 % "
+                "with CHER's normaliser alone, which shares one set of goal statistics. Use "
+                "VecNormalize(norm_obs=False) (zoo: normalize: False) and CHER's normaliser",
+                UserWarning,
+                stacklevel=3,
+            )
 
     def _adopt_saved_lagrangian_arguments(self) -> None:
         """Files saved before ``lagrangian_kwargs`` hold the multiplier's options as attributes."""
