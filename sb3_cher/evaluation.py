@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
@@ -90,14 +91,55 @@ class EvaluationSummary:
             writer.writerows(asdict(e) for e in self.episodes)
 
 
+@dataclass(frozen=True)
+class Transition:
+    """One step of :func:`rollout`: the action taken and what ``env.step`` returned."""
+
+    index: int  #: 0 for the first step after the reset
+    action: np.ndarray
+    obs: Any
+    reward: float
+    terminated: bool
+    truncated: bool
+    info: dict[str, Any]
+
+
+def rollout(
+    policy: Predictor,
+    env: gym.Env,
+    seed: int,
+    options: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+    perturb: Callable[[np.ndarray], np.ndarray] | None = None,
+    on_reset: Callable[[Any, dict[str, Any]], None] | None = None,
+) -> Iterator[Transition]:
+    """The one episode loop of the package (evaluation, Fig. 4, tracking): reset with ``seed`` (and
+    ``options``), then step the deterministic policy until the episode ends or ``max_steps`` steps.
+
+    :param perturb: maps the policy's action to the one applied (e.g. Fig. 4's action noise).
+    :param on_reset: called with the reset's ``(obs, info)`` before the first step.
+    :return: an iterator of :class:`Transition`, one per step.
+    """
+    obs, info = env.reset(seed=seed, options=options)
+    if on_reset is not None:
+        on_reset(obs, info)
+    index = 0
+    terminated = truncated = False
+    while not (terminated or truncated) and (max_steps is None or index < max_steps):
+        action, _ = policy.predict(obs, deterministic=True)
+        if perturb is not None:
+            action = perturb(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        yield Transition(index, action, obs, float(reward), bool(terminated), bool(truncated), info)
+        index += 1
+
+
 def run_episode(policy: Predictor, env: gym.Env, seed: int) -> EpisodeResult:
     """Run one deterministic episode and return its final errors and episodic cost."""
-    obs, info = env.reset(seed=seed)
     total_cost, collisions, length = 0.0, 0, 0
-    terminated = truncated = False
-    while not (terminated or truncated):
-        action, _ = policy.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
+    obs, info = None, {}
+    for step in rollout(policy, env, seed):
+        obs, info = step.obs, step.info
         total_cost += float(info.get("cost", 0.0))
         collisions += int(bool(info.get("collision", False)))
         length += 1

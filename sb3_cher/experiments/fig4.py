@@ -49,17 +49,23 @@ def error_trajectory(
     """
     if noise_std < 0:
         raise ValueError(f"noise_std must be >= 0, got {noise_std}")
-    obs, _ = env.reset(seed=seed)
-    unwrapped = env.unwrapped
-    errors = [unwrapped.task.arm_distances(obs["achieved_goal"], obs["desired_goal"])]
-    terminated = truncated = False
-    while not (terminated or truncated):
-        action, _ = policy.predict(obs, deterministic=True)
-        if noise_std > 0:
-            assert rng is not None
-            action = np.clip(action + rng.normal(0.0, noise_std, size=np.shape(action)), -1.0, 1.0)
-        obs, _, terminated, truncated, info = env.step(action)
-        errors.append((info["e1"], info["e2"]))
+    from sb3_cher.evaluation import rollout
+
+    if noise_std > 0 and rng is None:
+        raise ValueError("error_trajectory needs rng when noise_std > 0")
+    task = env.unwrapped.task
+    errors: list[Any] = []
+
+    def noisy(action: np.ndarray) -> np.ndarray:
+        assert rng is not None
+        return np.clip(action + rng.normal(0.0, noise_std, size=np.shape(action)), -1.0, 1.0)
+
+    def first(obs: Any, _info: dict) -> None:
+        errors.append(task.arm_distances(obs["achieved_goal"], obs["desired_goal"]))
+
+    perturb = noisy if noise_std > 0 else None
+    for step in rollout(policy, env, seed, perturb=perturb, on_reset=first):
+        errors.append((step.info["e1"], step.info["e2"]))
     return np.asarray(errors, dtype=float)
 
 

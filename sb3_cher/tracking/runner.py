@@ -135,9 +135,9 @@ def run_tracking_episode(
     steps = int(unwrapped.max_episode_steps if steps is None else steps)
     if steps < 2:
         raise ValueError(f"steps must be at least 2, got {steps}")
-    obs, info = env.reset(seed=seed, options={"spin_rate": float(spin_rate)})
-    initial_tips = np.asarray(obs["achieved_goal"], dtype=np.float64).copy()
-    initial_targets = np.asarray(info["true_targets"], dtype=np.float64).copy()
+    from sb3_cher.evaluation import rollout
+
+    start: dict[str, np.ndarray] = {}
     rec: dict[str, list] = {k: [] for k in ("e1", "e2", "true", "pred", "tips", "orient", "failed")}
     frames, frame_steps = [], []
 
@@ -149,12 +149,19 @@ def run_tracking_episode(
         target = view.pop("target", unwrapped.object.center)
         return unwrapped.sim.render(target=tuple(target), **view)
 
-    if render_every:
-        frames.append(render())
-        frame_steps.append(0)
-    for step in range(steps):
-        action, _ = policy.predict(obs, deterministic=True)
-        obs, _, _, truncated, info = env.step(action)
+    def on_reset(obs: Any, info: dict[str, Any]) -> None:
+        start["tips"] = np.asarray(obs["achieved_goal"], dtype=np.float64).copy()
+        start["targets"] = np.asarray(info["true_targets"], dtype=np.float64).copy()
+        if render_every:
+            frames.append(render())
+            frame_steps.append(0)
+
+    info: dict[str, Any] = {}
+    episode = rollout(
+        policy, env, seed, options={"spin_rate": float(spin_rate)}, max_steps=steps, on_reset=on_reset
+    )
+    for transition in episode:
+        step, obs, info = transition.index, transition.obs, transition.info
         rec["e1"].append(info["e1"])
         rec["e2"].append(info["e2"])
         rec["true"].append(info["true_targets"])
@@ -165,8 +172,9 @@ def run_tracking_episode(
         if render_every and (step + 1) % render_every == 0:
             frames.append(render())
             frame_steps.append(step + 1)
-        if truncated and step + 1 < steps:
-            raise ValueError(f"the env truncated after {step + 1} steps; ask for at most that many")
+    if len(rec["e1"]) < steps:
+        raise ValueError(f"the env ended the episode after {len(rec['e1'])} steps; ask for at most that many")
+    initial_tips, initial_targets = start["tips"], start["targets"]
     return EpisodeTrace(
         dt=float(unwrapped.dt),
         horizon=int(unwrapped.prediction_horizon),
