@@ -397,9 +397,11 @@ def _report(args, argv, setting, by_speed, sweep_rows, metrics, elapsed, provena
                 + (f", `lidar_config={json.dumps(args.lidar_config)}`" if args.lidar_config else "")
             ),
             "Pose estimate": (
-                f"`rotation_source={args.rotation_source!r}` through the `TargetTracker` (keyframes, ICP "
-                "from the prediction, the network when that fit is poor or on re-acquisition); predictor "
-                "`spin`, centre from the registrations' transforms"
+                f"`rotation_source={args.rotation_source!r}` through the `TargetTracker` (until the spin "
+                "is accepted: ICP against the last keyframe, the network where ICP cannot fit; then ICP from "
+                "the prediction against the two nearest keyframes, the best fit within the gate; the "
+                "network's global estimate after dropped scans); predictor `spin`, centre from the "
+                "registrations' transforms"
             ),
             "Setting": (
                 f"action scale {setting[0]:g}, prediction horizon {setting[1]} step(s), every speed"
@@ -413,7 +415,8 @@ def _report(args, argv, setting, by_speed, sweep_rows, metrics, elapsed, provena
                 f" (chosen by the sweep below, on the selection seeds {SELECTION_FIRST_SEED}.."
                 f"{SELECTION_FIRST_SEED + args.selection_seeds - 1})"
                 if sweep_rows
-                else ""
+                else " (given on the command line: chosen on the selection seeds "
+                f"{SELECTION_FIRST_SEED}..{SELECTION_FIRST_SEED + 1}, `docs/modules/tracking.md`)"
             ),
             "Wall time": f"{elapsed:.0f} s",
         },
