@@ -178,10 +178,6 @@ class EnsembleQNetwork(nn.Module):
         return x
 
     @property
-    def reward_heads(self) -> slice:
-        return slice(0, self.n_reward_critics)
-
-    @property
     def actor_heads(self) -> slice:
         """The heads the actor loss needs, contiguous: the last reward head, then all cost heads."""
         return slice(self.n_reward_critics - 1, self.n_heads)
