@@ -397,11 +397,14 @@ def _report(args, argv, setting, by_speed, sweep_rows, metrics, elapsed, provena
                 + (f", `lidar_config={json.dumps(args.lidar_config)}`" if args.lidar_config else "")
             ),
             "Pose estimate": (
-                f"`rotation_source={args.rotation_source!r}` through the `TargetTracker` (until the spin "
-                "is accepted: ICP against the last keyframe, the network where ICP cannot fit; then ICP from "
-                "the prediction against the two nearest keyframes, the best fit within the gate; the "
-                "network's global estimate after dropped scans); predictor `spin`, centre from the "
-                "registrations' transforms"
+                "`rotation_source='true'`: the simulator's rotation (`GroundTruthEstimator`) through the "
+                "`TargetTracker`; predictor `spin`, centre from the registrations' transforms"
+                if args.rotation_source == "true"
+                else f"`rotation_source={args.rotation_source!r}` through the `TargetTracker` (until "
+                "the spin is accepted: ICP against the last keyframe, the network where ICP cannot fit; "
+                "then ICP from the prediction against the two nearest keyframes, the best fit within the "
+                "gate; the network's global estimate after dropped scans); predictor `spin`, centre from "
+                "the registrations' transforms"
             ),
             "Setting": (
                 f"action scale {setting[0]:g}, prediction horizon {setting[1]} step(s), every speed"
