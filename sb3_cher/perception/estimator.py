@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sb3_cher.common.so3 import validate_rotation
 from sb3_cher.common.threads import torch_threads
 from sb3_cher.perception.icp import (
     FPFHConfig,
@@ -559,8 +560,7 @@ class PoseEstimator:
             start = _real_array(init, "init")
             if start.shape != (3, 3) or not np.all(np.isfinite(start)):
                 raise ValueError(f"init must be a finite (3, 3) rotation, got shape {start.shape}")
-            if np.abs(start @ start.T - np.eye(3)).max() > 1e-4 or np.linalg.det(start) < 0:
-                raise ValueError("init is not a rotation matrix (orthonormal with determinant +1)")
+            start = validate_rotation(start, "init")  # the package's one rotation check and tolerance
         if viewpoint is not None:
             viewpoint = _real_array(viewpoint, "viewpoint")
             if viewpoint.shape != (3,) or not np.all(np.isfinite(viewpoint)):
