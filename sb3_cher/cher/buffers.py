@@ -98,6 +98,19 @@ class _CostSampling(CostStoringBuffer):
         self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)  # type: ignore[attr-defined]
         self.require_cost = require_cost
 
+    def add(
+        self,
+        obs: Any,
+        next_obs: Any,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store ``info["cost"]`` of each env, then the transition as the SB3 buffer does."""
+        self.costs[self.pos] = costs_from_infos(infos, self.n_envs, self.require_cost)  # type: ignore[attr-defined]
+        super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
+
     def _take(self, storage: Any, batch_inds: np.ndarray, env_indices: np.ndarray) -> Any:
         if isinstance(storage, dict):
             return {key: value[batch_inds, env_indices] for key, value in storage.items()}
@@ -156,18 +169,6 @@ class CostReplayBuffer(_CostSampling, ReplayBuffer):
         )
         self._init_costs(require_cost)
 
-    def add(
-        self,
-        obs: Any,
-        next_obs: Any,
-        action: np.ndarray,
-        reward: np.ndarray,
-        done: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:  # type: ignore[override]
-        self.costs[self.pos] = costs_from_infos(infos, self.n_envs, self.require_cost)
-        super().add(obs, next_obs, action, reward, done, infos)
-
 
 class CostDictReplayBuffer(_CostSampling, DictReplayBuffer):
     """SB3's ``DictReplayBuffer`` that also stores ``info["cost"]``; samples are
@@ -194,18 +195,6 @@ class CostDictReplayBuffer(_CostSampling, DictReplayBuffer):
             handle_timeout_termination=handle_timeout_termination,
         )
         self._init_costs(require_cost)
-
-    def add(
-        self,
-        obs: Any,
-        next_obs: Any,
-        action: np.ndarray,
-        reward: np.ndarray,
-        done: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:  # type: ignore[override]
-        self.costs[self.pos] = costs_from_infos(infos, self.n_envs, self.require_cost)
-        super().add(obs, next_obs, action, reward, done, infos)
 
 
 class CostHerReplayBuffer(CostStoringBuffer, HerReplayBuffer):
