@@ -5,8 +5,9 @@ on ``--curve-episodes`` fixed test episodes (seeds 10_000 + i, deterministic pol
 on ``--eval-episodes`` of them, and writes its curves and final figures as one JSON file in
 ``--runs-dir`` (a run whose file exists is not run again, so the benchmark can be resumed or
 extended with more seeds). The report (a markdown table of success, episodic cost, env steps and
-wall time, the goals of the CHER issue checked on the measured figures, and one PNG per env with
-success, cost and CHER-L's multiplier against env steps) is written from every JSON file found.
+wall time, the goals (CHER against plain HER: success, cost, env steps) checked on the measured
+figures, and one PNG per env with success, cost and CHER-L's multiplier against env steps) is
+written from every JSON file found.
 
 Methods (``--methods``):
 
@@ -16,7 +17,7 @@ Methods (``--methods``):
 - ``CHER-L``: the Lagrangian method with the env's cost limit (``--cost-limit`` or the default below).
 
 ``--action-l2`` repeats every method with each given actor action-L2 weight (``default``: CHER's
-default, not passed), to measure the "never approach" collapse of the defaults issue.
+default, not passed), to measure the "never approach" collapse of CHER-P with default arguments.
 
 Usage::
 
@@ -41,8 +42,8 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-#: Per-env training settings. The point env uses the set-up of the defaults issue (net 64x64, batch 128,
-#: gamma 0.95, 400 random steps, 40k steps; everything else CHER's default); panda reach uses
+#: Per-env training settings. The point env uses the set-up of the measured collapse case (net 64x64,
+#: batch 128, gamma 0.95, 400 random steps, 40k steps; everything else CHER's default); panda reach uses
 #: rl-zoo's PandaReach settings (net 64x64, batch 256, gamma 0.95, 1000 random steps, 20k steps).
 ENV_SETTINGS: dict[str, dict[str, Any]] = {
     "ConstrainedPointDetour-v0": {
@@ -338,7 +339,7 @@ def write_report(results: list[dict[str, Any]], output: Path, target: float, not
 
 
 def goal_lines(runs: dict[str, list[dict[str, Any]]], target: float) -> list[str]:
-    """The CHER issue's goals, checked per seed against plain HER with the same action-L2 setting."""
+    """The goals, checked per seed against plain HER with the same action-L2 setting."""
     out = [
         "Goals (every seed of each CHER run against the mean of plain HER with CHER's default `action_l2`):",
         "",

@@ -142,9 +142,9 @@ def test_wheel_installs_trains_and_evaluates_outside_the_repository(wheel_venv):
     _run([cli, "eval", "--model", "cher-p", "--episodes", "1", "--no-progress"], work)
 
 
-@pytest.mark.expensive
 def test_wheel_runs_the_experiment_and_the_demo_outside_the_repository(wheel_venv):
-    """``experiment table1 --quick`` (one algorithm on the fast env) and ``demo --quick`` from the wheel."""
+    """``experiment table1 --quick`` (one algorithm on the fast env) and ``demo --quick`` from the wheel
+    (about 1.5 min on the shared 2-core CPU, in CI too: the wheel user's whole path)."""
     work, cli = wheel_venv["work"], str(wheel_venv["cli"])
     table1 = [cli, "experiment", "table1", "--quick", "--env", "ConstrainedPointGoal-v0"]
     table1 += ["--algorithms", "cher_p05", "--workers", "1", "--backend", "local", "--no-progress"]
