@@ -13,23 +13,16 @@ from typing import Any
 
 import numpy as np
 
+from sb3_cher.common.so3 import validate_real
+
 
 def _describe(value: Any) -> str:
     return f"{value!r} ({type(value).__name__})"
 
 
-def real_number(value: Any, name: str, unit: str = "") -> float:
-    """``value`` as a float if it is a finite real number (not a bool, a string or an array).
-
-    :param unit: appended to the message, e.g. ``" of kg"``.
-    :raises ValueError: otherwise.
-    """
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a number{unit}, got {_describe(value)}")
-    number = float(value)
-    if not np.isfinite(number):
-        raise ValueError(f"{name} must be a finite number{unit}, got {value!r}")
-    return number
+#: A finite real number (not a bool, a string or an array) as a float, else a ``ValueError`` naming it:
+#: the package's one such check (:func:`sb3_cher.common.so3.validate_real`).
+real_number = validate_real
 
 
 def positive_number(value: Any, name: str, unit: str = "") -> float:
