@@ -124,7 +124,10 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     ``orientation_error_deg`` (estimated vs true rotation since ``t = 0``), ``spin_rate_true``,
     ``spin_axis_true`` (3,), ``spin_rate_estimate``, ``spin_axis_estimate`` (3,; NaN before the
     first estimate), ``time`` (s), ``sensor_position`` (3,; NaN with ``scan="full_surface"``),
-    ``scan_points`` (points in the last scan).
+    ``scan_points`` (points in the last scan); what the tracker did this step (``estimate_status``,
+    ``estimate_source``, ``estimate_fitness``) and its counts since the reset (``network_calls``,
+    ``icp_estimates``, ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``,
+    ``loop_closures``).
 
     ## Starting State
 
@@ -508,6 +511,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             "rejected_estimates": counters["rejected"],
             "dropouts": counters["dropouts"],
             "keyframes": counters["keyframes"],
+            "loop_closures": counters["loop_closures"],
             "time": t,
             "true_targets": self.object.target_positions(t).reshape(6),
             "predicted_targets": self._predicted.copy(),

@@ -139,7 +139,8 @@ def _estimates_line(counters: dict[str, int], steps: int) -> str:
         f"prediction), {counters.get('network_estimates', 0)} from the network's global estimate "
         f"({counters.get('network_calls', 0)} network calls); {counters.get('rejected_estimates', 0)} "
         f"rejected (gate, consensus or poor fit); {counters.get('dropouts', 0)} scans dropped out; "
-        f"{counters.get('keyframes', 0)} keyframes."
+        f"{counters.get('keyframes', 0)} keyframes, {counters.get('loop_closures', 0)} loop closure(s) of "
+        "the keyframe chain."
     )
 
 

@@ -253,3 +253,55 @@ def test_reacquisition_after_dropped_scans_asks_the_network(lidar):
     before = np.mean([r[2] for r in rows[15:20]])
     after = np.mean([r[2] for r in rows[30:36]])
     assert after < max(2 * before, 0.05), (before, after)  # the tracking error recovers
+
+
+class _Shortfall:
+    """The ground truth, every registration falling short of the true rotation by ``share`` of its
+    angle (as ICP's bias on partial views does): a keyframe chain built from it drifts along a turn."""
+
+    def __init__(self, inner: GroundTruthEstimator, share: float) -> None:
+        self.inner, self.share = inner, share
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        rotvec = Rotation.from_matrix(result.rotation).as_rotvec()
+        rotation = Rotation.from_rotvec((1 - self.share) * rotvec).as_matrix()
+        return RegistrationEstimate(rotation, (np.eye(3) - rotation) @ self.inner._center)
+
+
+def _orientation_errors(obj, tracker, estimator, steps):
+    """The tracker's orientation error (deg) each step (NaN before the spin is accepted)."""
+    rng = np.random.default_rng(0)
+    estimator.bind(obj.relative_rotation, obj.center, rng)
+    scan = obj.sample_surface(0.0, 128, 0.0, rng)
+    estimator.stamp(scan, 0.0)
+    tracker.reset(scan, obj.target_positions(0.0), 0.0)
+    errors = []
+    for k in range(1, steps + 1):
+        scan = obj.sample_surface(k * DT, 128, 0.0, rng)
+        estimator.stamp(scan, k * DT)
+        tracker.update(scan, k * DT)
+        error = np.nan
+        if tracker.ready:
+            truth = obj.relative_rotation(0.0, k * DT)
+            error = np.degrees(np.linalg.norm(log_map(tracker.orientation.T @ truth)))
+        errors.append(error)
+    return np.array(errors)
+
+
+def test_the_loop_closure_takes_the_chain_drift_out_of_later_turns():
+    """Registrations 3 % short of the truth: without the loop closure the orientation error grows along
+    every turn and comes back each turn (the keyframes keep it); closing the loop once, at the end of the
+    first turn, spreads it over the chain and later turns stay within a fraction of it."""
+    obj = _satellite(2.5, seed=4)
+    later_turns = {}
+    for loop_closure in (False, True):
+        truth = GroundTruthEstimator()
+        tracker = TargetTracker(_Shortfall(truth, 0.03), DT, loop_closure=loop_closure)
+        errors = _orientation_errors(obj, tracker, truth, 200)
+        later_turns[loop_closure] = errors[100:]
+        assert tracker.counters()["loop_closures"] == int(loop_closure) and tracker.rejected == 0
+        assert np.nanmax(errors[:40]) > 5.0  # the first turn drifts either way
+    assert np.mean(later_turns[False]) > 4.0 and np.max(later_turns[False]) > 8.0
+    assert np.mean(later_turns[True]) < 0.1 * np.mean(later_turns[False])
+    assert np.max(later_turns[True]) < 1.0

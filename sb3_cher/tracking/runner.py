@@ -60,6 +60,7 @@ TRACKER_COUNTERS = (
     "rejected_estimates",
     "dropouts",
     "keyframes",
+    "loop_closures",
 )
 ENV_ID = "SpaceRobotDualArmTracking-v0"
 
@@ -92,7 +93,7 @@ class EpisodeTrace:
     frames: list[np.ndarray] = field(default_factory=list)
     frame_steps: list[int] = field(default_factory=list)
     #: The tracker's counts at the end of the episode (``network_calls``, ``icp_estimates``,
-    #: ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``).
+    #: ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``, ``loop_closures``).
     counters: dict[str, int] = field(default_factory=dict)
 
     @property

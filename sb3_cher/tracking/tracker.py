@@ -150,11 +150,25 @@ class TrackerStep:
     keyframe: int = -1
 
 
-@dataclass
+@dataclass(eq=False)  # keyframes are compared by identity
 class _Keyframe:
     cloud: np.ndarray
     orientation: np.ndarray  #: rotation of the object from the reset to this scan
     uses: int = field(default=0)
+    #: Whether the orientation is pinned to the first scan: the first keyframe, and the keyframes of a
+    #: chain whose loop was closed. Keyframes added since (an *open* chain) carry the chain's drift.
+    anchored: bool = False
+    sequence: int = 0  #: order of creation (the first keyframe is 0)
+
+
+@dataclass(frozen=True)
+class _LoopCandidate:
+    """A scan registered well against an anchored keyframe (the nearest) and an open one."""
+
+    anchor: _Keyframe
+    anchor_result: Any
+    open_key: _Keyframe
+    open_result: Any
 
 
 def _angle(rotation_a: np.ndarray, rotation_b: np.ndarray) -> float:
@@ -207,6 +221,14 @@ class TargetTracker:
         was within the gate, kept a wrong state alive (it agrees with the prediction it was fused
         into; measured on the demo's satellite at +1.774 rad/s, seed 0: 12.8 deg orientation error
         with it, 0.85 deg without).
+    :param loop_closure: close the keyframe chain's loop. Each keyframe's orientation is the filter's
+        when it was added, so along a turn the keyframes' errors add up (a random walk plus ICP's bias
+        on partial views). When a scan registers well (fitness >= ``keyframe_fitness``, inside the
+        gate) against an anchored keyframe that is the nearest to the prediction *and* against a
+        keyframe of the open chain, the two implied orientations of the scan differ by the open chain's
+        drift; it is spread over the open chain in order of creation (the last keyframe gets all of
+        it, the chain's first a share), as the one-loop solution of a pose graph, and the chain
+        becomes anchored.
     """
 
     def __init__(
@@ -227,6 +249,7 @@ class TargetTracker:
         global_estimator: Any = None,
         local_estimator: Any = None,
         candidate_keyframes: int = 2,
+        loop_closure: bool = True,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -260,6 +283,9 @@ class TargetTracker:
         if int(candidate_keyframes) != candidate_keyframes or candidate_keyframes < 1:
             raise ValueError(f"candidate_keyframes must be a positive integer, got {candidate_keyframes!r}")
         self.candidate_keyframes = int(candidate_keyframes)
+        if not isinstance(loop_closure, (bool, np.bool_)):
+            raise TypeError(f"loop_closure must be a bool, got {loop_closure!r}")
+        self.loop_closure = bool(loop_closure)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -293,8 +319,10 @@ class TargetTracker:
         centroid = scan[:, :3].mean(axis=0)
         self._center_estimator = TransformCenterEstimator(centroid)
         self.predictor.reset(self._targets0, self.center)
-        self._keyframes = [_Keyframe(scan, np.eye(3))]
+        self._keyframes = [_Keyframe(scan, np.eye(3), anchored=True)]
         self._last_keyframe = 0
+        self._keyframe_sequence = 0
+        self._loop_candidate: _LoopCandidate | None = None
         self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
         self.network_calls = 0
         self.registrations = 0
@@ -305,6 +333,7 @@ class TargetTracker:
         self.dropouts = 0
         self.failed_estimates = 0
         self.keyframes_added = 0
+        self.loop_closures = 0
 
     def _check_scan(self, scan: np.ndarray | None, name: str) -> np.ndarray | None:
         """The scan as a float array, or ``None`` for a dropout (too few points)."""
@@ -359,6 +388,7 @@ class TargetTracker:
             "dropouts": self.dropouts,
             "failed_estimates": self.failed_estimates,
             "keyframes": len(self._keyframes),
+            "loop_closures": self.loop_closures,
         }
 
     # ----------------------------------------------------------------- updates
@@ -396,6 +426,7 @@ class TargetTracker:
             return self._coast(f"dropout: the scan has {count} points, fewer than {self.min_points}")
 
         calls_before = self.network_calls
+        self._loop_candidate = None
         try:
             reference, index, result = self._estimate(cloud, viewpoint)
             relative = validate_rotation(result.rotation, "estimated rotation")
@@ -424,6 +455,8 @@ class TargetTracker:
         if outcome.status == "accepted":
             reference.uses += 1
             self._last_keyframe = index
+            if self._loop_candidate is not None:
+                self._close_loop(self._loop_candidate)
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
                 self._center_estimator.add(relative, translation)
@@ -494,8 +527,45 @@ class TargetTracker:
             fitness = float(getattr(result, "fitness", 1.0))
             inside = (gate is None or deviation <= gate) and fitness >= self.min_fitness
             scored.append((inside, fitness if inside else -deviation, key, index, result))
+        if self.loop_closure and len(scored) > 1:
+            self._loop_candidate = self._find_loop(scored)
         _, _, key, index, result = max(scored, key=lambda item: (item[0], item[1]))
         return key, index, result
+
+    def _find_loop(self, scored: list) -> _LoopCandidate | None:
+        """A loop to close: the nearest candidate anchored and an open one, both fitting well inside the
+        gate (``scored`` is in order of nearness to the prediction)."""
+        inside, fitness, anchor, _, anchor_result = scored[0]
+        if not (anchor.anchored and inside and fitness >= self.keyframe_fitness):
+            return None
+        for inside, fitness, key, _, result in scored[1:]:
+            if not key.anchored and inside and fitness >= self.keyframe_fitness:
+                return _LoopCandidate(anchor, anchor_result, key, result)
+        return None
+
+    def _close_loop(self, loop: _LoopCandidate) -> None:
+        """Spread the open chain's drift, measured by ``loop``, over the open chain and anchor it."""
+        relative_open = validate_rotation(loop.open_result.rotation, "estimated rotation")
+        through_anchor = validate_rotation(loop.anchor_result.rotation, "estimated rotation") @ (
+            loop.anchor.orientation
+        )
+        # The open keyframe's orientation that makes its registration agree with the anchor's:
+        # relative_open @ corrected = through_anchor, written as a correction applied on the left.
+        drift = log_map(relative_open.T @ through_anchor @ loop.open_key.orientation.T)
+        chain = sorted((k for k in self._keyframes if not k.anchored), key=lambda k: k.sequence)
+        rank = 1 + chain.index(loop.open_key)
+        open_orientation = loop.open_key.orientation.copy()
+        for position, key in enumerate(chain, start=1):
+            # The first-order solution of the one-loop pose graph with equal links: each link takes an
+            # equal part of the loop's error; written on keyframe ``j`` that is the drift, rotated from
+            # the open keyframe's frame back to j's, times the share of the links up to j. (Spreading the
+            # drift vector itself, unrotated, made the middle of the chain worse: the part of the error
+            # off the spin axis turns with the object.)
+            share = min(1.0, position / rank)
+            to_key = key.orientation @ open_orientation.T
+            key.orientation = exp_map(share * (to_key @ drift)) @ key.orientation
+            key.anchored = True
+        self.loop_closures += 1
 
     def _provisional_guess(self) -> np.ndarray | None:
         """The rotation since the reset that the last held-back estimate implies for this step."""
@@ -533,7 +603,8 @@ class TargetTracker:
             self.other_estimates += 1
 
     def _add_keyframe(self, cloud: np.ndarray, orientation: np.ndarray) -> None:
-        self._keyframes.append(_Keyframe(cloud, orientation))
+        self._keyframe_sequence += 1
+        self._keyframes.append(_Keyframe(cloud, orientation, sequence=self._keyframe_sequence))
         self.keyframes_added += 1
         if len(self._keyframes) > self.max_keyframes:
             # Drop the least used keyframe after the first (the reset's, which anchors everything).
