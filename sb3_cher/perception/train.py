@@ -7,6 +7,12 @@ TensorBoard logs, periodic checkpoints (model, optimiser, scheduler, step and ge
 ``--resume`` make long runs restartable; the final weights go to ``OUTPUT/pose_estimator.pt`` in the
 format :meth:`PoseEstimator.pretrained` loads.
 
+``trainable: [classifier]`` trains the class head alone on top of frozen initial weights (head-only
+training): the frozen layers keep their weights, batch-norm statistics and eval mode, so every rotation
+the network outputs stays bitwise what it was, which the run checks on its unseen evaluation set before
+it writes the weights. ``P_c`` is then a fixed function of the pair, so ``head_pool_pairs`` pairs can be
+drawn and encoded once and each step's batch taken from that pool.
+
 Example::
 
     python -m sb3_cher.perception.train --config zoo_configs/pose_estimator.yml --seed 0 --output runs/pose
@@ -15,11 +21,14 @@ Example::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import pickle
 import platform
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +45,23 @@ from sb3_cher.perception.sampling import PairBatch, PairGenerator, RotationDistr
 from sb3_cher.perception.views import ViewConfig, ViewPairGenerator
 
 VIEWS = ("full_surface", "partial")
+#: :class:`TrainConfig` keys given as YAML lists and held as tuples.
+TUPLE_KEYS = ("noise_std", "rotation_weights", "rotation_max_deg", "named_test", "trainable", "init_exclude")
+#: The :class:`TrainConfig` keys that decide the pairs of a head-only pool (with the seed; the frozen
+#: weights' digest stands for the network that encodes them).
+POOL_KEYS = (
+    "head_pool_pairs",
+    "num_points",
+    "noise_std",
+    "rotation_weights",
+    "rotation_max_deg",
+    "n_random_train",
+    "n_random_test",
+    "named_test",
+    "views",
+    "view",
+    "partial_fraction",
+)
 
 
 @dataclass
@@ -72,6 +98,19 @@ class TrainConfig:
         first estimate; 2: also the correspondence branch alone; 3: also the identity).
     :param first_loss_weight: weight of the first estimate's geodesic loss next to the iterations'
         (iteration ``k`` of ``K`` weighs ``k / K``).
+    :param trainable: the parts of the network that train, by top-level name of
+        :class:`~sb3_cher.perception.pointnet.RelativeRotationNet` (``encoder``, ``descriptor``,
+        ``latent``, ``rotation_head``, ``classifier``, ...); the rest is frozen (no gradient, batch-norm
+        statistics and dropout as loaded). ``None``: everything trains. Needs ``init_weights``.
+        ``[classifier]`` is head-only training: only the cross-entropy term is computed, and the
+        rotation outputs of the initial weights are kept exactly.
+    :param init_exclude: parts (top-level names, as ``trainable``) that keep their fresh initial values
+        (seeded by the run's seed) instead of ``init_weights``' values, e.g. ``[classifier]`` to learn a
+        class head anew. Needs ``init_weights``.
+    :param head_pool_pairs: head-only training: draw this many pairs once, compute their ``P_c`` with
+        the frozen network once, and take each step's batch from that pool (0: fresh pairs every step,
+        one frozen forward pass per pair per step).
+    :param label_smoothing: label smoothing of the cross-entropy.
     """
 
     steps: int = 3000
@@ -99,6 +138,10 @@ class TrainConfig:
     init_weights: str | None = None
     refine_loss_starts: int = 2
     first_loss_weight: float = 0.5
+    trainable: tuple[str, ...] | None = None
+    init_exclude: tuple[str, ...] = ()
+    head_pool_pairs: int = 0
+    label_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
         if self.views not in VIEWS:
@@ -108,6 +151,40 @@ class TrainConfig:
         if not 0.0 <= self.partial_fraction <= 1.0:
             raise ValueError(f"partial_fraction must be in [0, 1], got {self.partial_fraction}")
         ViewConfig(**self.view)  # unknown or bad view keys fail here, not at the first batch
+        if self.trainable is not None:
+            names = self.trainable
+            if isinstance(names, str) or not names or not all(isinstance(n, str) for n in names):
+                raise ValueError(f"trainable must be a non-empty list of part names, got {names!r}")
+            if len(set(names)) != len(names):
+                raise ValueError(f"trainable names a part twice: {list(names)}")
+            if self.init_weights is None:
+                raise ValueError(
+                    "trainable freezes part of the network, which needs init_weights (freezing "
+                    "randomly initialised layers trains nothing useful)"
+                )
+        if isinstance(self.init_exclude, str) or not all(isinstance(n, str) for n in self.init_exclude):
+            raise ValueError(f"init_exclude must be a list of part names, got {self.init_exclude!r}")
+        if self.init_exclude and self.init_weights is None:
+            raise ValueError("init_exclude names parts not to copy from init_weights, which is not set")
+        if self.head_pool_pairs < 0:
+            raise ValueError(f"head_pool_pairs must be >= 0, got {self.head_pool_pairs}")
+        if self.head_pool_pairs > 0 and not self.head_only:
+            raise ValueError(
+                "head_pool_pairs needs head-only training (trainable: [classifier]): with any other part "
+                f"training, P_c changes every step; trainable is {self.trainable!r}"
+            )
+        if self.head_only and not self.classification_weight > 0:
+            raise ValueError(
+                "head-only training (trainable: [classifier]) needs classification_weight > 0, "
+                f"got {self.classification_weight}"
+            )
+        if not 0.0 <= self.label_smoothing < 1.0:
+            raise ValueError(f"label_smoothing must be in [0, 1), got {self.label_smoothing}")
+
+    @property
+    def head_only(self) -> bool:
+        """Whether only the classification head trains (the rotation path is frozen)."""
+        return self.trainable is not None and tuple(self.trainable) == ("classifier",)
 
     def pair_generator(self, objects: ObjectSet, noise_std, seed: int) -> PairGenerator | ViewPairGenerator:
         """The generator of training (or evaluation) pairs these settings describe."""
@@ -131,8 +208,8 @@ class TrainConfig:
         unknown = set(values) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown keys in {path}: {sorted(unknown)}")
-        for key in ("noise_std", "rotation_weights", "rotation_max_deg", "named_test"):
-            if key in values:
+        for key in TUPLE_KEYS:
+            if isinstance(values.get(key), list):  # anything else reaches the checks as it is
                 values[key] = tuple(values[key])
         return cls(**values)
 
@@ -171,12 +248,24 @@ def rotation_loss(
     return loss, errors.detach(), logits
 
 
+@contextmanager
+def eval_mode(model: torch.nn.Module) -> Iterator[None]:
+    """Eval mode inside the block; afterwards every module's own mode as it was (``model.train()`` would
+    put the frozen parts of a head-only run in training mode, where batch norm updates its statistics)."""
+    modes = [(module, module.training) for module in model.modules()]
+    model.eval()
+    try:
+        yield
+    finally:
+        for module, training in modes:
+            module.training = training
+
+
 @torch.no_grad()
 def evaluate(model: RelativeRotationNet, batch: PairBatch, with_classes: bool) -> dict[str, float]:
     """Median / p90 angular error (deg) and, if ``with_classes``, classification accuracy on ``batch``."""
-    was_training = model.training
-    model.eval()
-    rotation, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
+    with eval_mode(model):
+        rotation, logits, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
     errors = torch.rad2deg(
         geodesic_loss(rotation, torch.from_numpy(batch.rotation), reduction="none")
     ).numpy()
@@ -187,8 +276,106 @@ def evaluate(model: RelativeRotationNet, batch: PairBatch, with_classes: bool) -
     if with_classes and logits is not None:
         predicted = logits.argmax(dim=1).numpy()
         metrics["accuracy"] = float(np.mean(predicted == batch.class_id))
-    model.train(was_training)
     return metrics
+
+
+def network_parts(model: RelativeRotationNet) -> list[str]:
+    """Top-level names of ``model``'s parts, the names ``TrainConfig.trainable`` takes."""
+    modules = [name for name, _ in model.named_children()]
+    return modules + [name for name, _ in model.named_parameters(recurse=False)]
+
+
+def freeze_parts(model: RelativeRotationNet, trainable: tuple[str, ...] | None) -> list[str]:
+    """Stop the gradient of every part not in ``trainable``; return the frozen parts' names.
+
+    :raises ValueError: if ``trainable`` names a part the network does not have.
+    """
+    if trainable is None:
+        return []
+    parts = network_parts(model)
+    unknown = sorted(set(trainable) - set(parts))
+    if unknown:
+        raise ValueError(f"trainable names parts this network does not have: {unknown}; its parts: {parts}")
+    for name, parameter in model.named_parameters():
+        if name.split(".", 1)[0] not in trainable:
+            parameter.requires_grad_(False)
+    return [name for name in parts if name not in trainable]
+
+
+def set_training_mode(model: RelativeRotationNet, frozen: list[str]) -> None:
+    """Training mode for the parts that train; eval mode for the frozen ones, whose batch norm would
+    otherwise update its running statistics (and so change the rotation outputs) in every forward pass."""
+    model.train()
+    for name in frozen:
+        part = getattr(model, name)
+        if isinstance(part, torch.nn.Module):
+            part.eval()
+
+
+@torch.no_grad()
+def frozen_latent(model: RelativeRotationNet, batch: PairBatch) -> torch.Tensor:
+    """``P_c (B, latent)`` of ``batch``, the class head's input, without the refinement iterations (the
+    head does not need them). With the rotation path frozen in eval mode it is a fixed function of the
+    pair."""
+    _, _, latent, _ = model._matrices(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
+    return latent
+
+
+def encode_pairs(
+    model: RelativeRotationNet, generator: PairGenerator, count: int, chunk: int = 256
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(P_c (count, latent), class ids (count,))`` of ``count`` fresh pairs of ``generator``."""
+    latents, class_ids = [], []
+    for start in range(0, count, chunk):
+        batch = generator.sample(min(chunk, count - start))
+        latents.append(frozen_latent(model, batch))
+        class_ids.append(torch.from_numpy(batch.class_id))
+    return torch.cat(latents), torch.cat(class_ids)
+
+
+def _head_pool(
+    model: RelativeRotationNet, generator: PairGenerator, config: TrainConfig, seed: int, path: Path
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The head-only pool: read from ``path`` when a run with the same pairs and frozen weights wrote it
+    (a resumed run, or a rerun with other head settings), otherwise drawn from ``generator`` (fresh from
+    its seed) and written there."""
+    key = {name: value for name, value in config.to_dict().items() if name in POOL_KEYS}
+    key["seed"] = seed
+    key["frozen_weights_sha256"] = _frozen_digest(model)  # "pretrained" may name another file later
+    if path.is_file():
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+        if saved.get("key") == json.dumps(key, sort_keys=True):
+            print(f"head pool of {len(saved['class_id'])} pairs read from {path}", flush=True)
+            return saved["latent"], saved["class_id"]
+        print(f"{path} was drawn with other settings: drawing the pool again", flush=True)
+    latent, class_id = encode_pairs(model, generator, config.head_pool_pairs)
+    torch.save({"latent": latent, "class_id": class_id, "key": json.dumps(key, sort_keys=True)}, path)
+    return latent, class_id
+
+
+def _frozen_digest(model: RelativeRotationNet) -> str:
+    """SHA-256 of the weights and buffers outside the class head (what ``P_c`` depends on)."""
+    digest = hashlib.sha256()
+    for name, tensor in model.state_dict().items():
+        if not name.startswith("classifier."):
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+@torch.no_grad()
+def class_accuracy(model: RelativeRotationNet, latent: torch.Tensor, class_id: torch.Tensor) -> float:
+    """Accuracy of the class head (in eval mode) on encoded pairs."""
+    with eval_mode(model.classifier):
+        return float((model.classifier(latent).argmax(dim=1) == class_id).float().mean())
+
+
+@torch.no_grad()
+def network_rotations(model: RelativeRotationNet, batch: PairBatch) -> torch.Tensor:
+    """The network's output rotations ``(B, 3, 3)`` on ``batch`` in eval mode (inference)."""
+    with eval_mode(model):
+        rotation, _, _ = model(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
+    return rotation
 
 
 def train(
@@ -205,10 +392,13 @@ def train(
     )
     model_config = PointNetConfig.from_dict({**config.model, "num_classes": train_objects.num_classes})
     model = RelativeRotationNet(model_config)
+    frozen = freeze_parts(model, config.trainable)
     if config.init_weights is not None and resume is None:
-        _load_initial_weights(model, config.init_weights)
+        _load_initial_weights(model, config.init_weights, exclude=config.init_exclude)
     optimizer = torch.optim.Adam(
-        model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
+        [p for p in model.parameters() if p.requires_grad],
+        lr=config.learning_rate,
+        weight_decay=config.weight_decay,
     )
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
         optimizer, config.steps, eta_min=config.final_learning_rate
@@ -250,21 +440,53 @@ def train(
         )
         return path
 
-    model.train()
     start = time.time()
+    head_pool = rotations_before = None
+    eval_encoded: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+    if config.head_only:
+        set_training_mode(model, frozen)  # frozen parts in eval mode before any forward pass
+        rotations_before = network_rotations(model, eval_unseen)  # must come out the same at the end
+        if config.head_pool_pairs > 0:
+            # Drawn from a generator of its own (same seed stream, so a resumed run redraws the same pool).
+            pool_generator = config.pair_generator(train_objects, config.noise_std, seed)
+            head_pool = _head_pool(model, pool_generator, config, seed, output / "head_pool.pt")
+        eval_sets = {"heldout_sample_accuracy": eval_classes}
+        if config.views == "partial":  # the paper's setting too
+            rotations = RotationDistribution(config.rotation_weights, config.rotation_max_deg)
+            eval_sets["heldout_full_surface_accuracy"] = PairGenerator(
+                train_objects, rotations, config.num_points, 0.01, seed=30_000 + seed
+            ).sample(config.eval_pairs)
+        for name, batch in eval_sets.items():
+            eval_encoded[name] = (frozen_latent(model, batch), torch.from_numpy(batch.class_id))
+    set_training_mode(model, frozen)
     history: list[dict] = []
     from tqdm.auto import tqdm
 
     # a progress bar with ETA on stderr when it is a terminal; the JSON lines stay on stdout
     progress = tqdm(total=config.steps, initial=step, desc="train-pose", unit="step", disable=None)
     while step < config.steps:
-        batch = generator.sample(config.batch_size)
-        loss, errors, logits = rotation_loss(model, batch, config)
-        output_error = errors.mean()
-        class_loss = torch.zeros(())
-        if logits is not None and config.classification_weight > 0:
-            class_loss = F.cross_entropy(logits, torch.from_numpy(batch.class_id))
-            loss = loss + config.classification_weight * class_loss
+        if config.head_only:
+            if head_pool is not None:
+                index = torch.randint(len(head_pool[1]), (config.batch_size,))
+                latent, class_id = head_pool[0][index], head_pool[1][index]
+            else:
+                batch = generator.sample(config.batch_size)
+                latent, class_id = frozen_latent(model, batch), torch.from_numpy(batch.class_id)
+            class_loss = F.cross_entropy(
+                model.classifier(latent), class_id, label_smoothing=config.label_smoothing
+            )
+            loss = config.classification_weight * class_loss
+            output_error = None
+        else:
+            batch = generator.sample(config.batch_size)
+            loss, errors, logits = rotation_loss(model, batch, config)
+            output_error = errors.mean()
+            class_loss = torch.zeros(())
+            if logits is not None and config.classification_weight > 0:
+                class_loss = F.cross_entropy(
+                    logits, torch.from_numpy(batch.class_id), label_smoothing=config.label_smoothing
+                )
+                loss = loss + config.classification_weight * class_loss
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -272,38 +494,52 @@ def train(
         step += 1
         progress.update(1)
         if writer is not None and step % config.log_every == 0:
-            writer.add_scalar("train/geodesic_loss_deg", float(np.rad2deg(output_error.item())), step)
-            writer.add_scalar(
-                "train/rotation_loss", loss.item() - config.classification_weight * class_loss.item(), step
-            )
+            if output_error is not None:
+                writer.add_scalar("train/geodesic_loss_deg", float(np.rad2deg(output_error.item())), step)
+                rotation_part = loss.item() - config.classification_weight * class_loss.item()
+                writer.add_scalar("train/rotation_loss", rotation_part, step)
             writer.add_scalar("train/classification_loss", class_loss.item(), step)
             writer.add_scalar("train/learning_rate", scheduler.get_last_lr()[0], step)
         if step % config.eval_every == 0 or step == config.steps:
-            unseen = evaluate(model, eval_unseen, with_classes=False)
-            classes = evaluate(model, eval_classes, with_classes=True)
-            record = {
-                "step": step,
-                "elapsed_s": round(elapsed_before + time.time() - start, 1),
-                "unseen_median_deg": round(unseen["median_error_deg"], 3),
-                "unseen_p90_deg": round(unseen["p90_error_deg"], 3),
-                "train_objects_median_deg": round(classes["median_error_deg"], 3),
-                "heldout_sample_accuracy": round(classes.get("accuracy", float("nan")), 4),
-            }
+            record = {"step": step, "elapsed_s": round(elapsed_before + time.time() - start, 1)}
+            if config.head_only:  # the rotation path is frozen: only the head's accuracy moves
+                for name, (latent, class_id) in eval_encoded.items():
+                    record[name] = round(class_accuracy(model, latent, class_id), 4)
+            else:
+                unseen = evaluate(model, eval_unseen, with_classes=False)
+                classes = evaluate(model, eval_classes, with_classes=True)
+                record |= {
+                    "unseen_median_deg": round(unseen["median_error_deg"], 3),
+                    "unseen_p90_deg": round(unseen["p90_error_deg"], 3),
+                    "train_objects_median_deg": round(classes["median_error_deg"], 3),
+                    "heldout_sample_accuracy": round(classes.get("accuracy", float("nan")), 4),
+                }
+                progress.set_postfix(unseen_median_deg=record["unseen_median_deg"], refresh=False)
             history.append(record)
-            progress.set_postfix(unseen_median_deg=record["unseen_median_deg"], refresh=False)
             with progress.external_write_mode():  # the bar steps aside for the line
                 print(json.dumps(record), flush=True)
             if writer is not None:
-                writer.add_scalar("eval/unseen_median_error_deg", unseen["median_error_deg"], step)
-                writer.add_scalar("eval/unseen_p90_error_deg", unseen["p90_error_deg"], step)
-                writer.add_scalar("eval/train_objects_median_error_deg", classes["median_error_deg"], step)
-                if "accuracy" in classes:
-                    writer.add_scalar("eval/heldout_sample_accuracy", classes["accuracy"], step)
+                for name, value in record.items():
+                    if name not in ("step", "elapsed_s"):
+                        writer.add_scalar(f"eval/{name}", value, step)
         if step % config.checkpoint_every == 0 or step == config.steps:
             save_checkpoint()
     progress.close()
     if writer is not None:
         writer.close()
+    extra: dict = {}
+    if config.head_only:
+        unchanged = torch.equal(rotations_before, network_rotations(model, eval_unseen))
+        if not unchanged:
+            raise RuntimeError(
+                "head-only training changed the network's rotation outputs on the unseen evaluation set; "
+                "the weights were not written"
+            )
+        extra = {
+            "trainable": list(config.trainable),
+            "frozen": frozen,
+            "rotation_outputs_unchanged_on_pairs": len(eval_unseen.class_id),
+        }
     weights = _write_weights(
         output,
         model,
@@ -314,15 +550,23 @@ def train(
         steps=step,
         wall_time_s=round(elapsed_before + time.time() - start, 1),
         machine=f"{platform.machine()} {platform.processor() or ''} torch {torch.__version__}".strip(),
+        **extra,
     )
     (output / "history.json").write_text(json.dumps(history, indent=1))
     print(f"saved {weights}")
     return weights
 
 
-def _load_initial_weights(model: RelativeRotationNet, source: str) -> None:
+def _load_initial_weights(model: RelativeRotationNet, source: str, exclude: tuple[str, ...] = ()) -> None:
     """Copy every parameter of ``source`` (a weights file, or ``"pretrained"``) whose name and shape
-    match; report what was left at its initial value."""
+    match, except those of the parts in ``exclude``; report what was left at its initial value.
+
+    :raises ValueError: if ``exclude`` names a part the network does not have.
+    """
+    parts = network_parts(model)
+    unknown = sorted(set(exclude) - set(parts))
+    if unknown:
+        raise ValueError(f"init_exclude names parts the network does not have: {unknown}; its parts: {parts}")
     from sb3_cher.perception.estimator import pretrained_weights_path, read_weights_payload
 
     if source == "pretrained":
@@ -333,7 +577,11 @@ def _load_initial_weights(model: RelativeRotationNet, source: str) -> None:
         path = Path(source)
     payload = read_weights_payload(path)  # checked: digest of a shipped file, format, finite weights
     own = model.state_dict()
-    loaded = {k: v for k, v in payload["state_dict"].items() if k in own and own[k].shape == v.shape}
+    loaded = {
+        k: v
+        for k, v in payload["state_dict"].items()
+        if k in own and own[k].shape == v.shape and k.split(".", 1)[0] not in exclude
+    }
     model.load_state_dict(loaded, strict=False)
     fresh = sorted(set(own) - set(loaded))
     print(json.dumps({"init_weights": str(path), "loaded": len(loaded), "initial": fresh}), flush=True)
@@ -359,8 +607,9 @@ def export_checkpoint(checkpoint_path: Path, output: Path) -> Path:
     """Write ``OUTPUT/pose_estimator.pt`` from a training checkpoint (e.g. of an interrupted run)."""
     checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
     values = dict(checkpoint["config"])
-    for key in ("noise_std", "rotation_weights", "rotation_max_deg", "named_test"):
-        values[key] = tuple(values[key])
+    for key in TUPLE_KEYS:
+        if values.get(key) is not None:
+            values[key] = tuple(values[key])
     config = TrainConfig(**values)
     train_objects, test_objects = default_object_split(
         config.n_random_train, config.n_random_test, config.named_test
