@@ -196,10 +196,24 @@ def test_claims_are_measured_both_ways():
         "cher_p1": _row(0.012, 0.014, 134.0),
         "cher_p05": _row(0.014, 0.015, 131.0),
     }
-    assert all("**holds**" in line for line in check_claims(good))
+    # Without the seeds a comparison of two learned rows is one value each: never resolved.
+    lines = check_claims(good)
+    assert "**holds**" in lines[0] and all("not resolved" in line for line in lines[1:4])
+    assert "falls monotonically" not in lines[4]  # lambda_p 0, 0.5, 1: 135, 131, 134
+    seeds = {
+        "her_rc": [_row(0.30, 0.40, 40.0), _row(0.32, 0.38, 42.0), _row(0.31, 0.39, 41.0)],
+        "cher_p05": [_row(0.014, 0.015, 131.0), _row(0.013, 0.016, 130.0), _row(0.015, 0.014, 132.0)],
+        "cher_p0": [_row(0.012, 0.014, 135.0), _row(0.013, 0.013, 136.0), _row(0.012, 0.015, 134.0)],
+    }
+    lines = check_claims(good, seeds)
+    assert "HER-R+C is less accurate" in lines[1] and "**holds**" in lines[1]
+    assert "HER-R+C has a higher cost" in lines[2] and "**does not hold**" in lines[2]  # lower, by far
+    assert "**holds**" in lines[3]  # 131 +- 1 against 135 +- 1
+    close = dict(seeds, cher_p0=[_row(0.012, 0.014, c) for c in (129.0, 133.0, 131.5)])
+    assert "not resolved" in check_claims(good, close)[3]
     bad = dict(good, sac_d=_row(0.01, 0.01, 5.0), cher_p05=_row(0.014, 0.015, 140.0))
-    lines = check_claims(bad)
-    assert "does not hold" in lines[0] and "does not hold" in lines[2]
+    lines = check_claims(bad, dict(seeds, cher_p05=[_row(0.014, 0.015, c) for c in (140.0, 141.0, 139.0)]))
+    assert "does not hold" in lines[0] and "does not hold" in lines[3]
 
 
 # --- runs: training, caching, failure reporting and the reports (one batch of tiny runs) -----------
@@ -310,6 +324,16 @@ def test_table1_and_fig3_report_the_finished_runs(tiny_runs, tmp_path):
     rows = json.loads((tmp_path / "t1" / "table1.json").read_text())["rows"]
     assert rows["cher_p05"]["seeds"] == 1 and np.isfinite(rows["cher_p05"]["e1_mean"])
     assert (tmp_path / "t1" / "table1.png").stat().st_size > 0
+    # The page written again from the JSON alone: the same table, the original command, a line saying so.
+    again = tmp_path / "t1_again"
+    assert table1.main(["--report-from", str(tmp_path / "t1" / "table1.json"), "--output", str(again)]) == 0
+    table = [line for line in text.splitlines() if line.startswith("| ")]
+    text_again = (again / "table1.md").read_text()
+    assert table == [line for line in text_again.splitlines() if line.startswith("| ")]
+    assert "seeds 0..0" in text_again and "written again from that run's `table1.json`" in text_again
+    assert json.loads((again / "table1.json").read_text())["rows"] == rows
+    with pytest.raises(FileNotFoundError, match="report-from"):
+        table1.main(["--report-from", str(tmp_path / "missing.json"), "--output", str(again)])
     assert fig3.main([*common, "--output", str(tmp_path / "f3")]) == 0
     assert (tmp_path / "f3" / "fig3.png").stat().st_size > 0
     assert "Wang's method" in (tmp_path / "f3" / "fig3.csv").read_text()

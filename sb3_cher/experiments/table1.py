@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,6 @@ from sb3_cher.experiments.common import (
     failed_lines,
     mean_std,
     output_dir,
-    page_header,
     provenance,
     train_algorithms,
 )
@@ -110,8 +110,59 @@ def _paper_cells(label: str) -> tuple[str, str, str]:
     return f"{e1:.3f} ± {e1s:.3f}", f"{e2:.3f} ± {e2s:.3f}", cost
 
 
-def check_claims(rows: dict[str, dict[str, float]]) -> list[str]:
-    """The paper's Table 1 claims, each checked on ``rows`` (keyed by algorithm key)."""
+#: The CHER-P rows of the penalty sweep, by their penalty coefficient lambda_p.
+PENALTY_SWEEP = {"cher_p0": 0.0, "cher_p05": 0.5, "cher_p1": 1.0}
+
+
+def _seed_values(
+    key: str, rows: dict[str, dict[str, float]], per_seed: dict[str, list[dict]] | None, metric: str
+) -> np.ndarray:
+    """Each seed's value of ``metric`` for row ``key``: ``"error"`` (the larger arm's mean final
+    error) or ``"cost"``; from the row's mean alone when the seeds are not given."""
+    seeds = (per_seed or {}).get(key) or []
+    if not seeds:
+        row = rows[key]
+        return np.array([max_error(row) if metric == "error" else row["cost_mean"]])
+    if metric == "error":
+        return np.array([max_error(s) for s in seeds])
+    return np.array([s["cost_mean"] for s in seeds])
+
+
+def compare(a: np.ndarray, b: np.ndarray) -> tuple[float, float, str]:
+    """``a - b``, its standard error over the seeds (Welch), and ``"greater"``, ``"smaller"`` or
+    ``"not resolved"`` (the difference within twice its standard error, or one seed each)."""
+    difference = float(np.mean(a) - np.mean(b))
+    if len(a) < 2 or len(b) < 2:
+        return difference, float("nan"), "not resolved"
+    se = float(np.sqrt(np.var(a, ddof=1) / len(a) + np.var(b, ddof=1) / len(b)))
+    if abs(difference) <= 2 * se:
+        return difference, se, "not resolved"
+    return difference, se, "greater" if difference > 0 else "smaller"
+
+
+def _spread(values: np.ndarray, digits: int) -> str:
+    std = float(np.std(values)) if len(values) > 1 else float("nan")
+    return (
+        f"{np.mean(values):.{digits}f} ± {std:.{digits}f}"
+        if len(values) > 1
+        else f"{np.mean(values):.{digits}f}"
+    )
+
+
+def _verdict(outcome: str, wanted: str) -> str:
+    if outcome == "not resolved":
+        return "not resolved at these seeds (the difference is within twice its standard error)"
+    return "holds" if outcome == wanted else "does not hold"
+
+
+def check_claims(
+    rows: dict[str, dict[str, float]], per_seed: dict[str, list[dict]] | None = None
+) -> list[str]:
+    """The paper's Table 1 claims, each checked on ``rows`` (keyed by algorithm key).
+
+    Comparisons between two learned rows are judged on the seeds (``per_seed``, each seed's test
+    statistics): a difference counts only beyond twice its standard error; without the seeds, on the
+    rows' means (one value each: never resolved)."""
     lines = []
     cher_keys = [k for k in ("cher_l", "cher_p0", "cher_p1", "cher_p05") if k in rows]
     dense_keys = [k for k in ("wu_ddpg", "wang_ppo", "sac_d") if k in rows]
@@ -125,24 +176,69 @@ def check_claims(rows: dict[str, dict[str, float]]) -> list[str]:
             + ", ".join(f"{k} {max_error(rows[k]):.4f}" for k in cher_keys + dense_keys)
             + " m)"
         )
+
+    def pair(key: str, other: str, metric: str, wanted: str, claim: str, digits: int) -> str:
+        a, b = _seed_values(key, rows, per_seed, metric), _seed_values(other, rows, per_seed, metric)
+        difference, se, outcome = compare(a, b)
+        unit = " m" if metric == "error" else ""
+        return (
+            f"- {claim}: **{_verdict(outcome, wanted)}** ({metric}, mean ± std over {len(a)} and {len(b)} "
+            f"seed(s): {_spread(a, digits)} vs {_spread(b, digits)}{unit}; "
+            f"difference {difference:+.{digits}f}"
+            + (f" ± {se:.{digits}f} (standard error)" if np.isfinite(se) else "")
+            + ")"
+        )
+
     if "her_rc" in rows and REFERENCE_KEY in rows:
-        her, ref = rows["her_rc"], rows[REFERENCE_KEY]
-        holds = max_error(her) > max_error(ref) or her["cost_mean"] > ref["cost_mean"]
+        # Both axes, each on its own: "worse on cost or accuracy" passed on one axis while the other
+        # went the opposite way.
         lines.append(
-            "- HER-R+C is worse than CHER-P (λp=0.5) on cost or accuracy: "
-            f"**{'holds' if holds else 'does not hold'}** "
-            f"(error {max_error(her):.4f} vs {max_error(ref):.4f} m, cost {her['cost_mean']:.3f} vs "
-            f"{ref['cost_mean']:.3f})"
+            pair(
+                "her_rc",
+                REFERENCE_KEY,
+                "error",
+                "greater",
+                "HER-R+C is less accurate than CHER-P (λp=0.5) (paper: 0.371 vs 0.015 m)",
+                4,
+            )
+        )
+        lines.append(
+            pair(
+                "her_rc",
+                REFERENCE_KEY,
+                "cost",
+                "greater",
+                "HER-R+C has a higher cost than CHER-P (λp=0.5) "
+                "(paper: 40.46 at 0.37 m error, not a valid cost, vs 131.84)",
+                3,
+            )
         )
     if "cher_p0" in rows and REFERENCE_KEY in rows:
         p0, ref = rows["cher_p0"], rows[REFERENCE_KEY]
         comparable = max(max_error(p0), max_error(ref)) <= SUCCESS_DISTANCE
-        holds = comparable and ref["cost_mean"] < p0["cost_mean"]
+        line = pair(
+            REFERENCE_KEY,
+            "cher_p0",
+            "cost",
+            "smaller",
+            "CHER-P λp=0.5 has a lower cost than λp=0 (paper: 131.84 vs 135.44)",
+            3,
+        )
+        if not comparable:
+            line = line.replace("**holds**", "**does not hold** (an error above the success radius)")
+        lines.append(line)
+    sweep = [k for k in PENALTY_SWEEP if k in rows]
+    if len(sweep) >= 2:
+        front = sorted(sweep, key=lambda k: PENALTY_SWEEP[k])
+        costs = [rows[k]["cost_mean"] for k in front]
         lines.append(
-            "- CHER-P λp=0.5 has a lower cost than λp=0 at comparable accuracy "
-            f"(both <= {SUCCESS_DISTANCE} m): **{'holds' if holds else 'does not hold'}** "
-            f"(cost {ref['cost_mean']:.3f} vs {p0['cost_mean']:.3f}; "
-            f"error {max_error(ref):.4f} vs {max_error(p0):.4f} m)"
+            "- Cost against accuracy over the penalty λp (mean over seeds): "
+            + "; ".join(
+                f"λp={PENALTY_SWEEP[k]:g}: cost {rows[k]['cost_mean']:.3f}, error {max_error(rows[k]):.4f} m"
+                for k in front
+            )
+            + f". The cost {'falls' if all(np.diff(costs) < 0) else 'does not fall'} monotonically with λp"
+            + " (the paper's λp=1 row has a higher cost than its λp=0.5 row: 134.87 vs 131.84)."
         )
     return lines
 
@@ -195,11 +291,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = experiment_parser("table1", __doc__)
     add_training_arguments(parser)
     parser.add_argument("--no-model-based", action="store_true", help="leave out the model-based rows")
+    parser.add_argument(
+        "--report-from",
+        metavar="TABLE1_JSON",
+        help="write the page again from an earlier run's table1.json (its rows and seeds, the claims "
+        "checked by this version): no training, no evaluation",
+    )
     return parser
 
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
+    if args.report_from:
+        return report_from(Path(args.report_from), output_dir(args), argv)
     algorithms, budget, outcomes = train_algorithms(args)
     out = output_dir(args)
     details = budget_details(budget, outcomes, args.test_seed, args.quick)
@@ -232,9 +336,60 @@ def main(argv: list[str]) -> int:
             rows[controller.key] = {k: v for k, v in result.items() if k != "stats"}
             rows[controller.key]["seeds"] = float("nan")
             labels[controller.key], kinds[controller.key] = controller.label, "model-based"
+    notes += failed_lines(outcomes)
+    failed = [{"label": o.spec.label, "seed": o.spec.seed, **o.record} for o in outcomes if not o.ok]
+    table = Table1(task.eval_env, rows, labels, kinds, per_seed, failed)
+    header = provenance("table1", argv, details)
+    write_page(
+        table, header, notes, out, f"`{args.log_dir}` (each with its `spec.json`, `config.yml`, `train.log`)"
+    )
+    return 0 if all(o.ok for o in outcomes) else 1
 
-    title = f"Table 1 on {task.eval_env}"
-    lines = page_header(title, "table1.png", "Table 1", "table1", argv, details)
+
+@dataclass
+class Table1:
+    """One Table 1: rows keyed by algorithm key, each seed's statistics, the failed runs."""
+
+    env: str
+    rows: dict[str, dict[str, float]]
+    labels: dict[str, str]
+    kinds: dict[str, str]
+    per_seed: dict[str, list[dict[str, Any]]]
+    failed: list[dict[str, Any]]
+
+
+def report_from(path: Path, out: Path, argv: Sequence[str]) -> int:
+    """Write the page of an earlier run again from its ``table1.json``, with this version's checks."""
+    if not path.is_file():
+        raise FileNotFoundError(f"--report-from: no such file {path}")
+    record = json.loads(path.read_text())
+    missing = [key for key in ("env", "provenance", "rows", "per_seed") if key not in record]
+    if missing:
+        raise ValueError(f"--report-from: {path} is not a table1.json (missing {missing})")
+    rows = {
+        k: {m: v for m, v in row.items() if m not in ("label", "kind")} for k, row in record["rows"].items()
+    }
+    labels = {k: row["label"] for k, row in record["rows"].items()}
+    kinds = {k: row["kind"] for k, row in record["rows"].items()}
+    table = Table1(record["env"], rows, labels, kinds, record["per_seed"], record.get("failed", []))
+    now = provenance("table1", argv, {})[:2]
+    header = [
+        *record["provenance"],
+        f"Page written again from that run's `table1.json` (no training, no evaluation; the claims checked "
+        f"by this version) with {now[0][len('Command: ') :].strip()}; {now[1].split(';')[0]}.  ",
+    ]
+    notes = [""] + [
+        f"- {f['label']}, seed {f['seed']}: failed (left out of the statistics)." for f in table.failed
+    ]
+    write_page(table, header, notes if table.failed else [], out, "as in the original run")
+    return 0
+
+
+def write_page(table: Table1, header: list[str], notes: list[str], out: Path, run_folders: str) -> None:
+    """``table1.md``, ``table1.json`` and ``table1.png`` of ``table`` in ``out``."""
+    rows, labels, kinds = table.rows, table.labels, table.kinds
+    title = f"Table 1 on {table.env}"
+    lines = [f"# {title}", "", "![Table 1](table1.png)", "", *header]
     lines += [
         "",
         "Final errors e1, e2 (m) and episodic cost (Eq. 8, sum of c_t) of the final model on the test "
@@ -259,42 +414,26 @@ def main(argv: list[str]) -> int:
         )
     if "jacobian" in rows:
         lines += ["", "The model-based row is one deterministic controller: its ± is over test episodes."]
-    if notes:
-        lines += ["", *notes]
-    lines += failed_lines(outcomes)
-    claims = check_claims(rows)
+    lines += notes
+    claims = check_claims(rows, table.per_seed)
     if claims:
         lines += ["", "## The paper's claims, measured here", "", *claims]
-    lines += [
-        "",
-        "Plot: `table1.png`; every seed's statistics: `table1.json`; run folders: "
-        f"`{args.log_dir}` (each with its `spec.json`, `config.yml`, `train.log`).",
-    ]
+    lines += ["", f"Plot: `table1.png`; every seed's statistics: `table1.json`; run folders: {run_folders}."]
+    out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text("\n".join(lines) + "\n")
-    (out / "table1.json").write_text(
-        json.dumps(
-            {
-                "env": task.eval_env,
-                "provenance": provenance("table1", argv, details),
-                "rows": {k: {"label": labels[k], "kind": kinds[k], **rows[k]} for k in rows},
-                "per_seed": per_seed,
-                "failed": [
-                    {"label": o.spec.label, "seed": o.spec.seed, **o.record} for o in outcomes if not o.ok
-                ],
-                "paper": PAPER_TABLE1,
-            },
-            indent=2,
-        )
-    )
+    record = {
+        "env": table.env,
+        "provenance": header,
+        "rows": {k: {"label": labels[k], "kind": kinds[k], **rows[k]} for k in rows},
+        "per_seed": table.per_seed,
+        "failed": table.failed,
+        "paper": PAPER_TABLE1,
+    }
+    (out / "table1.json").write_text(json.dumps(record, indent=2))
     if rows:
-        plot(
-            rows,
-            labels,
-            out / "table1.png",
-            f"Table 1 on {task.eval_env} ({details['Budget']})",
-        )
+        budget = next((line for line in header if line.startswith("Budget:")), "").removeprefix("Budget: ")
+        plot(rows, labels, out / "table1.png", f"{title} ({budget.strip()})")
     print("\n".join(lines))
-    return 0 if all(o.ok for o in outcomes) else 1
 
 
 def _kind(algorithm: Algorithm) -> str:
