@@ -13,6 +13,7 @@ from sb3_cher.perception.objects import default_object_split
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution
 from sb3_cher.perception.train import TrainConfig, train_pose_main
 from sb3_cher.perception.views import ViewPairGenerator
+from sb3_cher.zoo_configs import config_path
 
 TINY = {
     "batch_size": 8,
@@ -133,5 +134,5 @@ def test_bad_head_only_settings_are_refused(tmp_path, values, message):
 
 
 def test_the_committed_head_config_is_head_only():
-    config = TrainConfig.from_yaml("zoo_configs/pose_estimator_head.yml")
+    config = TrainConfig.from_yaml(config_path("pose_estimator_head.yml"))
     assert config.head_only and config.head_pool_pairs > 0 and config.init_weights is not None
