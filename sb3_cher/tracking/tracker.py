@@ -517,30 +517,63 @@ class TargetTracker:
         """Register ``cloud`` against each candidate keyframe from the prediction: the best fit among
         those within the gate, or the one nearest the prediction when none is (the predictor's gate then
         rejects it)."""
-        scored = []
-        for key, index in candidates:
-            result = self._register(
-                self.local_estimator, key, cloud, predicted @ key.orientation.T, viewpoint
-            )
-            estimated = validate_rotation(result.rotation, "estimated rotation") @ key.orientation
-            deviation = np.degrees(_angle(estimated, predicted))
-            fitness = float(getattr(result, "fitness", 1.0))
-            inside = (gate is None or deviation <= gate) and fitness >= self.min_fitness
-            scored.append((inside, fitness if inside else -deviation, key, index, result))
-        if self.loop_closure and len(scored) > 1:
-            self._loop_candidate = self._find_loop(scored)
+        scored = [self._score(key, index, cloud, predicted, viewpoint, gate) for key, index in candidates]
+        if self.loop_closure:
+            self._loop_candidate = self._find_loop(scored, cloud, predicted, viewpoint, gate)
         _, _, key, index, result = max(scored, key=lambda item: (item[0], item[1]))
         return key, index, result
 
-    def _find_loop(self, scored: list) -> _LoopCandidate | None:
-        """A loop to close: the nearest candidate anchored and an open one, both fitting well inside the
-        gate (``scored`` is in order of nearness to the prediction)."""
+    def _score(
+        self,
+        key: _Keyframe,
+        index: int,
+        cloud: np.ndarray,
+        predicted: np.ndarray,
+        viewpoint: np.ndarray | None,
+        gate: float | None,
+    ) -> tuple[bool, float, _Keyframe, int, Any]:
+        """Register ``cloud`` against ``key`` from the prediction: ``(inside the gate and fitting, the
+        fitness if so or minus the deviation from the prediction, key, index, result)``."""
+        result = self._register(self.local_estimator, key, cloud, predicted @ key.orientation.T, viewpoint)
+        estimated = validate_rotation(result.rotation, "estimated rotation") @ key.orientation
+        deviation = np.degrees(_angle(estimated, predicted))
+        fitness = float(getattr(result, "fitness", 1.0))
+        inside = (gate is None or deviation <= gate) and fitness >= self.min_fitness
+        return inside, fitness if inside else -deviation, key, index, result
+
+    def _find_loop(
+        self,
+        scored: list,
+        cloud: np.ndarray,
+        predicted: np.ndarray,
+        viewpoint: np.ndarray | None,
+        gate: float | None,
+    ) -> _LoopCandidate | None:
+        """A loop to close: the candidate nearest the prediction is anchored, and the scan fits both it
+        and the open chain's newest keyframe (the chain's end, which carries all of its drift) well
+        inside the gate. ``scored`` is in order of nearness to the prediction.
+
+        Only the newest open keyframe closes the loop, and only within twice ``keyframe_spacing_deg``
+        of the prediction: another open keyframe among the candidates can be the one just past the
+        anchor, registered across 50 deg or more, whose own error then passes for the chain's drift
+        (measured on the demo's satellite at 3 rad/s, seed 0: the chain moved from 0.3-1.3 deg to
+        2.6-3.0 deg off the truth)."""
         inside, fitness, anchor, _, anchor_result = scored[0]
         if not (anchor.anchored and inside and fitness >= self.keyframe_fitness):
             return None
-        for inside, fitness, key, _, result in scored[1:]:
-            if not key.anchored and inside and fitness >= self.keyframe_fitness:
-                return _LoopCandidate(anchor, anchor_result, key, result)
+        open_keys = [k for k in self._keyframes if not k.anchored]
+        if not open_keys:
+            return None
+        newest = max(open_keys, key=lambda k: k.sequence)
+        if _angle(newest.orientation, predicted) > 2 * self.keyframe_spacing:
+            return None
+        entry = next((item for item in scored if item[2] is newest), None)
+        if entry is None:  # not among the candidates: one more registration, at the closing step only
+            index = next(i for i, k in enumerate(self._keyframes) if k is newest)
+            entry = self._score(newest, index, cloud, predicted, viewpoint, gate)
+        inside, fitness, _, _, result = entry
+        if inside and fitness >= self.keyframe_fitness:
+            return _LoopCandidate(anchor, anchor_result, newest, result)
         return None
 
     def _close_loop(self, loop: _LoopCandidate) -> None:
