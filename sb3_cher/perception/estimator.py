@@ -441,6 +441,10 @@ class PoseEstimator:
         ``config`` (the hybrid's fast :attr:`refinement_config` if ``None``): ``(rotations (B, 3, 3),
         fitness (B,), inlier RMSE (B,))``, each group of equally sized pairs in one
         :func:`batched_symmetric_icp` call."""
+        if len(pairs) == 1:  # one pair (batch 1): straight to the kernel, no grouping and stacking
+            (a, b), start = pairs[0], None if init is None else init[0]
+            result = symmetric_icp_pair(a, b, start, config or self.refinement_config)
+            return result.rotation[None], np.array([result.fitness]), np.array([result.inlier_rmse])
         rotation = np.empty((len(pairs), 3, 3))
         fitness, rmse = np.empty(len(pairs)), np.empty(len(pairs))
         groups: dict[tuple[int, int], list[int]] = {}

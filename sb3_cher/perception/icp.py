@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_cher.perception.kernels import batched_symmetric_icp_kernel
+from sb3_cher.perception.kernels import batched_symmetric_icp_kernel, symmetric_icp_kernel
 from sb3_cher.perception.preprocess import estimate_normals, to_open3d
 
 
@@ -331,7 +331,19 @@ def symmetric_icp_pair(
     a, b = np.asarray(cloud_a), np.asarray(cloud_b)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
         raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
-    start = None if init is None else np.asarray(init, dtype=np.float64)[None, :3, :3]
-    shift = None if init_translation is None else np.asarray(init_translation, dtype=np.float64)[None]
-    rotation, translation, fitness, rmse = batched_symmetric_icp(a[None], b[None], start, config, shift)
-    return RegistrationResult(rotation[0], translation[0], float(fitness[0]), float(rmse[0]))
+    config = config or SymmetricICPConfig()
+    start = np.eye(3) if init is None else np.ascontiguousarray(np.asarray(init, dtype=np.float64)[:3, :3])
+    shift = np.full(3, np.nan)
+    if init_translation is not None:
+        shift = np.ascontiguousarray(np.asarray(init_translation, dtype=np.float64).reshape(3))
+    # The kernel the batched call runs per pair, called directly: at batch 1 the batch's stacking and
+    # broadcasting cost a quarter of the registration.
+    rotation, translation, fitness, rmse = symmetric_icp_kernel(
+        *_split_clouds(a, b),
+        start,
+        shift,
+        _stages(config),
+        int(config.max_iterations),
+        float(config.tolerance),
+    )
+    return RegistrationResult(rotation, translation, float(fitness), float(rmse))

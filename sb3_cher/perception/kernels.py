@@ -28,28 +28,32 @@ _jit = numba.njit(cache=True, nogil=True)
 @_jit
 def _rodrigues_left(update: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> None:
     """Apply the small rotation ``exp([update[:3]]x)`` and translation ``update[3:]`` on the left of the
-    pose ``(rotation, translation)``, in place: ``R <- dR R``, ``t <- dR t + dt``."""
+    pose ``(rotation, translation)``, in place: ``R <- dR R``, ``t <- dR t + dt`` (scalar arithmetic:
+    no temporary arrays, no BLAS call for the 3 x 3 products)."""
     x, y, z = update[0], update[1], update[2]
     angle = math.sqrt(x * x + y * y + z * z)
-    delta = np.eye(3)
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     if angle >= 1e-12:
         s, c = math.sin(angle), 1.0 - math.cos(angle)
         x, y, z = x / angle, y / angle, z / angle
-        delta[0, 0] = 1.0 - c * (y * y + z * z)
-        delta[0, 1] = -s * z + c * x * y
-        delta[0, 2] = s * y + c * x * z
-        delta[1, 0] = s * z + c * x * y
-        delta[1, 1] = 1.0 - c * (x * x + z * z)
-        delta[1, 2] = -s * x + c * y * z
-        delta[2, 0] = -s * y + c * x * z
-        delta[2, 1] = s * x + c * y * z
-        delta[2, 2] = 1.0 - c * (x * x + y * y)
-    new_rotation = delta @ rotation
-    new_translation = delta @ translation
-    for r in range(3):
-        translation[r] = new_translation[r] + update[3 + r]
-        for col in range(3):
-            rotation[r, col] = new_rotation[r, col]
+        d00 = 1.0 - c * (y * y + z * z)
+        d01 = -s * z + c * x * y
+        d02 = s * y + c * x * z
+        d10 = s * z + c * x * y
+        d11 = 1.0 - c * (x * x + z * z)
+        d12 = -s * x + c * y * z
+        d20 = -s * y + c * x * z
+        d21 = s * x + c * y * z
+        d22 = 1.0 - c * (x * x + y * y)
+    for col in range(3):
+        r0, r1, r2 = rotation[0, col], rotation[1, col], rotation[2, col]
+        rotation[0, col] = d00 * r0 + d01 * r1 + d02 * r2
+        rotation[1, col] = d10 * r0 + d11 * r1 + d12 * r2
+        rotation[2, col] = d20 * r0 + d21 * r1 + d22 * r2
+    t0, t1, t2 = translation[0], translation[1], translation[2]
+    translation[0] = d00 * t0 + d01 * t1 + d02 * t2 + update[3]
+    translation[1] = d10 * t0 + d11 * t1 + d12 * t2 + update[4]
+    translation[2] = d20 * t0 + d21 * t1 + d22 * t2 + update[5]
 
 
 @_jit
@@ -130,13 +134,69 @@ def _match(
 
 
 @_jit
-def _set_row(rows: np.ndarray, r: int, lever: np.ndarray, normal: np.ndarray, residual: float) -> None:
-    """Row ``r`` of the stacked system ``[J | r]``: ``J = [lever x normal, normal]``."""
-    rows[r, 0] = lever[1] * normal[2] - lever[2] * normal[1]
-    rows[r, 1] = lever[2] * normal[0] - lever[0] * normal[2]
-    rows[r, 2] = lever[0] * normal[1] - lever[1] * normal[0]
-    rows[r, 3], rows[r, 4], rows[r, 5] = normal[0], normal[1], normal[2]
-    rows[r, 6] = residual
+def _add_row(system: np.ndarray, lever: np.ndarray, normal: np.ndarray, residual: float) -> None:
+    """Add the row ``[J | r]`` with ``J = [lever x normal, normal]`` to the upper triangle of the
+    normal equations ``system`` ``(6, 7)``: ``[J^T J | J^T r]`` (scalars: no temporary array)."""
+    j0 = lever[1] * normal[2] - lever[2] * normal[1]
+    j1 = lever[2] * normal[0] - lever[0] * normal[2]
+    j2 = lever[0] * normal[1] - lever[1] * normal[0]
+    j3, j4, j5 = normal[0], normal[1], normal[2]
+    system[0, 0] += j0 * j0
+    system[0, 1] += j0 * j1
+    system[0, 2] += j0 * j2
+    system[0, 3] += j0 * j3
+    system[0, 4] += j0 * j4
+    system[0, 5] += j0 * j5
+    system[0, 6] += j0 * residual
+    system[1, 1] += j1 * j1
+    system[1, 2] += j1 * j2
+    system[1, 3] += j1 * j3
+    system[1, 4] += j1 * j4
+    system[1, 5] += j1 * j5
+    system[1, 6] += j1 * residual
+    system[2, 2] += j2 * j2
+    system[2, 3] += j2 * j3
+    system[2, 4] += j2 * j4
+    system[2, 5] += j2 * j5
+    system[2, 6] += j2 * residual
+    system[3, 3] += j3 * j3
+    system[3, 4] += j3 * j4
+    system[3, 5] += j3 * j5
+    system[3, 6] += j3 * residual
+    system[4, 4] += j4 * j4
+    system[4, 5] += j4 * j5
+    system[4, 6] += j4 * residual
+    system[5, 5] += j5 * j5
+    system[5, 6] += j5 * residual
+
+
+@_jit
+def _solve_normal_equations(system: np.ndarray, ridge: float, update: np.ndarray) -> None:
+    """``update = -(A + ridge I)^-1 b`` for ``system = [A | b]`` (upper triangle of the symmetric
+    positive semi-definite ``A`` filled) by Cholesky, in place of a LAPACK call on a 6 x 6 system."""
+    lower = np.zeros((6, 6))
+    for r in range(6):
+        for c in range(r + 1):
+            total = system[c, r] + (ridge if r == c else 0.0)
+            for k in range(c):
+                total -= lower[r, k] * lower[c, k]
+            if r == c:
+                lower[r, r] = math.sqrt(max(total, 1e-300))
+            else:
+                lower[r, c] = total / lower[c, c]
+    forward = np.empty(6)
+    for r in range(6):
+        total = system[r, 6]
+        for k in range(r):
+            total -= lower[r, k] * forward[k]
+        forward[r] = total / lower[r, r]
+    for r in range(5, -1, -1):
+        total = forward[r]
+        for k in range(r + 1, 6):
+            total -= lower[k, r] * update[k]
+        update[r] = total / lower[r, r]
+    for r in range(6):
+        update[r] = -update[r]
 
 
 @_jit
@@ -162,10 +222,11 @@ def symmetric_icp_kernel(
     count_a, count_b = points_a.shape[0], points_b.shape[0]
     rotation = init.copy()
     mean_a, mean_b = np.zeros(3), np.zeros(3)
-    for i in range(count_a):
-        mean_a += points_a[i]
-    for j in range(count_b):
-        mean_b += points_b[j]
+    for r in range(3):  # scalar updates (``mean_a += points_a[i]`` allocates a temporary per point)
+        for i in range(count_a):
+            mean_a[r] += points_a[i, r]
+        for j in range(count_b):
+            mean_b[r] += points_b[j, r]
     translation = mean_b / count_b - rotation @ (mean_a / count_a)
     if np.all(np.isfinite(init_translation)):
         translation = init_translation.copy()
@@ -173,30 +234,30 @@ def symmetric_icp_kernel(
     p, n = np.empty((count_a, 3)), np.empty((count_a, 3))
     row_best, row_index = np.empty(count_a), np.empty(count_a, dtype=np.int64)
     col_best, col_index = np.empty(count_b), np.empty(count_b, dtype=np.int64)
-    # One row per possible match (a -> b, then b -> a); unmatched rows stay zero.
-    rows = np.empty((count_a + count_b, 7))
-    ridge = 1e-9 * np.eye(6)
+    # The Gauss-Newton normal equations [J^T J | J^T r], accumulated match by match (a -> b, then
+    # b -> a) and solved by Cholesky: a 6 x 6 system needs neither the stacked rows nor BLAS / LAPACK.
+    system = np.empty((6, 7))
+    update = np.empty(6)
     for stage in range(stages.shape[0]):
         distance, normal_cos = stages[stage, 0], stages[stage, 1]
         for _ in range(max_iterations):
             _transform(points_a, normals_a, rotation, translation, p, n)
             _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
-            rows[:] = 0.0
+            system[:] = 0.0
             matches = 0
             for i in range(count_a):
                 if row_index[i] >= 0:
                     j = row_index[i]
-                    _set_row(rows, i, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
+                    _add_row(system, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
                     matches += 1
             for j in range(count_b):
                 if col_index[j] >= 0:
                     i = col_index[j]
-                    _set_row(rows, count_a + j, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
+                    _add_row(system, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
                     matches += 1
             if matches < 6:
                 break
-            system = rows.T @ rows
-            update = -np.linalg.solve(system[:6, :6] + ridge, system[:6, 6:].copy())[:, 0]
+            _solve_normal_equations(system, 1e-9, update)
             _rodrigues_left(update, rotation, translation)
             if math.sqrt(update @ update) < tolerance:
                 break
@@ -354,6 +415,35 @@ def cloud_status_kernel(cloud: np.ndarray) -> int:
 
 
 @_jit
+def point_spreads_kernel(cloud: np.ndarray) -> np.ndarray:
+    """Principal spreads (standard deviations, descending) of the points (columns 0-2) of an ``(N, C)``
+    float64 cloud: the square roots of the eigenvalues of their covariance (``ddof=1``, as
+    ``np.cov``), from a two-pass covariance. One compiled call instead of ``np.cov`` and ``eigvalsh``
+    (0.15 ms per cloud in numpy, most of it call overhead)."""
+    count = cloud.shape[0]
+    mean = np.zeros(3)
+    for i in range(count):
+        for r in range(3):
+            mean[r] += cloud[i, r]
+    mean /= count
+    covariance = np.zeros((3, 3))
+    for i in range(count):
+        x, y, z = cloud[i, 0] - mean[0], cloud[i, 1] - mean[1], cloud[i, 2] - mean[2]
+        covariance[0, 0] += x * x
+        covariance[0, 1] += x * y
+        covariance[0, 2] += x * z
+        covariance[1, 1] += y * y
+        covariance[1, 2] += y * z
+        covariance[2, 2] += z * z
+    for r in range(3):
+        for c in range(r):
+            covariance[r, c] = covariance[c, r]
+    covariance /= max(count - 1, 1)
+    eigenvalues = np.linalg.eigvalsh(covariance)
+    return np.sqrt(np.maximum(eigenvalues, 0.0))[::-1].copy()
+
+
+@_jit
 def normalize_pair_kernel(
     cloud_a: np.ndarray, cloud_b: np.ndarray, unit_normals: bool
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -366,7 +456,8 @@ def normalize_pair_kernel(
         count = cloud.shape[0]
         mean = np.zeros(3)
         for i in range(count):
-            mean += cloud[i, :3]
+            for r in range(3):
+                mean[r] += cloud[i, r]
         mean /= count
         total = 0.0
         for i in range(count):
@@ -391,9 +482,10 @@ def _weighted_procrustes(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rotation and translation minimising ``sum_i w_i |R s_i + t - t_i|^2`` (weights sum to 1)."""
     source_mean, target_mean = np.zeros(3), np.zeros(3)
-    for i in range(source.shape[0]):
-        source_mean += weights[i] * source[i]
-        target_mean += weights[i] * target[i]
+    for i in range(source.shape[0]):  # scalar updates: ``weights[i] * source[i]`` allocates a temporary
+        for r in range(3):
+            source_mean[r] += weights[i] * source[i, r]
+            target_mean[r] += weights[i] * target[i, r]
     covariance = np.zeros((3, 3))
     for i in range(source.shape[0]):
         for r in range(3):
@@ -406,6 +498,104 @@ def _weighted_procrustes(
         u[:, 2] = -u[:, 2]
     rotation = u @ vh
     return rotation, target_mean - rotation @ source_mean
+
+
+@_jit
+def _project_to_so3(matrix: np.ndarray) -> np.ndarray:
+    """Nearest rotation to a ``(3, 3)`` matrix: ``U diag(1, 1, det(U V^T)) V^T`` (as
+    :func:`sb3_cher.perception.rotations.project_to_so3`)."""
+    u, _, vh = np.linalg.svd(matrix)
+    if np.linalg.det(u @ vh) < 0:
+        u[:, 2] = -u[:, 2]
+    return u @ vh
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def alignment_starts_kernel(
+    points_a: np.ndarray, points_b: np.ndarray, similarity: np.ndarray, match_scale: float,
+    point_logits: np.ndarray, head: np.ndarray, count: int,
+) -> np.ndarray:  # fmt: skip
+    """The starting poses of the learned alignment iterations of one pair, in float64:
+    the first ``count`` of (``M_head + M_corr`` projected onto SO(3), ``M_corr`` projected, the
+    identity), ``(count, 3, 3)``, where ``M_corr`` is the soft-correspondence cross-covariance of
+    :func:`sb3_cher.perception.pointnet.soft_correspondence_covariance` (matches by the softmax of
+    ``match_scale`` times the descriptor products ``similarity`` ``(N, M)``, point weights by the
+    softmax of ``point_logits`` ``(N,)``) and ``head`` ``(3, 3)`` the rotation head's matrix."""
+    count_a, count_b = points_a.shape[0], points_b.shape[0]
+    logits_a = point_logits.astype(np.float64)  # float32 from the network: exact in float64
+    prior = np.exp(logits_a - logits_a.max())
+    prior /= prior.sum()
+    matched = np.zeros((count_a, 3))
+    logits = np.empty(count_b)
+    bx, by, bz = points_b[:, 0].copy(), points_b[:, 1].copy(), points_b[:, 2].copy()
+    for i in range(count_a):
+        for j in range(count_b):
+            logits[j] = match_scale * similarity[i, j]
+        top = -np.inf
+        for j in range(count_b):
+            top = logits[j] if logits[j] > top else top
+        total = mx = my = mz = 0.0
+        for j in range(count_b):
+            # Unit descriptors: the logits span at most 2 match_scale (27.6 for the shipped weights), so
+            # the exponential's floor at -30 is not reached (and where it were, 1e-13 of the top term).
+            e = _exp_nonpositive(logits[j] - top)
+            total += e
+            mx += e * bx[j]
+            my += e * by[j]
+            mz += e * bz[j]
+        matched[i, 0], matched[i, 1], matched[i, 2] = mx, my, mz
+        for r in range(3):
+            matched[i, r] /= total
+    source_mean, matched_mean = np.zeros(3), np.zeros(3)
+    for i in range(count_a):
+        for r in range(3):
+            source_mean[r] += prior[i] * points_a[i, r]
+            matched_mean[r] += prior[i] * matched[i, r]
+    covariance = np.zeros((3, 3))
+    for i in range(count_a):
+        for r in range(3):
+            for c in range(3):
+                offset = (matched[i, r] - matched_mean[r]) * (points_a[i, c] - source_mean[c])
+                covariance[r, c] += prior[i] * offset
+    starts = np.empty((count, 3, 3))
+    candidates = (head + covariance, covariance)
+    for h in range(count):
+        if h < 2:
+            starts[h] = _project_to_so3(candidates[h])
+        else:
+            starts[h] = np.eye(3)
+    return starts
+
+
+#: Where :func:`_exp_nonpositive` stops: ``exp(-30) ~ 1e-13`` of the largest term of a softmax.
+_EXP_FLOOR = -30.0
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _exp_nonpositive(x: float) -> float:
+    """``exp(x)`` for ``x <= 0`` (``x`` below :data:`_EXP_FLOOR` counts as the floor), as arithmetic
+    LLVM can vectorise: ``exp(x / 64) ** 64``, the inner exponential by its Taylor polynomial of degree
+    12 on ``[-0.47, 0]`` (relative error below 1e-12 after the six squarings). numba's ``math.exp`` is a
+    scalar library call per element (without Intel's SVML, which is not installed here), and the
+    softmax of the alignment iterations evaluates a hundred thousand of them per pair: measured 5x
+    faster on 1e5 values."""
+    y = max(x, _EXP_FLOOR) * (1.0 / 64.0)
+    p = 1.0 / 479001600.0
+    p = p * y + 1.0 / 39916800.0
+    p = p * y + 1.0 / 3628800.0
+    p = p * y + 1.0 / 362880.0
+    p = p * y + 1.0 / 40320.0
+    p = p * y + 1.0 / 5040.0
+    p = p * y + 1.0 / 720.0
+    p = p * y + 1.0 / 120.0
+    p = p * y + 1.0 / 24.0
+    p = p * y + 1.0 / 6.0
+    p = p * y + 0.5
+    p = p * y + 1.0
+    p = p * y + 1.0
+    for _ in range(6):
+        p = p * p
+    return p
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
@@ -423,7 +613,8 @@ def refine_alignment_kernel(
     count = starts.shape[0]
     out_rotation = np.empty((count, 3, 3))
     out_mass = np.empty(count)
-    prior = np.exp(point_logits - point_logits.max())
+    logits_a = point_logits.astype(np.float64)  # float32 from the network: exact in float64
+    prior = np.exp(logits_a - logits_a.max())
     prior /= prior.sum()
     bx, by, bz = points_b[:, 0].copy(), points_b[:, 1].copy(), points_b[:, 2].copy()
     nx, ny, nz = normals_b[:, 0].copy(), normals_b[:, 1].copy(), normals_b[:, 2].copy()
@@ -472,27 +663,25 @@ def refine_alignment_kernel(
                     + rotation[2, 2] * normals_a[i, 2]
                 )
                 row = similarity[i]
-                top = s_k
-                for j in range(count_b):
+                for j in range(count_b):  # straight-line arithmetic: LLVM vectorises it
                     dx, dy, dz = px - bx[j], py - by[j], pz - bz[j]
-                    value = (
+                    logits[j] = (
                         a_k * row[j]
                         - b_k * (dx * dx + dy * dy + dz * dz)
                         + g_k * (qx * nx[j] + qy * ny[j] + qz * nz[j])
                     )
-                    logits[j] = value
-                    top = max(top, value)
-                slack_share = math.exp(s_k - top)
+                top = s_k
+                for j in range(count_b):  # the maximum in a loop of its own (a compare-select, no call)
+                    top = logits[j] if logits[j] > top else top
+                slack_share = _exp_nonpositive(s_k - top)
                 total = slack_share
                 mx = my = mz = 0.0
-                for j in range(count_b):
-                    gap = logits[j] - top
-                    if gap > -30.0:  # exp(-30) ~ 1e-13 of the largest term: nothing to add
-                        e = math.exp(gap)
-                        total += e
-                        mx += e * bx[j]
-                        my += e * by[j]
-                        mz += e * bz[j]
+                for j in range(count_b):  # vectorised too: the exponential is inline arithmetic
+                    e = _exp_nonpositive(logits[j] - top)
+                    total += e
+                    mx += e * bx[j]
+                    my += e * by[j]
+                    mz += e * bz[j]
                 matched_share = 1.0 - slack_share / total
                 mass[i] = matched_share
                 scale = 1.0 / (total * max(matched_share, 1e-6))

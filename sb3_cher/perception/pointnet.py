@@ -32,7 +32,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from sb3_cher.perception.kernels import point_pair_features_kernel, refine_alignment_kernel
+from sb3_cher.perception.kernels import (
+    alignment_starts_kernel,
+    point_pair_features_kernel,
+    refine_alignment_kernel,
+)
 from sb3_cher.perception.rotations import project_to_so3
 
 
@@ -646,7 +650,12 @@ class InferenceRotationNet:
         d = self.descriptor
         assert d is not None
         pair, point = _invariant_point_features_fast(cloud, d["neighbors"])
-        local = _apply(d["local"], pair).amax(dim=2)
+        # The last local layer's bias and ReLU commute with the max over the neighbours (both are
+        # monotonic per channel): add and rectify once per point after pooling, not once per neighbour.
+        *first, (weight, bias, relu) = d["local"]
+        local = torch.matmul(_apply(first, pair), weight.t()).amax(dim=2) + bias
+        if relu:
+            local = local.relu_()
         hidden = _apply(d["point"], torch.cat([local, point], dim=2))
         context = hidden.amax(dim=1)  # (B, hidden)
         weight, bias, relu = d["out_hidden"]
@@ -661,7 +670,10 @@ class InferenceRotationNet:
         descriptor = _apply(d["out_rest"], x)
         return nn.functional.normalize(descriptor, dim=-1), context
 
-    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
+    def _features(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> tuple:
+        """``(M_head (B, 3, 3), P_c (B, latent), matching)`` where ``matching`` is ``(descriptor
+        products (B, N, M), point weight logits (B, N))``, or ``None`` without the correspondence
+        branch."""
         channels = self.config.in_channels
         if cloud_a.shape[0] != cloud_b.shape[0]:
             raise ValueError(f"batch sizes differ: {cloud_a.shape[0]} vs {cloud_b.shape[0]}")
@@ -671,7 +683,7 @@ class InferenceRotationNet:
             )
         feature_a, feature_b = _run_shared(self._encode, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
-        covariance = matching = None
+        matching = None
         if self.descriptor is not None:
             (descriptor_a, descriptor_b), (context_a, context_b) = _run_shared(
                 self._describe, cloud_a, cloud_b
@@ -679,43 +691,64 @@ class InferenceRotationNet:
             parts += [context_a, context_b]
             weight, bias = self.descriptor["weight"]
             weight_logits = nn.functional.linear(descriptor_a, weight, bias).squeeze(-1)
-            covariance = soft_correspondence_covariance(
-                cloud_a, cloud_b, descriptor_a, descriptor_b, self.descriptor["log_scale"], weight_logits
-            )
-            matching = (torch.einsum("bnd,bmd->bnm", descriptor_a, descriptor_b), weight_logits)
+            # One product of the descriptors serves the first estimate and the iterations (bmm, not
+            # einsum: torch's einsum costs tens of microseconds of planning per call at batch 1).
+            matching = (torch.bmm(descriptor_a, descriptor_b.transpose(1, 2)), weight_logits)
         latent = _apply(self.latent, torch.cat(parts, dim=1))
-        return _apply(self.rotation_head, latent).reshape(-1, 3, 3), covariance, latent, matching
+        return _apply(self.rotation_head, latent).reshape(-1, 3, 3), latent, matching
 
-    def _refined(
-        self, cloud_a, cloud_b, head, covariance, matching
-    ) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """The alignment iterations from every starting pose, compiled
-        (:func:`~sb3_cher.perception.kernels.refine_alignment_kernel`, one pair at a time): at batch 1
-        the dozens of small tensor operations per iteration cost several times the arithmetic.
-        ``([last rotations (B, H, 3, 3)], inlier mass (B, H))``."""
-        starts = _starts(head, covariance, self.config.refine_hypotheses, _project_so3_inference)
-        similarity, point_logits = matching
-        double = [x.double().numpy() for x in (cloud_a, cloud_b, similarity, point_logits, starts)]
-        a, b, similarity, point_logits, starts = double
-        rotations = np.empty(starts.shape)
-        mass = np.empty(starts.shape[:2])
+    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
+        """``(M_head, M_corr or None, P_c, matching)``, as :meth:`RelativeRotationNet._matrices`."""
+        head, latent, matching = self._features(cloud_a, cloud_b)
+        covariance = None
+        if matching is not None:
+            similarity, weight_logits = matching
+            matches = torch.softmax(similarity * self.descriptor["log_scale"].exp(), dim=2) @ cloud_b[..., :3]
+            weights = torch.softmax(weight_logits, dim=1).unsqueeze(-1)
+            source = cloud_a[..., :3]
+            source_mean = (weights * source).sum(1, keepdim=True)
+            matched_mean = (weights * matches).sum(1, keepdim=True)
+            covariance = torch.bmm((weights * (matches - matched_mean)).transpose(1, 2), source - source_mean)
+        return head, covariance, latent, matching
+
+    def _refined(self, cloud_a, cloud_b, head, matching) -> tuple[np.ndarray, np.ndarray]:
+        """The alignment iterations from every starting pose, compiled, one pair at a time: the
+        starting poses (:func:`~sb3_cher.perception.kernels.alignment_starts_kernel`: the first estimate,
+        the correspondence branch's own, the identity) and the iterations from each
+        (:func:`~sb3_cher.perception.kernels.refine_alignment_kernel`); at batch 1 the dozens of small
+        tensor operations per iteration cost several times the arithmetic. ``(last rotations (B, H, 3,
+        3), inlier mass (B, H))``, float64."""
+        similarity, point_logits = (x.numpy() for x in matching)
+        a, b, head = cloud_a.numpy(), cloud_b.numpy(), head.double().numpy()
+        count = min(self.config.refine_hypotheses, 3)
+        scale = float(self.descriptor["log_scale"].exp())
+        rotations = np.empty((len(a), count, 3, 3))
+        mass = np.empty((len(a), count))
         for i in range(len(a)):
+            points_a = np.ascontiguousarray(a[i, :, :3], dtype=np.float64)
+            points_b = np.ascontiguousarray(b[i, :, :3], dtype=np.float64)
+            starts = alignment_starts_kernel(
+                points_a, points_b, similarity[i], scale, point_logits[i], head[i], count
+            )
             rotations[i], mass[i] = refine_alignment_kernel(
-                np.ascontiguousarray(a[i, :, :3]), np.ascontiguousarray(a[i, :, 3:6]),
-                np.ascontiguousarray(b[i, :, :3]), np.ascontiguousarray(b[i, :, 3:6]),
-                similarity[i], point_logits[i], starts[i], *self.refinement,
+                points_a, np.ascontiguousarray(a[i, :, 3:6], dtype=np.float64),
+                points_b, np.ascontiguousarray(b[i, :, 3:6], dtype=np.float64),
+                similarity[i], point_logits[i], starts, *self.refinement,
             )  # fmt: skip
-        return [torch.from_numpy(rotations).to(head.dtype)], torch.from_numpy(mass)
+        return rotations, mass
 
     def __call__(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Same as :meth:`RelativeRotationNet.forward`: ``(rotation, logits or None, P_c)``."""
         with torch.inference_mode():
-            head, covariance, latent, matching = self._matrices(cloud_a, cloud_b)
-            if self.refinement is not None and covariance is not None:
-                rotation = _best_refined(*self._refined(cloud_a, cloud_b, head, covariance, matching))
+            if self.refinement is not None and self.descriptor is not None:
+                head, latent, matching = self._features(cloud_a, cloud_b)
+                rotations, mass = self._refined(cloud_a, cloud_b, head, matching)
+                best = rotations[np.arange(len(mass)), mass.argmax(axis=1)]
+                rotation = torch.from_numpy(best).to(head.dtype)
             else:
+                head, covariance, latent, _ = self._matrices(cloud_a, cloud_b)
                 rotation = _project_so3_inference(head if covariance is None else head + covariance)
             logits = _apply(self.classifier, latent) if self.classifier is not None else None
         return rotation, logits, latent
@@ -723,9 +756,13 @@ class InferenceRotationNet:
     def hypotheses(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
         """Same as :meth:`RelativeRotationNet.hypotheses`: ``(B, H, 3, 3)``."""
         with torch.inference_mode():
-            head, covariance, _, matching = self._matrices(cloud_a, cloud_b)
+            if self.refinement is not None and self.descriptor is not None:
+                head, _, matching = self._features(cloud_a, cloud_b)
+                rotations, mass = self._refined(cloud_a, cloud_b, head, matching)
+                order = np.argsort(-mass, axis=1, kind="stable")  # best-matching first
+                ranked = np.take_along_axis(rotations, order[:, :, None, None], axis=1)
+                return torch.from_numpy(ranked).to(head.dtype)
+            head, covariance, _, _ = self._matrices(cloud_a, cloud_b)
             if covariance is None:
                 return _project_so3_inference(head).unsqueeze(1)
-            if self.refinement is not None:
-                return _ranked_refined(*self._refined(cloud_a, cloud_b, head, covariance, matching))
             return _project_so3_inference(torch.stack([head + covariance, covariance], dim=1))

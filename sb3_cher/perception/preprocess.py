@@ -14,6 +14,7 @@ from sb3_cher.perception.kernels import (
     CLOUD_NOT_FINITE,
     CLOUD_ZERO_NORMAL,
     cloud_status_kernel,
+    point_spreads_kernel,
 )
 
 MIN_POINTS = 16  # below this neither PointNet pooling nor FPFH / ICP normals are meaningful
@@ -89,8 +90,10 @@ def check_not_degenerate(cloud: np.ndarray, name: str = "cloud") -> None:
     :raises ValueError: if the points lie on a line (the rotation about it is free) or on a flat disc
         (the rotation about its normal is free); see :data:`FLAT_RATIO` and :data:`DISC_RATIO`.
     """
-    points = np.asarray(cloud, dtype=np.float64)[:, :3]
-    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(points.T)), 0.0))[::-1]  # descending
+    points = np.ascontiguousarray(cloud, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] < 3 or len(points) == 0:
+        raise ValueError(f"{name} must have shape (N, 3) or (N, 6) with N > 0, got {points.shape}")
+    spread = point_spreads_kernel(points)  # descending
     if spread[0] <= 0:
         raise ValueError(f"{name} is degenerate: all points are (nearly) equal")
     if spread[1] < FLAT_RATIO * spread[0]:
