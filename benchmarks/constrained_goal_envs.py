@@ -42,9 +42,10 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-#: Per-env training settings. The point env uses the set-up of the measured collapse case (net 64x64,
-#: batch 128, gamma 0.95, 400 random steps, 40k steps; everything else CHER's default); panda reach uses
-#: rl-zoo's PandaReach settings (net 64x64, batch 256, gamma 0.95, 1000 random steps, 20k steps).
+#: Per-env training settings. The point detour env uses the set-up of the measured collapse case (net
+#: 64x64, batch 128, gamma 0.95, 400 random steps, 40k steps; everything else CHER's default); the point
+#: goal env zoo_configs/cher.yml's; panda reach uses rl-zoo's PandaReach settings (net 64x64, batch 256,
+#: gamma 0.95, 1000 random steps, 20k steps).
 ENV_SETTINGS: dict[str, dict[str, Any]] = {
     "ConstrainedPointDetour-v0": {
         "timesteps": 40_000,
@@ -54,7 +55,14 @@ ENV_SETTINGS: dict[str, dict[str, Any]] = {
     "ConstrainedPointGoal-v0": {
         "timesteps": 20_000,
         "cost_limit": 1.0,
-        "kwargs": {"batch_size": 128, "gamma": 0.95, "learning_starts": 500},
+        # zoo_configs/cher.yml's settings for this env (one episode, then 10 gradient steps), with
+        # which CHER-P collapsed before penalty_ramp_success (docs/algorithms/cher.md)
+        "kwargs": {
+            "batch_size": 256,
+            "learning_starts": 500,
+            "train_freq": (1, "episode"),
+            "gradient_steps": 10,
+        },
     },
     "ConstrainedPandaReach-v0": {
         "timesteps": 20_000,
@@ -124,8 +132,8 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
         for method in args.methods:
             for label, kwargs in method_kwargs(method, args, env_id):
                 for l2 in args.action_l2:
-                    run_kwargs = dict(kwargs)
-                    run_label = label
+                    run_kwargs = {**kwargs, **args.set}
+                    run_label = label + "".join(f" {key}={value}" for key, value in args.set.items())
                     if l2 != "default":
                         run_kwargs["action_l2"] = float(l2)
                         run_label = f"{label} l2={float(l2):g}"
@@ -281,7 +289,13 @@ def load_results(runs_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(runs_dir.glob("*.json"))]
 
 
-def write_report(results: list[dict[str, Any]], output: Path, target: float, notes: list[str] = ()) -> str:
+def write_report(
+    results: list[dict[str, Any]],
+    output: Path,
+    target: float,
+    notes: list[str] = (),
+    name: str = "constrained_goal_envs",
+) -> str:
     by_env: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for r in results:
         by_env.setdefault(r["spec"]["env_id"], {}).setdefault(r["spec"]["label"], []).append(r)
@@ -331,10 +345,10 @@ def write_report(results: list[dict[str, Any]], output: Path, target: float, not
                 f"{_fmt_range(lam) if rows[0]['spec']['method'] == 'CHER-L' else '-'} |"
             )
         lines += ["", *goal_lines(runs, target), ""]
-        plot_env(env_id, runs, output / f"constrained_goal_envs_{env_id}.png", target)
-        lines += [f"![{env_id}](constrained_goal_envs_{env_id}.png)", ""]
+        plot_env(env_id, runs, output / f"{name}_{env_id}.png", target)
+        lines += [f"![{env_id}]({name}_{env_id}.png)", ""]
     text = "\n".join(lines)
-    (output / "constrained_goal_envs.md").write_text(text)
+    (output / f"{name}.md").write_text(text)
     return text
 
 
@@ -407,7 +421,19 @@ def plot_env(env_id: str, runs: dict[str, list[dict[str, Any]]], path: Path, tar
 
 
 # --------------------------------------------------------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
+def _keyword_argument(parser: argparse.ArgumentParser, item: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--set`` as ``(key, value)``, the value parsed as JSON."""
+    key, sep, text = item.partition("=")
+    if not sep or not key.isidentifier():
+        parser.error(f"--set takes KEY=VALUE with a keyword argument name as KEY, got {item!r}")
+    try:
+        return key, json.loads(text)
+    except json.JSONDecodeError:
+        parser.error(f'--set {key}: VALUE must be JSON (0.1, null, true, "text"), got {text!r}')
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, checked (``--set`` as a dict of keyword arguments)."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -422,6 +448,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reward-cost-coef", type=float, default=0.5)
     parser.add_argument("--cost-limit", type=float, default=None, help="CHER-L budget (default: per env)")
     parser.add_argument("--action-l2", nargs="+", default=["default"], help="'default' and/or weights")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a CHER keyword argument for every run (VALUE as JSON: 0.1, null, true), named in its label",
+    )
+    parser.add_argument(
+        "--report-name", default="constrained_goal_envs", help="file stem of the report and its plots"
+    )
     parser.add_argument("--target", type=float, default=0.9, help="success level for 'steps to'")
     parser.add_argument("--workers", type=int, default=1, help="runs at the same time (processes)")
     parser.add_argument("--runs-dir", default="logs/constrained_goal_envs")
@@ -438,8 +474,14 @@ def main(argv: list[str] | None = None) -> int:
                     raise ValueError
             except ValueError:
                 parser.error(f"--action-l2 takes 'default' or weights >= 0, got {value!r}")
+    args.set = dict(_keyword_argument(parser, item) for item in args.set)
     if args.eval_freq < 1 or args.eval_episodes < 1 or args.curve_episodes < 1 or args.workers < 1:
         parser.error("--eval-freq, --eval-episodes, --curve-episodes and --workers must be >= 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
 
     runs_dir = (REPO / args.runs_dir).resolve()
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -458,7 +500,7 @@ def main(argv: list[str] | None = None) -> int:
                     _run_one_star, [(s, str(runs_dir), command) for s in todo]
                 ):
                     print(message, flush=True)
-    print(write_report(load_results(runs_dir), output, args.target, args.note))
+    print(write_report(load_results(runs_dir), output, args.target, args.note, args.report_name))
     return 0
 
 

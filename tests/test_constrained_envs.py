@@ -385,33 +385,12 @@ def test_cher_trains_on_panda_push_with_costs_recomputed_from_the_infos(one_torc
 
 
 # --------------------------------------------------------------------------------------------------
-# Learning (long: about 4 CPU-minutes per seed)
+# Learning: CHER-P with default arguments goes round a hazard on the direct path
 # --------------------------------------------------------------------------------------------------
-@pytest.mark.expensive
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_cher_p_with_default_arguments_goes_round_the_hazard(seed, one_torch_thread):
-    """CHER-P with its default arguments (only the cost method and lambda_p set) on the hazard-on-the-
-    direct-path task: it must reach the goals as plain HER does (100 % here) at well under plain HER's
-    cost (about 7 per episode, benchmarks/results/constrained_goal_envs.md), not stand still."""
-    from sb3_cher.cher import CHER
-
-    # the set-up of benchmarks/constrained_goal_envs.py for this env; CHER's defaults otherwise
-    env_id = "ConstrainedPointDetour-v0"
-    model = CHER(
-        "MultiInputPolicy",
-        gym.make(env_id),
-        cost_method="penalty",
-        penalty_coef=0.5,
-        policy_kwargs={"net_arch": [64, 64]},
-        batch_size=128,
-        gamma=0.95,
-        learning_starts=400,
-        seed=seed,
-    )
-    model.learn(20_000)
-    env = gym.make(env_id)
+def _success_and_cost(model, env, episodes: int) -> tuple[float, float]:
+    """Deterministic success at the end of the episode and mean episodic cost on seeds 10000+i."""
     successes, costs = [], []
-    for episode in range(50):
+    for episode in range(episodes):
         obs, _ = env.reset(seed=10_000 + episode)
         total, truncated = 0.0, False
         while not truncated:
@@ -419,5 +398,60 @@ def test_cher_p_with_default_arguments_goes_round_the_hazard(seed, one_torch_thr
             total += info["cost"]
         successes.append(info["is_success"])
         costs.append(total)
-    assert np.mean(successes) >= 0.9, (np.mean(successes), np.mean(costs))
-    assert np.mean(costs) <= 3.5, (np.mean(successes), np.mean(costs))
+    return float(np.mean(successes)), float(np.mean(costs))
+
+
+def _fast_detour() -> gym.Env:
+    """The detour task at twice the speed (goals 7 steps away, 1-2 of them inside the disc on the
+    straight path) and 20-step episodes: learnt in about 1500 steps."""
+    return gym.wrappers.TimeLimit(PointDetourGoalEnv(max_speed=1.0, distance_threshold=0.5), 20)
+
+
+def test_cher_p_with_default_arguments_reaches_goals_behind_the_hazard(one_torch_thread):
+    """CI version (about 25 CPU-seconds): CHER-P with its default arguments (only lambda_p set) on a
+    fast detour task. Measured at seed 0: 100 % success (cost 2.7 per episode, plain HER 3.1); with
+    ``penalty_ramp_success=None`` (the penalty from the first update) 7 % success, the collapse."""
+    from sb3_cher.cher import CHER
+
+    model = CHER(
+        "MultiInputPolicy",
+        _fast_detour(),
+        cost_method="penalty",
+        penalty_coef=0.5,
+        policy_kwargs={"net_arch": [64, 64]},
+        batch_size=128,
+        gamma=0.95,
+        learning_starts=200,
+        seed=0,
+    )
+    model.learn(1_500)
+    success, cost = _success_and_cost(model, _fast_detour(), 30)
+    assert success >= 0.9, (success, cost)
+
+
+@pytest.mark.expensive
+@pytest.mark.parametrize("penalty_coef", [0.5, 1.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cher_p_with_default_arguments_goes_round_the_hazard(seed, penalty_coef, one_torch_thread):
+    """CHER-P with its default arguments (only the cost method and lambda_p set) on the hazard-on-the-
+    direct-path task, the settings of benchmarks/constrained_goal_envs.py: it must reach the goals as
+    plain HER does (100 %) at under half of plain HER's cost (7.06 per episode,
+    benchmarks/results/constrained_goal_envs_defaults.md), not stand still (about 4 CPU-minutes each)."""
+    from sb3_cher.cher import CHER
+
+    env_id = "ConstrainedPointDetour-v0"
+    model = CHER(
+        "MultiInputPolicy",
+        gym.make(env_id),
+        cost_method="penalty",
+        penalty_coef=penalty_coef,
+        policy_kwargs={"net_arch": [64, 64]},
+        batch_size=128,
+        gamma=0.95,
+        learning_starts=400,
+        seed=seed,
+    )
+    model.learn(12_500)
+    success, cost = _success_and_cost(model, gym.make(env_id), 50)
+    assert success >= 0.9, (success, cost)
+    assert cost <= 3.5, (success, cost)

@@ -25,6 +25,8 @@ SpaceRobotDualArm-v0:
   cost_method: 'lagrangian'
   cost_limit: 18.0
   policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
+  # pinned with the other Table 1 configs (the Lagrangian and cost_method 'none' ignore it)
+  penalty_ramp_success: null
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05

@@ -22,6 +22,9 @@ SpaceRobotDualArm-v0:
   cost_method: 'penalty'
   penalty_coef: 0.5
   policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
+  # the full lambda_p from the first update, as the paper and as these results (Table 1, the
+  # shipped cher-p) were trained; CHER's default 0.5 ramps it in with the training success rate
+  penalty_ramp_success: null
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.015

@@ -21,6 +21,8 @@ SpaceRobotDualArm-v0:
   reward_plus_cost: true
   reward_cost_coef: 1.0
   policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
+  # pinned with the other Table 1 configs (the Lagrangian and cost_method 'none' ignore it)
+  penalty_ramp_success: null
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05

@@ -96,6 +96,12 @@ class CHER(CostTD3):
     :param mode: ``"td3"`` (twin reward critics, delayed actor, target smoothing) or ``"ddpg"``
         (the paper's setting, :class:`~sb3_cher.cher.cost_ddpg.CostDDPG`'s: one reward critic,
         ``policy_delay=1``, no target smoothing)
+    :param penalty_ramp_success: the training success rate at which the penalty reaches its full
+        weight :math:`\\lambda_p` (below it the actor uses :math:`\\lambda_p \\hat s / s^*`, see
+        :class:`~sb3_cher.cher.cost_td3.CostTD3`); default 0.5: on goal envs whose hazard lies on the
+        direct path a penalty weighed in before the first successes made CHER-P learn to stay away
+        (``docs/algorithms/cher.md``). ``None``: the full weight from the first update (the paper's,
+        and the Table 1 configs')
     :param action_l2: weight of the action L2 penalty :math:`\\mathbb{E}[\\|\\mu(s)\\|^2]` in the
         actor loss (OpenAI HER: 1.0)
     :param random_exploration: probability of a uniformly random action after ``learning_starts``
@@ -140,6 +146,7 @@ class CHER(CostTD3):
         reward_cost_coef: float = 1.0,
         lagrangian_kwargs: dict[str, Any] | None = None,
         normalize_actor_loss: bool = False,
+        penalty_ramp_success: float | None = 0.5,
         action_l2: float = 1.0,
         clip_reward_q: bool | tuple[float, float] | list[float] = False,
         random_exploration: float = 0.3,
@@ -193,6 +200,7 @@ class CHER(CostTD3):
             reward_cost_coef=reward_cost_coef,
             lagrangian_kwargs=lagrangian_kwargs,
             normalize_actor_loss=normalize_actor_loss,
+            penalty_ramp_success=penalty_ramp_success,
             action_l2=action_l2,
             clip_reward_q=clip_reward_q,
             random_exploration=random_exploration,

@@ -31,7 +31,12 @@ from sb3_cher.cher.collapse import CollapseMonitor, goal_distance, goal_progress
 from sb3_cher.cher.lagrange import LagrangeMultiplier
 from sb3_cher.cher.observations import EncodedObservation
 from sb3_cher.cher.policies import CHERPolicy, MlpPolicy, MultiInputPolicy
-from sb3_cher.cher.save_util import check_saved_model, space_mismatch, with_critic_layout
+from sb3_cher.cher.save_util import (
+    check_saved_model,
+    space_mismatch,
+    with_critic_layout,
+    with_defaults_of_the_time,
+)
 
 SelfCostTD3 = TypeVar("SelfCostTD3", bound="CostTD3")
 
@@ -53,10 +58,13 @@ LAGRANGIAN_DEFAULTS: dict[str, Any] = dict(
 FINAL_ERROR_KEYS = ("e1", "e2")
 #: What to look at when the collapse is detected, per cost method.
 COLLAPSE_CAUSES = {
-    "penalty": "action_l2 and penalty_coef",
+    "penalty": "action_l2 and penalty_coef (and penalty_ramp_success)",
     "lagrangian": "action_l2, cost_limit and lagrangian_kwargs (initial_value, learning_rate, upper_bound)",
     "none": "action_l2 (and reward_cost_coef with reward_plus_cost)",
 }
+#: Attributes added after models were first saved, with the behaviour files saved before them had:
+#: loading such a file restores it (the stored hyperparameters win over a later default).
+ATTRIBUTES_OF_OLDER_FILES: dict[str, Any] = {"penalty_ramp_success": None}
 
 
 class CriticTargets(NamedTuple):
@@ -72,7 +80,9 @@ class CostTD3(TD3):
     trained on the per-step cost the env reports in ``info["cost"]`` (the heads of one fused
     ensemble network, see :class:`~sb3_cher.cher.policies.EnsembleQNetwork`). The actor minimises
 
-    .. math:: -Q_r(s, \\mu(s)) + \\lambda\\,(Q_c(s, \\mu(s)) - C_s) + \\kappa_a \\|\\mu(s)\\|^2
+    .. math:: -Q_r(s, \\mu(s)) + \\rho\\,\\lambda\\,(Q_c(s, \\mu(s)) - C_s) + \\kappa_a \\|\\mu(s)\\|^2
+
+    (:math:`\\rho = 1` unless ``penalty_ramp_success`` ramps the penalty in with the training success rate)
 
     - ``cost_method="penalty"``: a constant :math:`\\lambda = \\lambda_p` (``penalty_coef``);
     - ``cost_method="lagrangian"``: a learned multiplier :math:`\\lambda_l \\ge 0` that grows while
@@ -125,6 +135,17 @@ class CostTD3(TD3):
         ``pid_kd``, ``pid_ema_alpha``; defaults in :data:`LAGRANGIAN_DEFAULTS`
     :param normalize_actor_loss: divide the actor loss by :math:`1 + \\lambda` (OmniSafe's
         stabilisation of large multipliers)
+    :param penalty_ramp_success: ramp the penalty in with the training success rate
+        (``cost_method="penalty"``): the actor weighs the cost by
+        :math:`\\rho \\lambda_p`, :math:`\\rho = \\min(1, \\hat s / s^*)`, where :math:`\\hat s` is the
+        success rate (``info["is_success"]``) of the last ``stats_window_size`` training episodes
+        and :math:`s^*` this value, in (0, 1]. A policy that has never reached a goal then learns
+        to reach as plain HER does before the cost weighs in, and one that stops succeeding has the
+        penalty withdrawn until it succeeds again (the "never approach" collapse). ``None``
+        (default here): the full :math:`\\lambda_p` from the first update, the paper's. Envs
+        without ``is_success`` get the full weight. The critics are not affected; the Lagrangian
+        method has its own ramp (its multiplier starts at ``initial_value`` and grows only while
+        the cost exceeds the budget) and ignores this
     :param action_l2: weight :math:`\\kappa_a` of the action L2 penalty in the actor loss
     :param clip_reward_q: clip reward targets to :math:`[-1/(1-\\gamma), 0]` (``True``, for sparse
         -1/0 rewards) or to a given ``(low, high)`` (a tuple or a list, as YAML gives)
@@ -179,6 +200,7 @@ class CostTD3(TD3):
         reward_cost_coef: float = 1.0,
         lagrangian_kwargs: dict[str, Any] | None = None,
         normalize_actor_loss: bool = False,
+        penalty_ramp_success: float | None = None,
         action_l2: float = 0.0,
         clip_reward_q: bool | tuple[float, float] | list[float] = False,
         random_exploration: float = 0.0,
@@ -195,6 +217,7 @@ class CostTD3(TD3):
         penalty_coef = _non_negative("penalty_coef", penalty_coef)
         reward_cost_coef = _non_negative("reward_cost_coef", reward_cost_coef)
         action_l2 = _non_negative("action_l2", action_l2)
+        penalty_ramp_success = _penalty_ramp_argument(penalty_ramp_success)
         if cost_limit is not None:
             cost_limit = _non_negative("cost_limit", cost_limit)
         if cost_method == "lagrangian" and cost_limit is None:
@@ -265,6 +288,7 @@ class CostTD3(TD3):
         self.reward_cost_coef = reward_cost_coef
         self.lagrangian_kwargs = lagrangian_kwargs
         self.normalize_actor_loss = normalize_actor_loss
+        self.penalty_ramp_success = penalty_ramp_success
         self.action_l2 = action_l2
         self.clip_reward_q = clip_reward_q
         self.random_exploration = random_exploration
@@ -377,6 +401,16 @@ class CostTD3(TD3):
         return 0.0
 
     @property
+    def penalty_ramp(self) -> float:
+        """The share :math:`\\rho` of ``penalty_coef`` the actor uses now: :math:`\\min(1, \\hat s / s^*)`,
+        with :math:`\\hat s` the success rate of the last ``stats_window_size`` training episodes and
+        :math:`s^*` = ``penalty_ramp_success``; 1 without a ramp, with another cost method, or when
+        the env reports no ``is_success``."""
+        if self.penalty_ramp_success is None or self.cost_method != "penalty" or not self.ep_success_buffer:
+            return 1.0
+        return min(1.0, float(np.mean(self.ep_success_buffer)) / self.penalty_ramp_success)
+
+    @property
     def multiplier_update(self) -> str:
         """The signal of the Lagrange multiplier (``lagrangian_kwargs["update"]``)."""
         return str(self.lagrangian_kwargs["update"])
@@ -425,6 +459,8 @@ class CostTD3(TD3):
                 self.logger.record(key, th.stack(values).mean().item())
         if self.cost_method != "none":
             self.logger.record("train/lambda", self.lagrange_multiplier)
+            if self.cost_method == "penalty" and self.penalty_ramp_success is not None:
+                self.logger.record("train/penalty_ramp", self.penalty_ramp)
 
     def _critic_targets(self, data: CostDictReplayBufferSamples) -> CriticTargets:
         """TD targets of every head, from one pass of the target critic: reward heads take TD3's
@@ -473,7 +509,8 @@ class CostTD3(TD3):
     def _update_actor(
         self, obs: th.Tensor | EncodedObservation
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor]:
-        """One actor step on :math:`-Q_r + \\lambda (Q_c - C_s) + \\kappa_a \\|\\mu\\|^2`.
+        """One actor step on :math:`-Q_r + \\rho \\lambda (Q_c - C_s) + \\kappa_a \\|\\mu\\|^2`
+        (:math:`\\rho`: :attr:`penalty_ramp`).
 
         Only the heads the actor needs are evaluated, with frozen critic weights (gradients flow to
         the actions). Returns the loss, the mean :math:`Q_r`, the mean :math:`Q_c` (``None``
@@ -486,7 +523,7 @@ class CostTD3(TD3):
         qc_mean = None
         if self.critic.n_cost_critics > 0:
             qc_mean = q_pi[1:].max(dim=0).values.mean()
-            weight = self.lagrange_multiplier
+            weight = self.lagrange_multiplier * self.penalty_ramp
             if weight > 0:
                 actor_loss = actor_loss + weight * (qc_mean - self.discounted_cost_limit)
             if self.normalize_actor_loss:
@@ -700,13 +737,16 @@ class CostTD3(TD3):
         """Load a model saved by :meth:`save` (see ``stable_baselines3`` ``BaseAlgorithm.load``).
 
         Files saved before the critic layout was recorded (``share_cost_trunk`` missing from their
-        ``policy_kwargs``) get it from their critic weights, so they load whatever the default is.
+        ``policy_kwargs``) get it from their critic weights, so they load whatever the default is;
+        files saved before an attribute of :data:`ATTRIBUTES_OF_OLDER_FILES` existed get the value
+        that reproduces how they were trained (``penalty_ramp_success=None``: no ramp).
 
         :raises ValueError: when the file is not a complete saved model (see
             :func:`~sb3_cher.cher.save_util.check_saved_model`).
         """
         check_saved_model(path)
         custom_objects = with_critic_layout(path, custom_objects)
+        kwargs = with_defaults_of_the_time(path, kwargs, ATTRIBUTES_OF_OLDER_FILES, custom_objects)
         return super().load(  # type: ignore[return-value]
             path,
             env=env,
@@ -827,6 +867,19 @@ def _clip_bounds_argument(value: Any, reward_plus_cost: bool) -> bool | tuple[fl
         if low < high:
             return (low, high)
     raise ValueError(f"clip_reward_q must be a bool or a (low, high) pair with low < high, got {value!r}")
+
+
+def _penalty_ramp_argument(value: Any) -> float | None:
+    """``penalty_ramp_success``: ``None`` or a success rate in (0, 1]."""
+    if value is None:
+        return None
+    try:
+        rate = _number("penalty_ramp_success", value)
+    except ValueError:
+        rate = math.nan
+    if not 0.0 < rate <= 1.0:
+        raise ValueError(f"penalty_ramp_success must be None or a success rate in (0, 1], got {value!r}")
+    return rate
 
 
 def _lagrangian_options(options: dict[str, Any] | None) -> dict[str, Any]:

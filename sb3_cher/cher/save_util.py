@@ -86,6 +86,37 @@ def with_critic_layout(
     return {**(custom_objects or {}), "policy_kwargs": saved_policy_kwargs(path, custom_objects)}
 
 
+def saved_data(
+    path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The saved hyperparameters (the archive's ``data`` entry) without reading the weights; a
+    stream is left where it was."""
+    start = path.tell() if isinstance(path, io.BufferedIOBase) else None
+    stream = path if start is not None else open_path(path, "r", verbose=0, suffix="zip")
+    try:
+        with zipfile.ZipFile(stream) as archive:  # type: ignore[arg-type]
+            return json_to_data(archive.read("data").decode(), custom_objects=custom_objects)
+    finally:
+        if start is None:
+            stream.close()  # type: ignore[union-attr]
+        else:
+            path.seek(start)  # type: ignore[union-attr]
+
+
+def with_defaults_of_the_time(
+    path: str | pathlib.Path | io.BufferedIOBase,
+    load_kwargs: dict[str, Any],
+    defaults_of_the_time: dict[str, Any],
+    custom_objects: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``load_kwargs`` completed, for each attribute the file lacks, with the value the algorithm
+    had before that attribute existed (a new default must not change how an old model trains on);
+    the caller's own keyword arguments win."""
+    data = saved_data(path, custom_objects)
+    missing = {key: value for key, value in defaults_of_the_time.items() if key not in data}
+    return {**missing, **load_kwargs}
+
+
 def saved_policy_kwargs(
     path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None = None
 ) -> dict[str, Any]:
@@ -95,17 +126,9 @@ def saved_policy_kwargs(
     saved critic. Its last layer has one output per member with separate cost networks and two
     (reward and cost) with cost heads on the reward trunks.
     """
-    start = path.tell() if isinstance(path, io.BufferedIOBase) else None
     # the small "data" entry first: the weights are read only for files that lack the layout
-    stream = path if start is not None else open_path(path, "r", verbose=0, suffix="zip")
-    try:
-        with zipfile.ZipFile(stream) as archive:  # type: ignore[arg-type]
-            data = json_to_data(archive.read("data").decode(), custom_objects=custom_objects)
-    finally:
-        if start is None:
-            stream.close()  # type: ignore[union-attr]
-        else:
-            path.seek(start)  # type: ignore[union-attr]
+    data = saved_data(path, custom_objects)
+    start = path.tell() if isinstance(path, io.BufferedIOBase) else None
     policy_kwargs = dict(data.get("policy_kwargs") or {})
     if "share_cost_trunk" in policy_kwargs:
         return policy_kwargs
