@@ -52,11 +52,17 @@ def import_baseline(commit: str, folder: Path):
         tar.extractall(folder, filter="data")
     package = folder / BASELINE_PACKAGE
     (folder / "sb3_cher").rename(package)
-    pattern = re.compile(r"\bsb3_cher\.")
+    # Only perception (and common) are timed: the top-level __init__ would register the environments,
+    # which live outside the sb3_cher folder in the repository.
+    (package / "__init__.py").write_text(
+        '"""sb3_cher of the baseline commit: perception and common only."""\n'
+    )
+    # Rewrite the imports only (strings such as the weights format "sb3_cher.pose_estimator/1" stay).
+    pattern = re.compile(r"^(\s*)(from|import) sb3_cher\b", re.MULTILINE)
     for path in package.rglob("*.py"):
-        text = path.read_text()
+        text = pattern.sub(rf"\1\2 {BASELINE_PACKAGE}", path.read_text())
         path.write_text(
-            pattern.sub(f"{BASELINE_PACKAGE}.", text).replace("from sb3_cher ", f"from {BASELINE_PACKAGE} ")
+            text.replace('files("sb3_cher.pretrained")', f'files("{BASELINE_PACKAGE}.pretrained")')
         )
     sys.path.insert(0, str(folder))
     estimator = importlib.import_module(f"{BASELINE_PACKAGE}.perception.estimator")
