@@ -126,7 +126,7 @@ def test_the_shipped_weights_match_their_record():
 
 
 def test_an_explicit_digest_is_checked(weights):
-    with pytest.raises(ValueError, match=r"has SHA-256 .*, but its record says 19bd8a215f9db958"):
+    with pytest.raises(ValueError, match=rf"has SHA-256 .*, but its record says {RECORD['sha256'][:16]}"):
         load_weights(weights["flipped"], sha256=RECORD["sha256"])
 
 
