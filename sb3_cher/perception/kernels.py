@@ -4,9 +4,11 @@ and the input checks and normalisation every estimator call makes.
 All work on clouds of about a hundred points, where numpy's cost is the number of array operations
 (dozens per ICP iteration, each a few microseconds) rather than arithmetic. The ICP's nearest-neighbour
 search scans, for each point, only the slab of the other cloud (sorted along its longest axis) within
-the match distance, in both directions at once; the 6x6 Gauss-Newton system comes from one product of
-the stacked residual rows. Compiled functions are cached on disk (numba's ``cache=True``), so only the
-first run on a machine pays the compilation (about 30 s on the development machine).
+the match distance, in both directions at once; the 6x6 Gauss-Newton system is accumulated match by
+match and solved by Cholesky. The alignment iterations' softmax uses an inline polynomial exponential
+(:func:`_exp_nonpositive`) that LLVM vectorises. Compiled functions are cached on disk (numba's
+``cache=True``), so only the first run on a machine pays the compilation (about 30 s on the
+development machine).
 
 The Python-facing wrappers with argument checks are :func:`sb3_cher.perception.icp.batched_symmetric_icp`
 (and its one-pair form :func:`sb3_cher.perception.icp.symmetric_icp_pair`),
