@@ -4,8 +4,8 @@ and the input checks and normalisation every estimator call makes.
 All work on clouds of about a hundred points, where numpy's cost is the number of array operations
 (dozens per ICP iteration, each a few microseconds) rather than arithmetic. The ICP's nearest-neighbour
 search scans, for each point, only the slab of the other cloud (sorted along its longest axis) within
-the match distance, in both directions at once; the 6x6 Gauss-Newton system is accumulated match by
-match and solved by Cholesky. The alignment iterations' softmax uses an inline polynomial exponential
+the match distance, in both directions at once; the 6x6 Gauss-Newton system comes from one product of
+the stacked residual rows. The alignment iterations' softmax uses an inline polynomial exponential
 (:func:`_exp_nonpositive`) that LLVM vectorises. Compiled functions are cached on disk (numba's
 ``cache=True``), so only the first run on a machine pays the compilation (about 30 s on the
 development machine).
@@ -30,32 +30,28 @@ _jit = numba.njit(cache=True, nogil=True)
 @_jit
 def _rodrigues_left(update: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> None:
     """Apply the small rotation ``exp([update[:3]]x)`` and translation ``update[3:]`` on the left of the
-    pose ``(rotation, translation)``, in place: ``R <- dR R``, ``t <- dR t + dt`` (scalar arithmetic:
-    no temporary arrays, no BLAS call for the 3 x 3 products)."""
+    pose ``(rotation, translation)``, in place: ``R <- dR R``, ``t <- dR t + dt``."""
     x, y, z = update[0], update[1], update[2]
     angle = math.sqrt(x * x + y * y + z * z)
-    d00, d01, d02, d10, d11, d12, d20, d21, d22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    delta = np.eye(3)
     if angle >= 1e-12:
         s, c = math.sin(angle), 1.0 - math.cos(angle)
         x, y, z = x / angle, y / angle, z / angle
-        d00 = 1.0 - c * (y * y + z * z)
-        d01 = -s * z + c * x * y
-        d02 = s * y + c * x * z
-        d10 = s * z + c * x * y
-        d11 = 1.0 - c * (x * x + z * z)
-        d12 = -s * x + c * y * z
-        d20 = -s * y + c * x * z
-        d21 = s * x + c * y * z
-        d22 = 1.0 - c * (x * x + y * y)
-    for col in range(3):
-        r0, r1, r2 = rotation[0, col], rotation[1, col], rotation[2, col]
-        rotation[0, col] = d00 * r0 + d01 * r1 + d02 * r2
-        rotation[1, col] = d10 * r0 + d11 * r1 + d12 * r2
-        rotation[2, col] = d20 * r0 + d21 * r1 + d22 * r2
-    t0, t1, t2 = translation[0], translation[1], translation[2]
-    translation[0] = d00 * t0 + d01 * t1 + d02 * t2 + update[3]
-    translation[1] = d10 * t0 + d11 * t1 + d12 * t2 + update[4]
-    translation[2] = d20 * t0 + d21 * t1 + d22 * t2 + update[5]
+        delta[0, 0] = 1.0 - c * (y * y + z * z)
+        delta[0, 1] = -s * z + c * x * y
+        delta[0, 2] = s * y + c * x * z
+        delta[1, 0] = s * z + c * x * y
+        delta[1, 1] = 1.0 - c * (x * x + z * z)
+        delta[1, 2] = -s * x + c * y * z
+        delta[2, 0] = -s * y + c * x * z
+        delta[2, 1] = s * x + c * y * z
+        delta[2, 2] = 1.0 - c * (x * x + y * y)
+    new_rotation = delta @ rotation
+    new_translation = delta @ translation
+    for r in range(3):
+        translation[r] = new_translation[r] + update[3 + r]
+        for col in range(3):
+            rotation[r, col] = new_rotation[r, col]
 
 
 @_jit
@@ -136,69 +132,13 @@ def _match(
 
 
 @_jit
-def _add_row(system: np.ndarray, lever: np.ndarray, normal: np.ndarray, residual: float) -> None:
-    """Add the row ``[J | r]`` with ``J = [lever x normal, normal]`` to the upper triangle of the
-    normal equations ``system`` ``(6, 7)``: ``[J^T J | J^T r]`` (scalars: no temporary array)."""
-    j0 = lever[1] * normal[2] - lever[2] * normal[1]
-    j1 = lever[2] * normal[0] - lever[0] * normal[2]
-    j2 = lever[0] * normal[1] - lever[1] * normal[0]
-    j3, j4, j5 = normal[0], normal[1], normal[2]
-    system[0, 0] += j0 * j0
-    system[0, 1] += j0 * j1
-    system[0, 2] += j0 * j2
-    system[0, 3] += j0 * j3
-    system[0, 4] += j0 * j4
-    system[0, 5] += j0 * j5
-    system[0, 6] += j0 * residual
-    system[1, 1] += j1 * j1
-    system[1, 2] += j1 * j2
-    system[1, 3] += j1 * j3
-    system[1, 4] += j1 * j4
-    system[1, 5] += j1 * j5
-    system[1, 6] += j1 * residual
-    system[2, 2] += j2 * j2
-    system[2, 3] += j2 * j3
-    system[2, 4] += j2 * j4
-    system[2, 5] += j2 * j5
-    system[2, 6] += j2 * residual
-    system[3, 3] += j3 * j3
-    system[3, 4] += j3 * j4
-    system[3, 5] += j3 * j5
-    system[3, 6] += j3 * residual
-    system[4, 4] += j4 * j4
-    system[4, 5] += j4 * j5
-    system[4, 6] += j4 * residual
-    system[5, 5] += j5 * j5
-    system[5, 6] += j5 * residual
-
-
-@_jit
-def _solve_normal_equations(system: np.ndarray, ridge: float, update: np.ndarray) -> None:
-    """``update = -(A + ridge I)^-1 b`` for ``system = [A | b]`` (upper triangle of the symmetric
-    positive semi-definite ``A`` filled) by Cholesky, in place of a LAPACK call on a 6 x 6 system."""
-    lower = np.zeros((6, 6))
-    for r in range(6):
-        for c in range(r + 1):
-            total = system[c, r] + (ridge if r == c else 0.0)
-            for k in range(c):
-                total -= lower[r, k] * lower[c, k]
-            if r == c:
-                lower[r, r] = math.sqrt(max(total, 1e-300))
-            else:
-                lower[r, c] = total / lower[c, c]
-    forward = np.empty(6)
-    for r in range(6):
-        total = system[r, 6]
-        for k in range(r):
-            total -= lower[r, k] * forward[k]
-        forward[r] = total / lower[r, r]
-    for r in range(5, -1, -1):
-        total = forward[r]
-        for k in range(r + 1, 6):
-            total -= lower[k, r] * update[k]
-        update[r] = total / lower[r, r]
-    for r in range(6):
-        update[r] = -update[r]
+def _set_row(rows: np.ndarray, r: int, lever: np.ndarray, normal: np.ndarray, residual: float) -> None:
+    """Row ``r`` of the stacked system ``[J | r]``: ``J = [lever x normal, normal]``."""
+    rows[r, 0] = lever[1] * normal[2] - lever[2] * normal[1]
+    rows[r, 1] = lever[2] * normal[0] - lever[0] * normal[2]
+    rows[r, 2] = lever[0] * normal[1] - lever[1] * normal[0]
+    rows[r, 3], rows[r, 4], rows[r, 5] = normal[0], normal[1], normal[2]
+    rows[r, 6] = residual
 
 
 @_jit
@@ -236,30 +176,30 @@ def symmetric_icp_kernel(
     p, n = np.empty((count_a, 3)), np.empty((count_a, 3))
     row_best, row_index = np.empty(count_a), np.empty(count_a, dtype=np.int64)
     col_best, col_index = np.empty(count_b), np.empty(count_b, dtype=np.int64)
-    # The Gauss-Newton normal equations [J^T J | J^T r], accumulated match by match (a -> b, then
-    # b -> a) and solved by Cholesky: a 6 x 6 system needs neither the stacked rows nor BLAS / LAPACK.
-    system = np.empty((6, 7))
-    update = np.empty(6)
+    # One row per possible match (a -> b, then b -> a); unmatched rows stay zero.
+    rows = np.empty((count_a + count_b, 7))
+    ridge = 1e-9 * np.eye(6)
     for stage in range(stages.shape[0]):
         distance, normal_cos = stages[stage, 0], stages[stage, 1]
         for _ in range(max_iterations):
             _transform(points_a, normals_a, rotation, translation, p, n)
             _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
-            system[:] = 0.0
+            rows[:] = 0.0
             matches = 0
             for i in range(count_a):
                 if row_index[i] >= 0:
                     j = row_index[i]
-                    _add_row(system, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
+                    _set_row(rows, i, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
                     matches += 1
             for j in range(count_b):
                 if col_index[j] >= 0:
                     i = col_index[j]
-                    _add_row(system, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
+                    _set_row(rows, count_a + j, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
                     matches += 1
             if matches < 6:
                 break
-            _solve_normal_equations(system, 1e-9, update)
+            system = rows.T @ rows
+            update = -np.linalg.solve(system[:6, :6] + ridge, system[:6, 6:].copy())[:, 0]
             _rodrigues_left(update, rotation, translation)
             if math.sqrt(update @ update) < tolerance:
                 break
