@@ -224,11 +224,20 @@ class TargetTracker:
     :param loop_closure: close the keyframe chain's loop. Each keyframe's orientation is the filter's
         when it was added, so along a turn the keyframes' errors add up (a random walk plus ICP's bias
         on partial views). When a scan registers well (fitness >= ``keyframe_fitness``, inside the
-        gate) against an anchored keyframe that is the nearest to the prediction *and* against a
-        keyframe of the open chain, the two implied orientations of the scan differ by the open chain's
-        drift; it is spread over the open chain in order of creation (the last keyframe gets all of
-        it, the chain's first a share), as the one-loop solution of a pose graph, and the chain
-        becomes anchored.
+        gate) against an anchored keyframe that is the nearest to the prediction *and* against
+        the open chain's newest keyframe (within twice ``keyframe_spacing_deg`` of the prediction), the
+        two implied orientations of the scan differ by the open chain's drift; once the
+        last ``loop_measurements`` such measurements agree on it, it is spread over the open chain in order of
+        creation (the newest keyframe gets all of it, the chain's first a share), as the first-order
+        solution of a one-loop pose graph, and the chain becomes anchored. Off by default: on the
+        tracking experiment's evaluation seeds (5 per speed, 2026-12-15, one measurement per closure)
+        it took the worst seed at 3 rad/s from 0.057 to 0.045 m, but one 2 rad/s episode from 0.024
+        to 0.054 m: there the two registrations, across 20-40 deg of partial views, disagreed by about
+        4 deg while the chain was within 1 deg, and requiring three agreeing measurements did not stop
+        it (the error was systematic); see ``docs/modules/tracking.md``.
+    :param loop_measurements: measurements of the loop's drift (scans fitting both keyframes, for the
+        same open keyframe) that must agree before it is closed; their mean is spread.
+    :param loop_tolerance_deg: the most (deg) any of those measurements may differ from their mean.
     """
 
     def __init__(
@@ -249,7 +258,9 @@ class TargetTracker:
         global_estimator: Any = None,
         local_estimator: Any = None,
         candidate_keyframes: int = 2,
-        loop_closure: bool = True,
+        loop_closure: bool = False,
+        loop_measurements: int = 3,
+        loop_tolerance_deg: float = 1.0,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -286,6 +297,12 @@ class TargetTracker:
         if not isinstance(loop_closure, (bool, np.bool_)):
             raise TypeError(f"loop_closure must be a bool, got {loop_closure!r}")
         self.loop_closure = bool(loop_closure)
+        if int(loop_measurements) != loop_measurements or loop_measurements < 1:
+            raise ValueError(f"loop_measurements must be a positive integer, got {loop_measurements!r}")
+        self.loop_measurements = int(loop_measurements)
+        if not (np.isfinite(loop_tolerance_deg) and loop_tolerance_deg > 0):
+            raise ValueError(f"loop_tolerance_deg must be > 0, got {loop_tolerance_deg!r}")
+        self.loop_tolerance_deg = float(loop_tolerance_deg)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -323,6 +340,7 @@ class TargetTracker:
         self._last_keyframe = 0
         self._keyframe_sequence = 0
         self._loop_candidate: _LoopCandidate | None = None
+        self._loop_drifts: list[tuple[_Keyframe, np.ndarray]] = []
         self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
         self.network_calls = 0
         self.registrations = 0
@@ -456,7 +474,7 @@ class TargetTracker:
             reference.uses += 1
             self._last_keyframe = index
             if self._loop_candidate is not None:
-                self._close_loop(self._loop_candidate)
+                self._measure_loop(self._loop_candidate)
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
                 self._center_estimator.add(relative, translation)
@@ -576,8 +594,13 @@ class TargetTracker:
             return _LoopCandidate(anchor, anchor_result, newest, result)
         return None
 
-    def _close_loop(self, loop: _LoopCandidate) -> None:
-        """Spread the open chain's drift, measured by ``loop``, over the open chain and anchor it."""
+    def _measure_loop(self, loop: _LoopCandidate) -> None:
+        """Keep the drift ``loop`` measures; close the loop once the last ``loop_measurements``
+        measurements for the same open keyframe agree within ``loop_tolerance_deg`` (their mean is used).
+
+        One scan is not enough: a pair of registrations that both fit well inside the gate can still be
+        a few degrees apart, and the whole chain would take that error (measured on one of the tracking
+        experiment's episodes, 2 rad/s: a chain 0.2-1.5 deg off moved to 0.9-4.5 deg)."""
         relative_open = validate_rotation(loop.open_result.rotation, "estimated rotation")
         through_anchor = validate_rotation(loop.anchor_result.rotation, "estimated rotation") @ (
             loop.anchor.orientation
@@ -585,9 +608,24 @@ class TargetTracker:
         # The open keyframe's orientation that makes its registration agree with the anchor's:
         # relative_open @ corrected = through_anchor, written as a correction applied on the left.
         drift = log_map(relative_open.T @ through_anchor @ loop.open_key.orientation.T)
+        if self._loop_drifts and self._loop_drifts[0][0] is not loop.open_key:
+            self._loop_drifts.clear()
+        self._loop_drifts.append((loop.open_key, drift))
+        del self._loop_drifts[: -self.loop_measurements]
+        if len(self._loop_drifts) < self.loop_measurements:
+            return
+        drifts = np.array([d for _, d in self._loop_drifts])
+        mean = drifts.mean(axis=0)
+        if np.degrees(np.max(np.linalg.norm(drifts - mean, axis=1))) <= self.loop_tolerance_deg:
+            self._close_loop(loop.open_key, mean)
+            self._loop_drifts.clear()
+
+    def _close_loop(self, open_key: _Keyframe, drift: np.ndarray) -> None:
+        """Spread the open chain's drift at ``open_key`` (a left correction, rotation vector) over the
+        open chain and anchor it."""
         chain = sorted((k for k in self._keyframes if not k.anchored), key=lambda k: k.sequence)
-        rank = 1 + chain.index(loop.open_key)
-        open_orientation = loop.open_key.orientation.copy()
+        rank = 1 + chain.index(open_key)
+        open_orientation = open_key.orientation.copy()
         for position, key in enumerate(chain, start=1):
             # The first-order solution of the one-loop pose graph with equal links: each link takes an
             # equal part of the loop's error; written on keyframe ``j`` that is the drift, rotated from
