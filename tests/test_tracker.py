@@ -305,3 +305,14 @@ def test_the_loop_closure_takes_the_chain_drift_out_of_later_turns():
     assert np.mean(later_turns[False]) > 4.0 and np.max(later_turns[False]) > 8.0
     assert np.mean(later_turns[True]) < 0.1 * np.mean(later_turns[False])
     assert np.max(later_turns[True]) < 1.0
+
+
+def test_loop_closure_settings_are_checked():
+    truth = GroundTruthEstimator()
+    assert TargetTracker(truth, DT).loop_closure is False  # an option: see docs/modules/tracking.md
+    with pytest.raises(TypeError, match="loop_closure"):
+        TargetTracker(truth, DT, loop_closure="yes")
+    with pytest.raises(ValueError, match="loop_measurements"):
+        TargetTracker(truth, DT, loop_closure=True, loop_measurements=0)
+    with pytest.raises(ValueError, match="loop_tolerance_deg"):
+        TargetTracker(truth, DT, loop_closure=True, loop_tolerance_deg=float("nan"))
