@@ -1,10 +1,10 @@
-"""``penalty_ramp_success``: CHER-P weighs its penalty in with the training success rate.
+"""``penalty_ramp_success``: CHER weighs the cost in with the training success rate.
 
 The default that keeps CHER-P from learning "never approach" on goal envs whose hazard lies on the
 direct path (benchmarks/results/constrained_goal_envs_defaults.md): before the first successes the
-actor is trained as plain HER's, and the full ``penalty_coef`` applies once half of the training
-episodes succeed. Files saved before the option existed load with the behaviour they were trained
-with (no ramp).
+actor is trained as plain HER's, and the full ``penalty_coef`` (or CHER-L's multiplier) applies once
+half of the training episodes succeed. Files saved before the option existed load with the
+behaviour they were trained with (no ramp).
 """
 
 from __future__ import annotations
@@ -65,10 +65,17 @@ def test_penalty_ramp_follows_the_training_success_rate(successes, ramp_success,
     assert model.penalty_ramp == pytest.approx(expected)
 
 
-def test_the_lagrangian_ignores_the_ramp():
-    model = _model(cost_method="lagrangian", cost_limit=1.0)
+def test_the_lagrangian_multiplier_is_ramped_in_as_well():
+    """CHER-L's multiplier grows while the early, exploring episodes exceed the budget: the ramp
+    keeps it off the actor until the policy succeeds."""
+    model = _model(cost_method="lagrangian", cost_limit=1.0, lagrangian_kwargs=dict(initial_value=2.0))
     model.ep_success_buffer = deque([0.0] * 10, maxlen=100)
-    assert model.penalty_ramp == 1.0
+    assert model.penalty_ramp == 0.0 and model.lagrange_multiplier == pytest.approx(2.0)
+    unpenalised = _actor_after_one_update([0.0] * 10, cost_method="lagrangian", cost_limit=1.0)
+    ramped = _actor_after_one_update(
+        [0.0] * 10, cost_method="lagrangian", cost_limit=1.0, lagrangian_kwargs=dict(initial_value=2.0)
+    )
+    assert _same(ramped, unpenalised)
 
 
 def _actor_after_one_update(successes: list[float], **kwargs) -> list[th.Tensor]:

@@ -96,12 +96,13 @@ class CHER(CostTD3):
     :param mode: ``"td3"`` (twin reward critics, delayed actor, target smoothing) or ``"ddpg"``
         (the paper's setting, :class:`~sb3_cher.cher.cost_ddpg.CostDDPG`'s: one reward critic,
         ``policy_delay=1``, no target smoothing)
-    :param penalty_ramp_success: the training success rate at which the penalty reaches its full
-        weight :math:`\\lambda_p` (below it the actor uses :math:`\\lambda_p \\hat s / s^*`, see
+    :param penalty_ramp_success: the training success rate at which the cost term of the actor
+        loss reaches its full weight :math:`\\lambda` (:math:`\\lambda_p`, or CHER-L's multiplier;
+        below it the actor uses :math:`\\lambda \\hat s / s^*`, see
         :class:`~sb3_cher.cher.cost_td3.CostTD3`); default 0.5: on goal envs whose hazard lies on the
-        direct path a penalty weighed in before the first successes made CHER-P learn to stay away
-        (``docs/algorithms/cher.md``). ``None``: the full weight from the first update (the paper's,
-        and the Table 1 configs')
+        direct path a cost weighed in before the first successes made CHER-P and CHER-L learn to
+        stay away (``docs/algorithms/cher.md``). ``None``: the full weight from the first update
+        (the paper's, and the Table 1 configs')
     :param action_l2: weight of the action L2 penalty :math:`\\mathbb{E}[\\|\\mu(s)\\|^2]` in the
         actor loss (OpenAI HER: 1.0)
     :param random_exploration: probability of a uniformly random action after ``learning_starts``

@@ -59,7 +59,10 @@ FINAL_ERROR_KEYS = ("e1", "e2")
 #: What to look at when the collapse is detected, per cost method.
 COLLAPSE_CAUSES = {
     "penalty": "action_l2 and penalty_coef (and penalty_ramp_success)",
-    "lagrangian": "action_l2, cost_limit and lagrangian_kwargs (initial_value, learning_rate, upper_bound)",
+    "lagrangian": (
+        "action_l2, cost_limit and lagrangian_kwargs (initial_value, learning_rate, upper_bound), "
+        "penalty_ramp_success"
+    ),
     "none": "action_l2 (and reward_cost_coef with reward_plus_cost)",
 }
 #: Attributes added after models were first saved, with the behaviour files saved before them had:
@@ -82,7 +85,7 @@ class CostTD3(TD3):
 
     .. math:: -Q_r(s, \\mu(s)) + \\rho\\,\\lambda\\,(Q_c(s, \\mu(s)) - C_s) + \\kappa_a \\|\\mu(s)\\|^2
 
-    (:math:`\\rho = 1` unless ``penalty_ramp_success`` ramps the penalty in with the training success rate)
+    (:math:`\\rho = 1` unless ``penalty_ramp_success`` ramps the cost in with the training success rate)
 
     - ``cost_method="penalty"``: a constant :math:`\\lambda = \\lambda_p` (``penalty_coef``);
     - ``cost_method="lagrangian"``: a learned multiplier :math:`\\lambda_l \\ge 0` that grows while
@@ -135,17 +138,16 @@ class CostTD3(TD3):
         ``pid_kd``, ``pid_ema_alpha``; defaults in :data:`LAGRANGIAN_DEFAULTS`
     :param normalize_actor_loss: divide the actor loss by :math:`1 + \\lambda` (OmniSafe's
         stabilisation of large multipliers)
-    :param penalty_ramp_success: ramp the penalty in with the training success rate
-        (``cost_method="penalty"``): the actor weighs the cost by
-        :math:`\\rho \\lambda_p`, :math:`\\rho = \\min(1, \\hat s / s^*)`, where :math:`\\hat s` is the
-        success rate (``info["is_success"]``) of the last ``stats_window_size`` training episodes
-        and :math:`s^*` this value, in (0, 1]. A policy that has never reached a goal then learns
-        to reach as plain HER does before the cost weighs in, and one that stops succeeding has the
-        penalty withdrawn until it succeeds again (the "never approach" collapse). ``None``
-        (default here): the full :math:`\\lambda_p` from the first update, the paper's. Envs
-        without ``is_success`` get the full weight. The critics are not affected; the Lagrangian
-        method has its own ramp (its multiplier starts at ``initial_value`` and grows only while
-        the cost exceeds the budget) and ignores this
+    :param penalty_ramp_success: ramp the cost term of the actor loss in with the training success
+        rate: the actor weighs the cost by :math:`\\rho \\lambda` (:math:`\\lambda_p` or the
+        Lagrange multiplier :math:`\\lambda_l`), :math:`\\rho = \\min(1, \\hat s / s^*)`, where
+        :math:`\\hat s` is the success rate (``info["is_success"]``) of the last
+        ``stats_window_size`` training episodes and :math:`s^*` this value, in (0, 1]. A policy that
+        has never reached a goal then learns to reach as plain HER does before the cost weighs in,
+        and one that stops succeeding has the cost term withdrawn until it succeeds again (the
+        "never approach" collapse). ``None`` (default here): the full :math:`\\lambda` from the first
+        update, the paper's. Envs without ``is_success`` get the full weight. The critics and the
+        multiplier's own update are not affected
     :param action_l2: weight :math:`\\kappa_a` of the action L2 penalty in the actor loss
     :param clip_reward_q: clip reward targets to :math:`[-1/(1-\\gamma), 0]` (``True``, for sparse
         -1/0 rewards) or to a given ``(low, high)`` (a tuple or a list, as YAML gives)
@@ -402,11 +404,11 @@ class CostTD3(TD3):
 
     @property
     def penalty_ramp(self) -> float:
-        """The share :math:`\\rho` of ``penalty_coef`` the actor uses now: :math:`\\min(1, \\hat s / s^*)`,
-        with :math:`\\hat s` the success rate of the last ``stats_window_size`` training episodes and
-        :math:`s^*` = ``penalty_ramp_success``; 1 without a ramp, with another cost method, or when
-        the env reports no ``is_success``."""
-        if self.penalty_ramp_success is None or self.cost_method != "penalty" or not self.ep_success_buffer:
+        """The share :math:`\\rho` of the cost weight :math:`\\lambda` the actor uses now:
+        :math:`\\min(1, \\hat s / s^*)`, with :math:`\\hat s` the success rate of the last
+        ``stats_window_size`` training episodes and :math:`s^*` = ``penalty_ramp_success``; 1 without
+        a ramp or when the env reports no ``is_success``."""
+        if self.penalty_ramp_success is None or not self.ep_success_buffer:
             return 1.0
         return min(1.0, float(np.mean(self.ep_success_buffer)) / self.penalty_ramp_success)
 
@@ -459,7 +461,7 @@ class CostTD3(TD3):
                 self.logger.record(key, th.stack(values).mean().item())
         if self.cost_method != "none":
             self.logger.record("train/lambda", self.lagrange_multiplier)
-            if self.cost_method == "penalty" and self.penalty_ramp_success is not None:
+            if self.penalty_ramp_success is not None:
                 self.logger.record("train/penalty_ramp", self.penalty_ramp)
 
     def _critic_targets(self, data: CostDictReplayBufferSamples) -> CriticTargets:
