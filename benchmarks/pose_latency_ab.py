@@ -156,6 +156,12 @@ def main() -> None:
         load_after = os.getloadavg()[0]
     pairs_per_regime = len(next(iter(regimes.values())))
     header = [
+        "# Pose-estimator latency: a baseline commit against this checkout, one process",
+        "",
+        "Both code versions on the same weights and pairs, timed round-robin (see the script's docstring). "
+        "CPU = this thread's CPU time, wall = elapsed time; the last column is the largest angle between the "
+        "two versions' rotations over the regime's pairs.",
+        "",
         f"Command: `OMP_NUM_THREADS=1 python benchmarks/pose_latency_ab.py {' '.join(sys.argv[1:])}`  ",
         f"Date (UTC): {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')}; baseline {baseline_commit}, "
         f"this checkout {head}{' with uncommitted changes in sb3_cher/perception' if dirty else ''}; "
