@@ -597,9 +597,11 @@ class InferenceRotationNet:
 
     Every batch norm is folded into the linear layer before it, modules are replaced by plain tensor
     functions (no ``nn.Module`` call overhead, no autograd), the descriptor's ``[hidden, context]`` layer
-    is split so the per-cloud context is multiplied once rather than once per point, and both
-    candidate rotations are projected onto SO(3) by one batched SVD. Outputs equal the source network's
-    (eval mode) to float32 round-off; the source is not modified and later changes to it are not seen.
+    is split so the per-cloud context is multiplied once rather than once per point, the descriptor
+    products are computed once, and with alignment iterations their starting poses and the iterations
+    run compiled per pair (:meth:`_refined`); without them both candidate rotations are projected onto
+    SO(3) by one batched SVD. Outputs equal the source network's (eval mode) to float32 round-off; the
+    source is not modified and later changes to it are not seen.
 
     :param model: the trained network (its eval-mode batch-norm statistics are used whatever its mode).
     """
