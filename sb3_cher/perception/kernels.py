@@ -357,17 +357,24 @@ def cloud_status_kernel(cloud: np.ndarray) -> int:
 
 
 @_jit
+def _centroid(cloud: np.ndarray) -> np.ndarray:
+    """Mean of the points (columns 0-2) of an ``(N, C)`` float64 cloud, summed point by point in order
+    (the same sums, bit for bit, wherever a kernel needs a centroid)."""
+    mean = np.zeros(3)
+    for i in range(cloud.shape[0]):
+        for r in range(3):
+            mean[r] += cloud[i, r]
+    return mean / cloud.shape[0]
+
+
+@_jit
 def point_spreads_kernel(cloud: np.ndarray) -> np.ndarray:
     """Principal spreads (standard deviations, descending) of the points (columns 0-2) of an ``(N, C)``
     float64 cloud: the square roots of the eigenvalues of their covariance (``ddof=1``, as
     ``np.cov``), from a two-pass covariance. One compiled call instead of ``np.cov`` and ``eigvalsh``
     (0.15 ms per cloud in numpy, most of it call overhead)."""
     count = cloud.shape[0]
-    mean = np.zeros(3)
-    for i in range(count):
-        for r in range(3):
-            mean[r] += cloud[i, r]
-    mean /= count
+    mean = _centroid(cloud)
     covariance = np.zeros((3, 3))
     for i in range(count):
         x, y, z = cloud[i, 0] - mean[0], cloud[i, 1] - mean[1], cloud[i, 2] - mean[2]
@@ -396,11 +403,7 @@ def normalize_pair_kernel(
     squares = 0.0
     for cloud in out:
         count = cloud.shape[0]
-        mean = np.zeros(3)
-        for i in range(count):
-            for r in range(3):
-                mean[r] += cloud[i, r]
-        mean /= count
+        mean = _centroid(cloud)
         total = 0.0
         for i in range(count):
             for r in range(3):
