@@ -598,9 +598,10 @@ class TargetTracker:
         """Keep the drift ``loop`` measures; close the loop once the last ``loop_measurements``
         measurements for the same open keyframe agree within ``loop_tolerance_deg`` (their mean is used).
 
-        One scan is not enough: a pair of registrations that both fit well inside the gate can still be
-        a few degrees apart, and the whole chain would take that error (measured on one of the tracking
-        experiment's episodes, 2 rad/s: a chain 0.2-1.5 deg off moved to 0.9-4.5 deg)."""
+        A pair of registrations that both fit well inside the gate can still be a few degrees apart,
+        and the whole chain takes that error (measured on one of the tracking experiment's episodes,
+        2 rad/s: a chain 0.2-1.5 deg off moved to 0.9-4.5 deg). Agreement catches a one-off error, not a
+        systematic one: on that episode three agreeing measurements closed the same wrong loop later."""
         relative_open = validate_rotation(loop.open_result.rotation, "estimated rotation")
         through_anchor = validate_rotation(loop.anchor_result.rotation, "estimated rotation") @ (
             loop.anchor.orientation
