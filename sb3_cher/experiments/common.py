@@ -136,7 +136,13 @@ def page_header(
     title: str, image: str, image_alt: str, experiment: str, argv: Sequence[str], details: dict[str, Any]
 ) -> list[str]:
     """Markdown lines opening a results page: title, its plot, then :func:`provenance`."""
-    return [f"# {title}", "", f"![{image_alt}]({image})", "", *provenance(experiment, argv, details)]
+    return page_top(title, image, image_alt, provenance(experiment, argv, details))
+
+
+def page_top(title: str, image: str, image_alt: str, provenance_lines: Sequence[str]) -> list[str]:
+    """Markdown lines opening a results page with given provenance lines (e.g. a page written again
+    from an earlier run's record)."""
+    return [f"# {title}", "", f"![{image_alt}]({image})", "", *provenance_lines]
 
 
 def provenance(experiment: str, argv: Sequence[str], details: dict[str, Any]) -> list[str]:

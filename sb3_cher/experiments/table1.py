@@ -27,6 +27,7 @@ from sb3_cher.experiments.common import (
     failed_lines,
     mean_std,
     output_dir,
+    page_top,
     provenance,
     train_algorithms,
 )
@@ -110,6 +111,8 @@ def _paper_cells(label: str) -> tuple[str, str, str]:
     return f"{e1:.3f} ± {e1s:.3f}", f"{e2:.3f} ± {e2s:.3f}", cost
 
 
+#: How the provenance line of a page written again by ``--report-from`` starts.
+REWRITTEN = "Page written again"
 #: The CHER-P rows of the penalty sweep, by their penalty coefficient lambda_p.
 PENALTY_SWEEP = {"cher_p0": 0.0, "cher_p05": 0.5, "cher_p1": 1.0}
 
@@ -373,10 +376,12 @@ def report_from(path: Path, out: Path, argv: Sequence[str]) -> int:
     kinds = {k: row["kind"] for k, row in record["rows"].items()}
     table = Table1(record["env"], rows, labels, kinds, record["per_seed"], record.get("failed", []))
     now = provenance("table1", argv, {})[:2]
+    # The original run's lines only: a page written again from a page written again names one re-write.
+    original = [line for line in record["provenance"] if not line.startswith(REWRITTEN)]
     header = [
-        *record["provenance"],
-        f"Page written again from that run's `table1.json` (no training, no evaluation; the claims checked "
-        f"by this version) with {now[0][len('Command: ') :].strip()}; {now[1].split(';')[0]}.  ",
+        *original,
+        f"{REWRITTEN} from that run's `table1.json` (no training, no evaluation; the claims "
+        f"checked by this version) with {now[0][len('Command: ') :].strip()}; {now[1].split(';')[0]}.  ",
     ]
     notes = [""] + [
         f"- {f['label']}, seed {f['seed']}: failed (left out of the statistics)." for f in table.failed
@@ -389,7 +394,7 @@ def write_page(table: Table1, header: list[str], notes: list[str], out: Path, ru
     """``table1.md``, ``table1.json`` and ``table1.png`` of ``table`` in ``out``."""
     rows, labels, kinds = table.rows, table.labels, table.kinds
     title = f"Table 1 on {table.env}"
-    lines = [f"# {title}", "", "![Table 1](table1.png)", "", *header]
+    lines = page_top(title, "table1.png", "Table 1", header)
     lines += [
         "",
         "Final errors e1, e2 (m) and episodic cost (Eq. 8, sum of c_t) of the final model on the test "
