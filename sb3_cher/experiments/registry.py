@@ -96,6 +96,25 @@ ALGORITHMS: tuple[Algorithm, ...] = (
     Algorithm("CHER-P (λp=0.5)", "cher_p05", "cher", "cher.yml", dense=False, group="constrained"),
 )
 
+#: CHER-P at the other penalties of the lambda_p sweep (a cost-accuracy front beside Table 1, in
+#: ``docs/results/space_robot/penalty_sweep.md``): not in the paper's table, so not in Table 1's default
+#: rows; run with ``sb3-cher experiment table1 --algorithms cher_p025 cher_p2 cher_p4``.
+SWEEP_ALGORITHMS: tuple[Algorithm, ...] = (
+    Algorithm("CHER-P (λp=0.25)", "cher_p025", "cher", "cher_p025.yml", dense=False, group="constrained"),
+    Algorithm("CHER-P (λp=2)", "cher_p2", "cher", "cher_p2.yml", dense=False, group="constrained"),
+    Algorithm("CHER-P (λp=4)", "cher_p4", "cher", "cher_p4.yml", dense=False, group="constrained"),
+)
+
+#: The CHER-P rows of Table 1 and of the sweep, by algorithm key: their penalty coefficient lambda_p.
+PENALTY_SWEEP: dict[str, float] = {
+    "cher_p0": 0.0,
+    "cher_p025": 0.25,
+    "cher_p05": 0.5,
+    "cher_p1": 1.0,
+    "cher_p2": 2.0,
+    "cher_p4": 4.0,
+}
+
 MODEL_BASED: tuple[ModelBased, ...] = (
     ModelBased("Jacobian controller (model-based)", "jacobian", controller="jacobian"),
 )
@@ -115,14 +134,16 @@ def get_task(env_id: str) -> Task:
 
 
 def select_algorithms(keys: list[str] | None) -> list[Algorithm]:
-    """Return the algorithms named by ``keys`` (all of them for ``None``), in Table 1 order.
+    """Return the algorithms named by ``keys``, Table 1's then the sweep's, each in registry order;
+    Table 1's rows (:data:`ALGORITHMS`) for ``None``.
 
     :raises ValueError: naming an unknown key and the valid ones.
     """
-    by_key = {a.key: a for a in ALGORITHMS}
+    known = ALGORITHMS + SWEEP_ALGORITHMS
+    by_key = {a.key: a for a in known}
     if not keys:
         return list(ALGORITHMS)
     unknown = [k for k in keys if k not in by_key]
     if unknown:
         raise ValueError(f"unknown algorithm key(s) {unknown}; valid keys: {list(by_key)}")
-    return [a for a in ALGORITHMS if a.key in keys]
+    return [a for a in known if a.key in keys]

@@ -31,7 +31,14 @@ from sb3_cher.experiments.common import (
     provenance,
     train_algorithms,
 )
-from sb3_cher.experiments.registry import MODEL_BASED, PAPER_TABLE1, REFERENCE_KEY, Algorithm, get_task
+from sb3_cher.experiments.registry import (
+    MODEL_BASED,
+    PAPER_TABLE1,
+    PENALTY_SWEEP,
+    REFERENCE_KEY,
+    Algorithm,
+    get_task,
+)
 
 #: Success threshold of the paper (m): a row's cost is valid only if e1 or e2 is within it.
 METRICS = ("e1", "e2", "cost", "success_rate")
@@ -113,8 +120,6 @@ def _paper_cells(label: str) -> tuple[str, str, str]:
 
 #: How the provenance line of a page written again by ``--report-from`` starts.
 REWRITTEN = "Page written again"
-#: The CHER-P rows of the penalty sweep, by their penalty coefficient lambda_p.
-PENALTY_SWEEP = {"cher_p0": 0.0, "cher_p05": 0.5, "cher_p1": 1.0}
 
 
 def _seed_values(
