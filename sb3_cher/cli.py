@@ -329,7 +329,7 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     ),
     "experiment": (
         _delegate("sb3_cher.experiments", "experiment_main"),
-        "run the paper's experiments (table1, fig3, fig4, tracking)",
+        "run the paper's experiments (table1, fig3, fig4, penalty_sweep, tracking)",
     ),
     "demo": (_delegate("sb3_cher.demo", "demo_main"), "the capture scenario with the shipped models"),
 }

@@ -18,6 +18,8 @@ from sb3_cher.experiments.registry import (
     ALGORITHMS,
     CONFIG_DIR,
     PAPER_TABLE1,
+    PENALTY_SWEEP,
+    SWEEP_ALGORITHMS,
     TASKS,
     get_task,
     select_algorithms,
@@ -89,7 +91,7 @@ def test_cli_reports_an_unknown_experiment_with_status_2(capsys):
 
 def test_every_algorithm_has_a_valid_config_for_every_task():
     for task in TASKS.values():
-        for algorithm in ALGORITHMS:
+        for algorithm in ALGORITHMS + SWEEP_ALGORITHMS:
             spec = make_spec(algorithm, task, 0, None, 10, 10_000, 1000, 2)
             assert spec.env_id == algorithm.train_env(task)
             assert spec.test_env == task.eval_env
@@ -108,7 +110,10 @@ def test_space_robot_rows_share_network_and_budget():
     assert set(PAPER_TABLE1) == {a.label for a in ALGORITHMS}
 
 
-@pytest.mark.parametrize("variant", ["cher_p0.yml", "cher_p1.yml", "cher_l.yml", "her_rc.yml"])
+@pytest.mark.parametrize(
+    "variant",
+    ["cher_p0.yml", "cher_p025.yml", "cher_p1.yml", "cher_p2.yml", "cher_p4.yml", "cher_l.yml", "her_rc.yml"],
+)
 def test_constrained_variants_differ_from_cher_p_only_in_the_cost(variant):
     reference = yaml.safe_load((CONFIG_DIR / "cher.yml").read_text())
     config = yaml.safe_load((CONFIG_DIR / variant).read_text())
@@ -117,6 +122,22 @@ def test_constrained_variants_differ_from_cher_p_only_in_the_cost(variant):
         ref = reference[env_id]
         differing = {k for k in set(entry) | set(ref) if entry.get(k) != ref.get(k)}
         assert differing and differing <= COST_KEYS, (variant, env_id, differing)
+
+
+def test_penalty_sweep_rows_have_their_lambda_p_and_stay_out_of_table1_by_default():
+    by_key = {a.key: a for a in ALGORITHMS + SWEEP_ALGORITHMS}
+    assert set(PENALTY_SWEEP) <= set(by_key)
+    for key, penalty in PENALTY_SWEEP.items():
+        config = yaml.safe_load(by_key[key].config_path().read_text())
+        for env_id, entry in config.items():
+            assert entry["cost_method"] == "penalty" and entry["penalty_coef"] == penalty, (key, env_id)
+    defaults = {a.key for a in select_algorithms(None)}
+    assert defaults == {a.key for a in ALGORITHMS} and not defaults & {a.key for a in SWEEP_ALGORITHMS}
+    assert [a.key for a in select_algorithms(["cher_p4", "cher_p05", "cher_p025"])] == [
+        "cher_p05",
+        "cher_p025",
+        "cher_p4",
+    ]
 
 
 def test_unknown_algorithm_key_and_task_are_refused():

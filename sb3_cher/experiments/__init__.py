@@ -5,6 +5,8 @@
 - ``fig3``: their learning curves (:mod:`sb3_cher.experiments.fig3`);
 - ``fig4``: robustness of a trained policy to start/target pairs and base mass
   (:mod:`sb3_cher.experiments.fig4`);
+- ``penalty_sweep``: CHER-P's cost-accuracy front over lambda_p, from ``table1`` runs' results
+  (:mod:`sb3_cher.experiments.penalty_sweep`);
 - ``tracking``: the spinning-target tracking experiment (:mod:`sb3_cher.experiments.tracking`).
 
 Each experiment is a module with ``main(argv) -> int``; ``experiment_main`` dispatches by name.
@@ -20,6 +22,7 @@ EXPERIMENTS: dict[str, str] = {
     "table1": "sb3_cher.experiments.table1",
     "fig3": "sb3_cher.experiments.fig3",
     "fig4": "sb3_cher.experiments.fig4",
+    "penalty_sweep": "sb3_cher.experiments.penalty_sweep",
     "tracking": "sb3_cher.experiments.tracking",
 }
 

@@ -247,6 +247,15 @@ def check_claims(
             )
             + f". The cost {'falls' if all(np.diff(costs) < 0) else 'does not fall'} monotonically with λp"
             + " (the paper's λp=1 row has a higher cost than its λp=0.5 row: 134.87 vs 131.84)."
+            + (
+                " The sweep over λp = "
+                + ", ".join(f"{p:g}" for p in PENALTY_SWEEP.values())
+                + " with the seeds' spread and each step compared on the seeds: "
+                "`sb3-cher experiment penalty_sweep` (on the space robot: "
+                "`docs/results/space_robot/penalty_sweep.md`)."
+                if len(sweep) < len(PENALTY_SWEEP)
+                else ""
+            )
         )
     return lines
 
