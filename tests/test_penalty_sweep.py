@@ -120,6 +120,8 @@ def test_runs_of_another_budget_or_twice_the_same_lambda_are_refused():
     other = _record(SWEEP_ROWS, "b", budget="Budget: 30000 env steps per run; seeds 0..2  ")
     with pytest.raises(ValueError, match="differ in 'Budget:'"):
         merge([_record(TABLE1_ROWS, "a"), other], ["a.json", "b.json"])
+    fewer_seeds = _record(SWEEP_ROWS, "b", budget="Budget: 40000 env steps per run; seeds 0..1  ")
+    assert len(merge([_record(TABLE1_ROWS, "a"), fewer_seeds], ["a.json", "b.json"])) == 6
     with pytest.raises(ValueError, match=r"cher_p0 \(λp=0\) is in both a.json and b.json"):
         merge([_record(TABLE1_ROWS, "a"), _record(TABLE1_ROWS, "b")], ["a.json", "b.json"])
     with pytest.raises(ValueError, match="at least two"):

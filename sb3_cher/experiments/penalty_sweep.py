@@ -32,7 +32,8 @@ from sb3_cher.experiments.common import experiment_parser, page_top, provenance
 from sb3_cher.experiments.registry import PAPER_TABLE1, PENALTY_SWEEP, REFERENCE_KEY
 from sb3_cher.experiments.table1 import compare
 
-#: Provenance lines that must agree between the merged runs (same budget, seeds and test episodes).
+#: Provenance lines that must agree between the merged runs: the env steps per run (the part of the
+#: budget line before its seeds; the runs may have different numbers of seeds) and the test episodes.
 SHARED_LINES = ("Budget:", "Test episodes:")
 #: The per-seed values a comparison can be made on, with how they are printed (digits, unit).
 METRICS = {"error": (4, " m"), "cost": (3, ""), "success": (1, " %")}
@@ -66,7 +67,8 @@ def load_table1(path: Path) -> dict[str, Any]:
 
 
 def _shared_line(record: dict[str, Any], start: str) -> str | None:
-    return next((line.strip() for line in record["provenance"] if line.startswith(start)), None)
+    line = next((line.strip() for line in record["provenance"] if line.startswith(start)), None)
+    return line.split(";")[0] if line is not None and start == "Budget:" else line
 
 
 def merge(records: Sequence[dict[str, Any]], names: Sequence[str]) -> list[SweepRow]:
