@@ -91,7 +91,9 @@ def test_the_front_page_merges_both_runs_in_lambda_order(tmp_path):
     assert (
         "2026-12-13 06:43 UTC" in page and "2026-12-15 14:40 UTC" in page and "runs of commit abc123" in page
     )
-    assert "The mean cost falls monotonically with λp; 5 of the 5 steps are a resolved fall." in page
+    command = next(line for line in page.splitlines() if line.startswith("Command:"))
+    assert command.endswith("--note ...`  ") and "abc123" not in command  # the note is in the body only
+    assert "The mean cost falls monotonically with λp; resolved falls: 5 of the 5 steps." in page
     for base in ("0", "0.5"):  # against the smallest lambda_p and against Table 1's reference
         assert (
             f"- Accuracy (the larger arm's error) is resolved worse than at λp={base} first at λp=2 " in page
@@ -109,7 +111,8 @@ def test_a_cost_that_rises_between_neighbours_is_reported(tmp_path):
     lines = front_claims(sweep)
     assert "- λp 0.5 → 1: +0.800 ± 0.134, **rises**" in lines
     assert any(
-        line.startswith("The mean cost does not fall monotonically with λp; 4 of the 5") for line in lines
+        line.startswith("The mean cost does not fall monotonically with λp; resolved falls: 4 of the 5")
+        for line in lines
     )
     # Equal accuracy everywhere: never resolved worse.
     flat = merge([_record({k: (0.02, c, 0.9) for k, (_, c, _) in TABLE1_ROWS.items()}, "a")], ["a"])

@@ -181,7 +181,7 @@ def front_claims(rows: Sequence[SweepRow]) -> list[str]:
     lines += [
         "",
         f"The mean cost {'falls' if all(np.diff(means) < 0) else 'does not fall'} monotonically with λp; "
-        f"{sum(falls)} of the {len(falls)} steps are a resolved fall.",
+        f"resolved falls: {sum(falls)} of the {len(falls)} steps.",
     ]
     references = [rows[0]] + [r for r in rows[1:] if r.key == REFERENCE_KEY]
     for base in references:
@@ -258,8 +258,8 @@ def write_page(
         keys = [r.key for r in rows if r.source == index]
         lines.append(f"{index + 1}. `{name}` (rows {', '.join(keys) or 'none'}):")
         lines += [f"   {line.rstrip()}  " for line in record["provenance"]]
-    if notes:
-        lines += ["", *[f"{note.rstrip()}  " for note in notes]]
+    for note in notes:
+        lines += ["", note.strip()]
     lines += [
         "",
         "Each λp is CHER-P with that penalty coefficient and otherwise `zoo_configs/cher.yml`. e1, e2 (m) "
@@ -325,7 +325,9 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     records = [load_table1(Path(name)) for name in args.sources]
     rows = merge(records, args.sources)
-    header = provenance("penalty_sweep", argv, {})[:2]
+    # The notes are printed under the sources: the command line names them only.
+    shown = [a for i, a in enumerate(argv) if a != "--note" and (i == 0 or argv[i - 1] != "--note")]
+    header = provenance("penalty_sweep", shown + ["--note", "..."] * bool(args.note), {})[:2]
     header[1] = header[1].rstrip() + " No training, no evaluation: the rows of the runs below.  "
     lines = write_page(rows, records, args.sources, header, args.note, Path(args.output))
     print("\n".join(lines))
