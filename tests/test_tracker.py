@@ -307,6 +307,46 @@ def test_the_loop_closure_takes_the_chain_drift_out_of_later_turns():
     assert np.max(later_turns[True]) < 1.0
 
 
+def test_axis_keyframes_take_the_off_axis_drift_out_of_the_chain():
+    """Registrations with a random 1 deg error each: the keyframe chain random-walks off the spin axis
+    along the first turn, and every later turn comes back to those keyframes. Kept on the rotations
+    about the axis the registrations imply, the keyframes lose that part of their error."""
+    obj = _satellite(2.5, seed=4)
+    keyframe_errors = {}
+    for axis_keyframes in (False, True):
+        truth = GroundTruthEstimator(noise_deg=1.0)
+        tracker = TargetTracker(truth, DT, axis_keyframes=axis_keyframes)
+        _orientation_errors(obj, tracker, truth, 200)
+        assert tracker.rejected == 0 and tracker.num_keyframes >= 10
+        axis = tracker.chain_axis()
+        assert np.degrees(np.arccos(abs(axis @ obj.axis))) < 1.0
+        keyframe_errors[axis_keyframes] = errors = []
+        for key in tracker._keyframes:
+            error = log_map(key.orientation.T @ obj.relative_rotation(0.0, key.time))
+            errors.append(np.degrees(np.linalg.norm(error)))
+            if axis_keyframes:  # what is left is along the axis
+                assert np.degrees(np.linalg.norm(np.cross(error, obj.axis))) < 0.6
+    assert np.mean(keyframe_errors[True]) < 0.7 * np.mean(keyframe_errors[False]), keyframe_errors
+
+
+def test_nearest_rotation_about_an_axis():
+    from sb3_cher.common.so3 import exp_map, nearest_rotation_about
+
+    rng = np.random.default_rng(3)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    for angle in (0.0, 0.4, 2.0, -3.0, np.pi):
+        exact = exp_map(axis * angle)
+        assert np.allclose(nearest_rotation_about(exact, axis), exact, atol=1e-9)
+        assert np.allclose(nearest_rotation_about(exact, -2 * axis), exact, atol=1e-9)  # sign, scale
+        perturbed = exp_map(np.cross(axis, rng.normal(size=3)) * 0.02) @ exact
+        nearest = nearest_rotation_about(perturbed, axis)
+        turn = log_map(nearest)
+        assert np.linalg.norm(np.cross(turn, axis)) < 1e-9  # about the axis
+        # nearer the perturbed rotation than the exact one, or as near
+        assert np.trace(nearest.T @ perturbed) >= np.trace(exact.T @ perturbed) - 1e-12
+
+
 def test_loop_closure_settings_are_checked():
     truth = GroundTruthEstimator()
     assert TargetTracker(truth, DT).loop_closure is False  # an option: see docs/modules/tracking.md
@@ -316,3 +356,7 @@ def test_loop_closure_settings_are_checked():
         TargetTracker(truth, DT, loop_closure=True, loop_measurements=0)
     with pytest.raises(ValueError, match="loop_tolerance_deg"):
         TargetTracker(truth, DT, loop_closure=True, loop_tolerance_deg=float("nan"))
+    with pytest.raises(TypeError, match="axis_keyframes"):
+        TargetTracker(truth, DT, axis_keyframes=1)
+    with pytest.raises(ValueError, match="axis_keyframes_after_deg"):
+        TargetTracker(truth, DT, axis_keyframes=True, axis_keyframes_after_deg=-1.0)

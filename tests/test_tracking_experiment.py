@@ -102,6 +102,7 @@ def test_run_tracking_episode_needs_tracking_env():
         (["--horizon", "0"], "horizons"),
         (["--first-seed", "99", "--seeds", "3"], "overlap the selection seeds"),
         (["--selection-seeds", "0"], "--selection-seeds"),
+        (["--tracker", "[1]"], "--tracker must be a JSON object"),
     ],
 )
 def test_bad_options_raise(argv, message):
@@ -114,6 +115,7 @@ def test_experiment_writes_table_plot_and_json(tmp_path):
     twin, on two evaluated seeds."""
     argv = ["--speeds", "2.5", "--steps", "24", "--horizon", "2", "--rotation-source", "icp"]
     argv += ["--seeds", "2", "--output", str(tmp_path), "--no-progress"]
+    argv += ["--tracker", '{"keyframe_spacing_deg": 20.0}']  # the default value, passed on and recorded
     assert experiment_main(["tracking", *argv]) == 0
     assert (tmp_path / "tracking.png").stat().st_size > 10_000
     text = (tmp_path / "tracking.md").read_text()
@@ -124,6 +126,8 @@ def test_experiment_writes_table_plot_and_json(tmp_path):
     record = json.loads((tmp_path / "tracking.json").read_text())
     assert record["horizon"] == 2 and record["sweep"] == {} and record["seeds"] == [1000, 1001]
     assert record["scan"] == "lidar" and record["lidar_config"]["ray_budget"] == 2000
+    assert record["tracker_kwargs"] == {"keyframe_spacing_deg": 20.0}
+    assert 'tracker arguments `{"keyframe_spacing_deg": 20.0}`' in text
     cher = record["metrics"]["cher"]["2.5"]
     assert cher["worst_mean_after"] == max(cher["per_seed_mean_after"])
     assert cher["icp_estimates"] > 0 and cher["keyframes"] >= 2

@@ -416,6 +416,33 @@ def minimal_rotation(from_vec: np.ndarray, to_vec: np.ndarray) -> np.ndarray:
     return exp_map(cross / sin_a * np.arctan2(sin_a, cos_a))
 
 
+def nearest_rotation_about(rotation: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The rotation about the unit ``axis`` nearest ``rotation`` (chordal distance, which for small
+    errors is the geodesic one): ``exp(theta * axis)`` with ``theta`` maximising
+    ``trace(exp(theta * axis)^T rotation)``.
+
+    With ``exp(theta n) = cos(theta) I + sin(theta) [n]_x + (1 - cos(theta)) n n^T`` that trace is
+    ``a cos(theta) + b sin(theta) + n^T R n`` with ``a = trace(R) - n^T R n`` and
+    ``b = trace([n]_x^T R)``, so ``theta = atan2(b, a)``.
+    """
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    rotation = np.asarray(rotation, dtype=float)
+    along = float(axis @ rotation @ axis)
+    cos_part = float(np.trace(rotation)) - along
+    # trace([n]_x^T R) = sum_ij [n]_x[i, j] R[i, j], with [n]_x = [[0, -z, y], [z, 0, -x], [-y, x, 0]]
+    x, y, z = axis
+    sin_part = float(
+        -z * rotation[0, 1]
+        + y * rotation[0, 2]
+        + z * rotation[1, 0]
+        - x * rotation[1, 2]
+        - y * rotation[2, 0]
+        + x * rotation[2, 1]
+    )
+    return exp_map(axis * np.arctan2(sin_part, cos_part))
+
+
 # ---------------------------------------------------------------------------------------- sampling
 def quaternion_to_matrix(quaternions: object) -> np.ndarray:
     """Quaternions ``(..., 4)`` in (w, x, y, z) order (normalised here) to rotations ``(..., 3, 3)``."""

@@ -107,6 +107,12 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         default=dict(EXPERIMENT_LIDAR),
         help=f"LidarConfig fields as JSON (default {json.dumps(EXPERIMENT_LIDAR)})",
     )
+    parser.add_argument(
+        "--tracker",
+        type=json.loads,
+        default=None,
+        help="TargetTracker arguments as JSON, e.g. '{\"axis_keyframes\": false}' (default: its defaults)",
+    )
     parser.add_argument("--output", default="docs/results", help="folder of tracking.md/.png/.json")
     parser.add_argument("--speeds", type=float, nargs="+", default=None, help="spin speeds (rad/s)")
     parser.add_argument("--steps", type=int, default=None, help="steps per episode (default 200; quick 60)")
@@ -163,6 +169,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         args.action_scales = args.action_scales[:2]
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.tracker is not None and not isinstance(args.tracker, dict):
+        raise ValueError(f"--tracker must be a JSON object of TargetTracker arguments, got {args.tracker!r}")
     if not 10 <= args.steps <= 200:
         raise ValueError(f"--steps must be in [10, 200] (the env's episode length), got {args.steps}")
     for h in [args.horizon] if args.horizon is not None else args.horizons:
@@ -311,6 +319,8 @@ def main(argv: Sequence[str]) -> int:
     env_kwargs = {"scan": args.scan}
     if args.lidar_config is not None:
         env_kwargs["lidar_config"] = args.lidar_config
+    if args.tracker:
+        env_kwargs["tracker_kwargs"] = dict(args.tracker)
     total = len(sweep) * len(args.speeds) * len(selection)
     extra_true_run = "cher" in args.controllers and args.rotation_source != "true"
     total += len(args.speeds) * args.seeds * (len(args.controllers) + int(extra_true_run))
@@ -371,6 +381,7 @@ def main(argv: Sequence[str]) -> int:
         "selection_seeds": selection,
         "scan": args.scan,
         "lidar_config": args.lidar_config,
+        "tracker_kwargs": args.tracker,
         "steps": args.steps,
         "speeds": args.speeds,
         "sweep": {_key(k): {str(w): m for w, m in rows.items()} for k, rows in sweep_rows.items()},
@@ -405,6 +416,7 @@ def _report(args, argv, setting, by_speed, sweep_rows, metrics, elapsed, provena
                 "then ICP from the prediction against the two nearest keyframes, the best fit within the "
                 "gate; the network's global estimate after dropped scans); predictor `spin`, centre from "
                 "the registrations' transforms"
+                + (f"; tracker arguments `{json.dumps(args.tracker)}`" if args.tracker else "")
             ),
             "Setting": (
                 f"action scale {setting[0]:g}, prediction horizon {setting[1]} step(s), every speed"

@@ -19,7 +19,9 @@ The tracker owns
   object faced the sensor then), with ICP started from the predicted rotation; when the fit degrades
   (the visible side has changed) or the object has turned ``keyframe_spacing_deg`` from every
   keyframe, the scan becomes a new keyframe. Coming back to an orientation seen
-  before registers against the old keyframe again, so the orientation does not drift turn after turn;
+  before registers against the old keyframe again, so the orientation does not drift turn after turn.
+  The keyframes' orientations are kept on the spin model, rotations about the chain's spin axis
+  (``axis_keyframes``), which takes out the part of the chain's error off that axis;
 - the **spin centre** (:class:`~sb3_cher.tracking.center.TransformCenterEstimator`): from the rigid
   transforms, ``t = (I - R) c``, not from centroids, which move with what a partial view shows;
 - the **predictor** (:class:`~sb3_cher.tracking.TargetPredictor`) with its gate and consensus;
@@ -40,7 +42,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from sb3_cher.common.so3 import exp_map, log_map, validate_points, validate_rotation, validate_vector
+from sb3_cher.common.so3 import (
+    exp_map,
+    log_map,
+    nearest_rotation_about,
+    validate_points,
+    validate_rotation,
+    validate_vector,
+)
 from sb3_cher.tracking.center import TransformCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
 
@@ -159,6 +168,14 @@ class _Keyframe:
     #: chain whose loop was closed. Keyframes added since (an *open* chain) carry the chain's drift.
     anchored: bool = False
     sequence: int = 0  #: order of creation (the first keyframe is 0)
+    time: float = 0.0  #: when the scan was taken (s, the clock of :meth:`TargetTracker.update`)
+    #: The orientation as the chain gave it, before any projection on the spin axis
+    #: (``TargetTracker(axis_keyframes=True)``); the projection starts from it each step.
+    chain_orientation: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.chain_orientation is None:
+            self.chain_orientation = self.orientation.copy()
 
 
 @dataclass(frozen=True)
@@ -238,6 +255,20 @@ class TargetTracker:
     :param loop_measurements: measurements of the loop's drift (scans fitting both keyframes, for the
         same open keyframe) that must agree before it is closed; their mean is spread.
     :param loop_tolerance_deg: the most (deg) any of those measurements may differ from their mean.
+    :param axis_keyframes: keep every keyframe's orientation on the spin model: a rotation about the
+        estimated spin axis (the nearest one, :func:`~sb3_cher.common.so3.nearest_rotation_about`),
+        projected again every step from its chain orientation as the axis estimate (:meth:`chain_axis`)
+        improves. An object spinning about a fixed axis only ever takes such orientations, and a
+        keyframe's error off that axis is most of what the chain adds up along a turn (measured on a
+        development episode at 3 rad/s: keyframes 0.8-2.5 deg off the axis, 0.1-0.9 deg along it).
+        What is left is the axis estimate's error ``a`` (0.02-0.7 deg on the development episodes),
+        which moves an orientation turned by ``theta`` about ``2 sin(theta / 2) a``. On by default:
+        on the development seeds (300-304 at 1, 2 and 3 rad/s) it took the worst seed from 0.094 to
+        0.027 m at 2 rad/s and from 0.048 to 0.037 m at 3 rad/s and left it at 0.040 m at 1 rad/s
+        (``docs/modules/tracking.md``). Wrong for an object whose axis moves (nutation): turn it off.
+    :param axis_keyframes_after_deg: the object's estimated turn since :meth:`reset` (deg) before the
+        axis estimate is trusted for that: with an axis ``a`` off, the projection moves an orientation
+        turned by ``theta`` about ``2 sin(theta / 2) a``.
     """
 
     def __init__(
@@ -261,6 +292,8 @@ class TargetTracker:
         loop_closure: bool = False,
         loop_measurements: int = 3,
         loop_tolerance_deg: float = 1.0,
+        axis_keyframes: bool = True,
+        axis_keyframes_after_deg: float = 90.0,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -303,6 +336,12 @@ class TargetTracker:
         if not (np.isfinite(loop_tolerance_deg) and loop_tolerance_deg > 0):
             raise ValueError(f"loop_tolerance_deg must be > 0, got {loop_tolerance_deg!r}")
         self.loop_tolerance_deg = float(loop_tolerance_deg)
+        if not isinstance(axis_keyframes, (bool, np.bool_)):
+            raise TypeError(f"axis_keyframes must be a bool, got {axis_keyframes!r}")
+        self.axis_keyframes = bool(axis_keyframes)
+        if not (np.isfinite(axis_keyframes_after_deg) and axis_keyframes_after_deg >= 0):
+            raise ValueError(f"axis_keyframes_after_deg must be >= 0, got {axis_keyframes_after_deg!r}")
+        self.axis_keyframes_after = np.deg2rad(float(axis_keyframes_after_deg))
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -336,7 +375,7 @@ class TargetTracker:
         centroid = scan[:, :3].mean(axis=0)
         self._center_estimator = TransformCenterEstimator(centroid)
         self.predictor.reset(self._targets0, self.center)
-        self._keyframes = [_Keyframe(scan, np.eye(3), anchored=True)]
+        self._keyframes = [_Keyframe(scan, np.eye(3), anchored=True, time=self._time)]
         self._last_keyframe = 0
         self._keyframe_sequence = 0
         self._loop_candidate: _LoopCandidate | None = None
@@ -352,6 +391,8 @@ class TargetTracker:
         self.failed_estimates = 0
         self.keyframes_added = 0
         self.loop_closures = 0
+        self._chain_turn = np.zeros(3)  # the summed steps between the chain's orientations
+        self._last_chain_orientation: np.ndarray | None = None
 
     def _check_scan(self, scan: np.ndarray | None, name: str) -> np.ndarray | None:
         """The scan as a float array, or ``None`` for a dropout (too few points)."""
@@ -445,6 +486,8 @@ class TargetTracker:
 
         calls_before = self.network_calls
         self._loop_candidate = None
+        if self.axis_keyframes:
+            self._project_keyframes()
         try:
             reference, index, result = self._estimate(cloud, viewpoint)
             relative = validate_rotation(result.rotation, "estimated rotation")
@@ -472,6 +515,10 @@ class TargetTracker:
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
             reference.uses += 1
+            chain_orientation = relative @ reference.chain_orientation
+            if self._last_chain_orientation is not None:
+                self._chain_turn += log_map(chain_orientation @ self._last_chain_orientation.T)
+            self._last_chain_orientation = chain_orientation
             self._last_keyframe = index
             if self._loop_candidate is not None:
                 self._measure_loop(self._loop_candidate)
@@ -485,7 +532,7 @@ class TargetTracker:
             # only estimates close to the prediction become keyframes.
             trusted = not outcome.deviation_deg > self.keyframe_deviation_deg
             if trusted and (fitness < self.keyframe_fitness or nearest > self.keyframe_spacing):
-                self._add_keyframe(cloud, orientation)
+                self._add_keyframe(cloud, orientation, chain_orientation if self.axis_keyframes else None)
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
 
     def _estimate(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> tuple[_Keyframe, int, Any]:
@@ -635,9 +682,32 @@ class TargetTracker:
             # off the spin axis turns with the object.)
             share = min(1.0, position / rank)
             to_key = key.orientation @ open_orientation.T
-            key.orientation = exp_map(share * (to_key @ drift)) @ key.orientation
+            correction = exp_map(share * (to_key @ drift))
+            key.orientation = correction @ key.orientation
+            key.chain_orientation = correction @ key.chain_orientation
             key.anchored = True
         self.loop_closures += 1
+
+    def _project_keyframes(self) -> None:
+        """Put every keyframe's orientation on the rotations about the estimated spin axis (once the
+        object is estimated to have turned ``axis_keyframes_after_deg``)."""
+        predictor = self.predictor
+        if not predictor.ready or not np.any(self._chain_turn):
+            return
+        if predictor.spin_rate * predictor.steps * self.dt < self.axis_keyframes_after:
+            return
+        axis = self.chain_axis()
+        for key in self._keyframes:
+            key.orientation = nearest_rotation_about(key.chain_orientation, axis)
+
+    def chain_axis(self) -> np.ndarray | None:
+        """The spin axis of the keyframe chain before any projection (``None`` before two accepted
+        estimates): the direction of the summed steps between consecutive accepted orientations, each
+        the scan's registration times its keyframe's chain orientation. Over whole turns the chain's
+        errors cancel in that sum (each turn comes back to the first keyframe), so it is not fed the
+        projection's own output; the spin filter is, through the projected keyframes."""
+        norm = np.linalg.norm(self._chain_turn)
+        return None if norm == 0 else self._chain_turn / norm
 
     def _provisional_guess(self) -> np.ndarray | None:
         """The rotation since the reset that the last held-back estimate implies for this step."""
@@ -674,9 +744,14 @@ class TargetTracker:
         else:
             self.other_estimates += 1
 
-    def _add_keyframe(self, cloud: np.ndarray, orientation: np.ndarray) -> None:
+    def _add_keyframe(
+        self, cloud: np.ndarray, orientation: np.ndarray, chain_orientation: np.ndarray | None = None
+    ) -> None:
         self._keyframe_sequence += 1
-        self._keyframes.append(_Keyframe(cloud, orientation, sequence=self._keyframe_sequence))
+        key = _Keyframe(cloud, orientation, sequence=self._keyframe_sequence, time=self._time)
+        if chain_orientation is not None:
+            key.chain_orientation = chain_orientation.copy()
+        self._keyframes.append(key)
         self.keyframes_added += 1
         if len(self._keyframes) > self.max_keyframes:
             # Drop the least used keyframe after the first (the reset's, which anchors everything).
