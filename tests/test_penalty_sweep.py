@@ -58,7 +58,7 @@ TABLE1_ROWS = {
 SWEEP_ROWS = {
     "cher_p025": (0.020, 17.0, 0.95),
     "cher_p2": (0.030, 13.0, 0.80),
-    "cher_p4": (0.040, 11.0, 0.60),
+    "cher_p4": (0.080, 11.0, 0.30),  # 8 cm: its cost is not valid
 }
 
 
@@ -100,6 +100,8 @@ def test_the_front_page_merges_both_runs_in_lambda_order(tmp_path):
         )
         assert f"- Success is resolved worse than at λp={base} first at λp=2 (worse at λp=2, 4)." in page
     assert "Each λp against λp=0.5 (Table 1's reference CHER-P)" in page
+    assert "| (11.000 ± 0.090) |" in table[-1] and "| 13.000 ± 0.106 |" in table[-2]  # 8 cm: not valid
+    assert "The cost at λp=4 is not valid: both mean errors are above 0.05 m" in page
     record = json.loads((out / "penalty_sweep.json").read_text())
     assert record["rows"]["cher_p4"]["penalty_coef"] == 4.0 and len(record["per_seed"]["cher_p2"]) == 3
     assert (out / "penalty_sweep.png").stat().st_size > 0

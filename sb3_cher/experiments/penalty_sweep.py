@@ -30,7 +30,7 @@ from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
 from sb3_cher.experiments.common import experiment_parser, page_top, provenance
 from sb3_cher.experiments.registry import PAPER_TABLE1, PENALTY_SWEEP, REFERENCE_KEY
-from sb3_cher.experiments.table1 import compare
+from sb3_cher.experiments.table1 import compare, cost_is_valid
 
 #: Provenance lines that must agree between the merged runs: the env steps per run (the part of the
 #: budget line before its seeds; the runs may have different numbers of seeds) and the test episodes.
@@ -121,6 +121,12 @@ def seed_values(row: SweepRow, metric: str) -> np.ndarray:
     return np.array([100.0 * s["success_rate"] for s in row.seeds])
 
 
+def valid_cost(row: SweepRow) -> bool:
+    """Table 1's rule: a cost counts only where the mean e1 or e2 over the seeds is within the
+    success radius (a policy that does not reach has a low cost by not moving)."""
+    return cost_is_valid({m: float(np.mean([s[m] for s in row.seeds])) for m in ("e1_mean", "e2_mean")})
+
+
 def _mean_std(values: np.ndarray, digits: int) -> str:
     return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
 
@@ -170,7 +176,17 @@ def front_claims(rows: Sequence[SweepRow]) -> list[str]:
       present, on cost, error and success: where does a larger penalty start to cost accuracy or
       success?
     """
-    lines = ["Cost from each λp to the next (difference ± standard error over the seeds):", ""]
+    lines = []
+    invalid = [r for r in rows if not valid_cost(r)]
+    if invalid:
+        lines += [
+            "The cost at λp="
+            + ", ".join(f"{r.penalty:g}" for r in invalid)
+            + f" is not valid: both mean errors are above {SUCCESS_DISTANCE} m, so its lower cost is "
+            "bought by not reaching (the comparisons below still show it).",
+            "",
+        ]
+    lines += ["Cost from each λp to the next (difference ± standard error over the seeds):", ""]
     falls = []
     for low, high in zip(rows[:-1], rows[1:]):
         outcome, figures = _comparison(high, low, "cost")
@@ -265,7 +281,8 @@ def write_page(
         "Each λp is CHER-P with that penalty coefficient and otherwise `zoo_configs/cher.yml`. e1, e2 (m) "
         "and episodic cost (Eq. 8) of the final model on the test episodes, success (both arms within "
         f"{SUCCESS_DISTANCE} m at the end): mean ± std over seeds of each seed's mean over the test "
-        "episodes; error is the larger of each seed's e1, e2.",
+        "episodes; error is the larger of each seed's e1, e2. As in Table 1 (and the paper) a cost is valid "
+        f"only where the mean e1 or e2 is within {SUCCESS_DISTANCE} m; invalid ones are in parentheses.",
         "",
         "| λp | key | from | seeds | e1 (m) | e2 (m) | error (m) | cost | success (%) | paper cost |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -274,10 +291,11 @@ def write_page(
         e1 = np.array([s["e1_mean"] for s in row.seeds])
         e2 = np.array([s["e2_mean"] for s in row.seeds])
         paper = PAPER_TABLE1.get(row.label)
+        cost = _mean_std(seed_values(row, "cost"), 3)
         lines.append(
             f"| {row.penalty:g} | {row.key} | {row.source + 1} | {len(row.seeds)} | {_mean_std(e1, 4)} | "
             f"{_mean_std(e2, 4)} | {_mean_std(seed_values(row, 'error'), 4)} | "
-            f"{_mean_std(seed_values(row, 'cost'), 3)} | {_mean_std(seed_values(row, 'success'), 1)} | "
+            f"{cost if valid_cost(row) else f'({cost})'} | {_mean_std(seed_values(row, 'success'), 1)} | "
             + (f"{paper[4]:.3f} ± {paper[5]:.3f}" if paper else "")
             + " |"
         )
