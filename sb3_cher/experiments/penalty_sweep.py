@@ -218,9 +218,11 @@ def front_claims(rows: Sequence[SweepRow]) -> list[str]:
 
 
 def plot(rows: Sequence[SweepRow], path: Path, title: str) -> None:
-    """Cost against error (one point per lambda_p, seed std bars both ways), and cost and success
-    against lambda_p with every seed shown."""
+    """Cost against error (one point per lambda_p, seed std bars both ways, hollow where the cost is
+    not valid), and cost and success against lambda_p with every seed shown."""
     plt = pyplot()
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, len(rows)))
     for row, colour in zip(rows, colours):
@@ -233,14 +235,19 @@ def plot(rows: Sequence[SweepRow], path: Path, title: str) -> None:
             yerr=np.std(cost),
             fmt="o",
             color=colour,
+            markerfacecolor=colour if valid_cost(row) else "none",
             capsize=3,
-            label=f"λp={row.penalty:g}",
+            label=f"λp={row.penalty:g}" + ("" if valid_cost(row) else " (cost not valid)"),
         )
         axes[0].annotate(
             f"{row.penalty:g}", (np.mean(error), np.mean(cost)), xytext=(5, 5), textcoords="offset points"
         )
     axes[0].axvline(SUCCESS_DISTANCE, color="gray", ls=":", lw=1)
-    axes[0].set_xlabel("final error, larger arm (m)")
+    axes[0].set_xscale("log")  # the reaching rows sit within a few mm of each other, a failing one far off
+    axes[0].xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 3.0, 5.0)))
+    axes[0].xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    axes[0].xaxis.set_minor_formatter(NullFormatter())
+    axes[0].set_xlabel("final error, larger arm (m), log scale")
     axes[0].set_ylabel("episodic cost")
     axes[0].set_title("cost against accuracy (mean ± std over seeds)", fontsize=9)
     axes[0].legend(fontsize=8)
