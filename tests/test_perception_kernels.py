@@ -10,7 +10,14 @@ import torch
 
 from sb3_cher.perception import random_rotations, random_satellite_mesh, sample_pair
 from sb3_cher.perception.icp import batched_symmetric_icp, symmetric_icp_pair
-from sb3_cher.perception.kernels import _exp_nonpositive, alignment_starts_kernel, point_spreads_kernel
+from sb3_cher.perception.kernels import (
+    _MAX_LANES,
+    _exp_nonpositive,
+    _exp_nonpositive_f32,
+    _maximum,
+    alignment_starts_kernel,
+    point_spreads_kernel,
+)
 from sb3_cher.perception.pointnet import (
     PointNetConfig,
     RelativeRotationNet,
@@ -28,6 +35,25 @@ def test_exponential_of_the_alignment_softmax_is_exact_to_double_round_off():
     assert np.max(np.abs(got / np.exp(x) - 1.0)) < 1e-12
     # Below the floor every value counts as exp(-30), 1e-13 of a softmax's top term.
     assert _exp_nonpositive(-1000.0) == pytest.approx(np.exp(-30.0), rel=1e-12)
+
+
+def test_float32_exponential_of_the_alignment_iterations_is_exact_to_float32_round_off():
+    x = -np.linspace(0.0, 30.0, 3001).astype(np.float32)
+    got = np.array([_exp_nonpositive_f32(v) for v in x], dtype=np.float64)
+    assert np.max(np.abs(got / np.exp(x.astype(np.float64)) - 1.0)) < 1e-5
+    assert _exp_nonpositive_f32(np.float32(-1000.0)) == pytest.approx(np.exp(-30.0), rel=1e-5)
+
+
+@pytest.mark.parametrize("count", [1, _MAX_LANES - 1, _MAX_LANES, 3 * _MAX_LANES + 5, 128])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_blocked_maximum_is_the_maximum(count, dtype):
+    rng = np.random.default_rng(count)
+    values = rng.normal(size=count).astype(dtype) * 50
+    lanes = np.empty(_MAX_LANES, dtype=dtype)
+    assert _maximum(values, dtype(-np.inf), lanes) == values.max()  # exact: any order, one maximum
+    assert _maximum(values, dtype(1e6), lanes) == dtype(1e6)  # the initial value counts too
+    values[count // 2] = 1e4  # wherever the largest value sits
+    assert _maximum(values, dtype(-np.inf), lanes) == dtype(1e4)
 
 
 def test_compiled_starting_poses_equal_the_torch_ones():

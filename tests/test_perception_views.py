@@ -218,9 +218,9 @@ def test_network_runs_on_the_inference_thread_count_and_restores_it(monkeypatch)
     estimator = PoseEstimator.pretrained(method="network", inference_threads=1)
     original = estimator._inference.__class__.__call__
 
-    def spy(self, a, b):
+    def spy(self, a, b, *args, **kwargs):
         seen.append(torch.get_num_threads())
-        return original(self, a, b)
+        return original(self, a, b, *args, **kwargs)
 
     monkeypatch.setattr(estimator._inference.__class__, "__call__", spy)
     before = torch.get_num_threads()

@@ -10,6 +10,7 @@ import yaml
 
 from sb3_cher.perception.estimator import load_weights
 from sb3_cher.perception.objects import default_object_split
+from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig
 from sb3_cher.perception.sampling import PairGenerator, RotationDistribution
 from sb3_cher.perception.train import TrainConfig, train_pose_main
 from sb3_cher.perception.views import ViewPairGenerator
@@ -97,6 +98,46 @@ def test_head_only_training_leaves_the_rotation_path_unchanged(tmp_path, pairs):
     assert resumed.keys() == after.keys() and all(torch.equal(before[k], resumed[k]) for k in outside)
 
 
+def test_a_pooled_feature_head_trains_on_a_latent_heads_weights_and_keeps_the_rotations(tmp_path, pairs):
+    """A head that reads the max- and mean-pooled global features (``classifier_input: pooled``) learned
+    on top of weights whose head read ``P_c``: rotations bitwise those of the initial weights, a pool of
+    the pooled features, and the inference twin's logits those of the module."""
+    start, _ = _run(tmp_path, "start", steps=3)
+    initial = start / "pose_estimator.pt"
+    pooled_model = {**TINY["model"], "classifier_input": "pooled"}
+    head, _ = _run(
+        tmp_path,
+        "pooled",
+        steps=4,
+        init_weights=str(initial),
+        trainable=["classifier"],
+        init_exclude=["classifier"],
+        head_pool_pairs=24,
+        model=pooled_model,
+    )
+    trained = head / "pose_estimator.pt"
+    assert torch.equal(_rotations(initial, pairs), _rotations(trained, pairs))  # bitwise, 200 pairs
+    model, _, _ = load_weights(trained)
+    assert model.config.classifier_input == "pooled"
+    # max and mean of the encoder's (32) and the invariant branch's (16) features of both clouds
+    features = 2 * (2 * 32 + 2 * 16)
+    assert model.classifier[0][0].in_features == features
+    pool = torch.load(head / "head_pool.pt", weights_only=True)
+    assert pool["latent"].shape == (24, features)
+    a, b = torch.from_numpy(pairs[0].cloud_a[:8]), torch.from_numpy(pairs[0].cloud_b[:8])
+    with torch.inference_mode():
+        expected = model(a, b)[1]
+    twin = InferenceRotationNet(model)
+    assert torch.allclose(twin(a, b)[1], expected, atol=1e-4 * (1 + expected.abs().max()))
+    assert torch.allclose(twin.class_logits(a, b), expected, atol=1e-4 * (1 + expected.abs().max()))
+    assert twin(a, b, classify=False)[1] is None
+
+
+def test_an_unknown_classifier_input_is_refused():
+    with pytest.raises(ValueError, match="classifier_input must be one of"):
+        PointNetConfig(classifier_input="global")
+
+
 def test_training_more_than_the_head_changes_the_rotations(tmp_path, pairs):
     """The control of the test above: the comparison sees a change when a rotation-path part trains."""
     start, _ = _run(tmp_path, "start", steps=3)
@@ -133,6 +174,8 @@ def test_bad_head_only_settings_are_refused(tmp_path, values, message):
         train_pose_main(["--config", str(path), "--output", str(tmp_path / "run")])
 
 
-def test_the_committed_head_config_is_head_only():
-    config = TrainConfig.from_yaml(config_path("pose_estimator_head.yml"))
+@pytest.mark.parametrize("name", ["pose_estimator_head.yml", "pose_estimator_head_pooled.yml"])
+def test_the_committed_head_configs_are_head_only(name):
+    config = TrainConfig.from_yaml(config_path(name))
     assert config.head_only and config.head_pool_pairs > 0 and config.init_weights is not None
+    assert PointNetConfig.from_dict(config.model).classifier_input in ("latent", "pooled")

@@ -63,6 +63,14 @@ FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=2e-3)
 #: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).
 CASCADE_FITNESS = 0.8
 
+#: Starting poses of the network's alignment iterations inside ``"hybrid"``: the first estimate and the
+#: correspondence branch's own, not the identity, which the hybrid's cascade already refines by ICP.
+#: Measured on the benchmark's clouds (seed 123, 100 pairs per bin and row, partial views): every
+#: bin's and tracking row's median and share within 5 deg of the hybrid as with 3 starts but for one
+#: row (cube 2.0 rad/s, 91 -> 92 % within 5 deg), a third less time in the iterations. The network
+#: alone keeps 3: with 2 its 10-45 deg bin fell from 77 to 73 % within 5 deg.
+HYBRID_NETWORK_STARTS = 2
+
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
 PRETRAINED_FILE = "pose_estimator.pt"
@@ -280,6 +288,11 @@ class PoseEstimator:
         ``None`` leaves torch's setting. One thread is the default because a pair or a small batch is
         too little work to split: with torch's default threads on a busy 2-core machine a pair took
         6-24 ms instead of 0.8-2.3 ms (measured here, 2026-12-15).
+    :param network_starts: starting poses of the network's learned alignment iterations on the fast
+        path (1-3: the first estimate, the correspondence branch's own estimate, the identity; each
+        costs about a third of the iterations' time); ``None``: :data:`HYBRID_NETWORK_STARTS` for
+        ``"hybrid"`` (at most the weights' ``refine_hypotheses``), the weights' setting for
+        ``"network"``. ``"hybrid_reference"`` always uses the weights' setting.
     """
 
     def __init__(
@@ -298,6 +311,7 @@ class PoseEstimator:
         cascade_rmse: float | None = None,
         max_input_points: int = 1024,
         inference_threads: int | None = 1,
+        network_starts: int | None = None,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -309,6 +323,10 @@ class PoseEstimator:
         if inference_threads is not None:
             inference_threads = _count(inference_threads, "inference_threads (or None)", 1)
         self.inference_threads = inference_threads
+        if network_starts is not None:
+            network_starts = _count(network_starts, "network_starts (1-3, or None)", 1)
+            if network_starts > 3:
+                raise ValueError(f"network_starts must be 1, 2 or 3 (or None), got {network_starts}")
         accept_fitness = _fraction(accept_fitness, "accept_fitness")
         switch_margin = _fraction(switch_margin, "switch_margin")
         cascade_fitness = _fraction(cascade_fitness, "cascade_fitness", allow_none=True)
@@ -342,6 +360,10 @@ class PoseEstimator:
             self.model = model.eval()
             # Folded batch norms etc.: a snapshot of the weights now (see InferenceRotationNet).
             self._inference = InferenceRotationNet(self.model)
+            if network_starts is None and method == "hybrid":
+                network_starts = min(HYBRID_NETWORK_STARTS, max(self.model.config.refine_hypotheses, 1))
+        #: Starting poses of the network's alignment iterations on the fast path (``None``: the weights').
+        self.network_starts = network_starts
 
     @classmethod
     def pretrained(
@@ -408,7 +430,11 @@ class PoseEstimator:
             for indices in groups.values():
                 a = torch.as_tensor(np.stack([thinned[i][0] for i in indices]), dtype=torch.float32)
                 b = torch.as_tensor(np.stack([thinned[i][1] for i in indices]), dtype=torch.float32)
-                result = model.hypotheses(a, b) if hypotheses else model(a, b)[0]
+                if reference:  # the nn.Module: its config's starting poses, as always
+                    result = model.hypotheses(a, b) if hypotheses else model(a, b)[0]
+                else:
+                    starts = self.network_starts
+                    result = model.hypotheses(a, b, starts) if hypotheses else model(a, b, starts, False)[0]
                 if out is None:
                     out = np.empty((len(pairs), *result.shape[1:]))
                 out[indices] = result.double().numpy()
@@ -633,13 +659,15 @@ class PoseEstimator:
         return self._estimate(pairs)
 
     def classify(self, cloud_a: np.ndarray, cloud_b: np.ndarray) -> tuple[str, np.ndarray]:
-        """Object class from the latent ``P_c`` of a pair: ``(name, probabilities over class_names)``."""
+        """Object class of a pair from the network's classification head (which reads ``P_c`` or the
+        pooled global features, :attr:`~sb3_cher.perception.pointnet.PointNetConfig.classifier_input`):
+        ``(name, probabilities over class_names)``."""
         if self.model is None or self.model.classifier is None:
             raise ValueError("this estimator has no network with a classification head")
         a, b = self._prepare(cloud_a, cloud_b)
         assert self._inference is not None
         with torch_threads(self.inference_threads):
-            _, logits, _ = self._inference(
+            logits = self._inference.class_logits(
                 torch.as_tensor(self._thin(a)[None], dtype=torch.float32),
                 torch.as_tensor(self._thin(b)[None], dtype=torch.float32),
             )

@@ -6,9 +6,9 @@ All work on clouds of about a hundred points, where numpy's cost is the number o
 search scans, for each point, only the slab of the other cloud (sorted along its longest axis) within
 the match distance, in both directions at once; the 6x6 Gauss-Newton system comes from one product of
 the stacked residual rows. The alignment iterations' softmax uses an inline polynomial exponential
-(:func:`_exp_nonpositive`) that LLVM vectorises. Compiled functions are cached on disk (numba's
-``cache=True``), so only the first run on a machine pays the compilation (about 30 s on the
-development machine).
+(:func:`_exp_nonpositive`, :func:`_exp_nonpositive_f32`) that LLVM vectorises. Compiled functions are
+cached on disk (numba's ``cache=True``), so only the first run on a machine pays the compilation (about
+30 s on the development machine).
 
 The Python-facing wrappers with argument checks are :func:`sb3_cher.perception.icp.batched_symmetric_icp`
 (and its one-pair form :func:`sb3_cher.perception.icp.symmetric_icp_pair`),
@@ -455,6 +455,34 @@ def _project_to_so3(matrix: np.ndarray) -> np.ndarray:
     return u @ vh
 
 
+#: Partial maxima :func:`_maximum` keeps (two AVX-512 or four AVX2 registers of float64).
+_MAX_LANES = 16
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _maximum(values: np.ndarray, initial: float, lanes: np.ndarray) -> float:
+    """``max(initial, values.max())``, through ``_MAX_LANES`` partial maxima (``lanes``, scratch of that
+    length) that each block of values updates elementwise. A running scalar maximum is a chain of
+    dependent compare-selects that LLVM does not vectorise (about 4 cycles per value here); elementwise
+    updates it does. The maximum of the same values is the same number in any order, so the softmaxes
+    that use it are bitwise those of the running maximum (measured on 64 uniform-rotation pairs: the
+    alignment iterations 20 % faster, every output bitwise equal)."""
+    count = values.shape[0]
+    blocked = count - count % _MAX_LANES
+    for lane in range(_MAX_LANES):
+        lanes[lane] = initial
+    for start in range(0, blocked, _MAX_LANES):
+        for lane in range(_MAX_LANES):
+            value = values[start + lane]
+            lanes[lane] = value if value > lanes[lane] else lanes[lane]
+    top = initial
+    for j in range(blocked, count):
+        top = values[j] if values[j] > top else top
+    for lane in range(_MAX_LANES):
+        top = lanes[lane] if lanes[lane] > top else top
+    return top
+
+
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def alignment_starts_kernel(
     points_a: np.ndarray, points_b: np.ndarray, similarity: np.ndarray, match_scale: float,
@@ -472,13 +500,12 @@ def alignment_starts_kernel(
     prior /= prior.sum()
     matched = np.zeros((count_a, 3))
     logits = np.empty(count_b)
+    lanes = np.empty(_MAX_LANES)
     bx, by, bz = points_b[:, 0].copy(), points_b[:, 1].copy(), points_b[:, 2].copy()
     for i in range(count_a):
         for j in range(count_b):
             logits[j] = match_scale * similarity[i, j]
-        top = -np.inf
-        for j in range(count_b):
-            top = logits[j] if logits[j] > top else top
+        top = _maximum(logits, -np.inf, lanes)
         total = mx = my = mz = 0.0
         for j in range(count_b):
             # Unit descriptors: the logits span at most 2 match_scale (27.6 for the shipped weights), so
@@ -543,6 +570,27 @@ def _exp_nonpositive(x: float) -> float:
     return p
 
 
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _exp_nonpositive_f32(x: np.float32) -> np.float32:
+    """:func:`_exp_nonpositive` in float32 for the alignment iterations' softmax: ``exp(x / 64) ** 64``,
+    the inner exponential by its Taylor polynomial of degree 8 on ``[-0.47, 0]``; relative error below
+    6e-6 after the six squarings (float32 round-off, doubled by each squaring), floor as
+    :data:`_EXP_FLOOR`. Twice the lanes per vector of the float64 one, and four fewer terms."""
+    y = max(x, np.float32(_EXP_FLOOR)) * np.float32(1.0 / 64.0)
+    p = np.float32(1.0 / 40320.0)
+    p = p * y + np.float32(1.0 / 5040.0)
+    p = p * y + np.float32(1.0 / 720.0)
+    p = p * y + np.float32(1.0 / 120.0)
+    p = p * y + np.float32(1.0 / 24.0)
+    p = p * y + np.float32(1.0 / 6.0)
+    p = p * y + np.float32(0.5)
+    p = p * y + np.float32(1.0)
+    p = p * y + np.float32(1.0)
+    for _ in range(6):
+        p = p * p
+    return p
+
+
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def refine_alignment_kernel(
     points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
@@ -550,10 +598,16 @@ def refine_alignment_kernel(
     alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray, slack: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The learned alignment iterations of :func:`sb3_cher.perception.pointnet.refine_alignment` for one
-    pair from each of ``H`` starting rotations ``starts`` ``(H, 3, 3)`` (translation 0), in float64:
+    pair from each of ``H`` starting rotations ``starts`` ``(H, 3, 3)`` (translation 0):
     ``(last rotations (H, 3, 3), inlier mass (H,))``. ``alpha``, ``beta``, ``gamma`` are the
     iterations' (already exponentiated) weights, ``slack`` their slack logits; ``similarity`` ``(N, M)``
-    the descriptor products, ``point_logits`` ``(N,)`` the per-point weight logits."""
+    the descriptor products, ``point_logits`` ``(N,)`` the per-point weight logits.
+
+    The ``N x M`` matching logits, their softmax and the matched sums run in float32 (the network's own
+    precision, twice the lanes per vector of float64); the poses, the per-point masses and weights and
+    the weighted Procrustes step stay in float64. Measured on 64 uniform-rotation pairs of unseen
+    objects: 30 % less CPU time than the float64 kernel, the last rotations within 1.5e-5 deg of it
+    and the same best-scoring start on every pair."""
     count_a, count_b = points_a.shape[0], points_b.shape[0]
     count = starts.shape[0]
     out_rotation = np.empty((count, 3, 3))
@@ -561,9 +615,11 @@ def refine_alignment_kernel(
     logits_a = point_logits.astype(np.float64)  # float32 from the network: exact in float64
     prior = np.exp(logits_a - logits_a.max())
     prior /= prior.sum()
-    bx, by, bz = points_b[:, 0].copy(), points_b[:, 1].copy(), points_b[:, 2].copy()
-    nx, ny, nz = normals_b[:, 0].copy(), normals_b[:, 1].copy(), normals_b[:, 2].copy()
-    logits = np.empty(count_b)
+    f32 = np.float32
+    bx, by, bz = points_b[:, 0].astype(f32), points_b[:, 1].astype(f32), points_b[:, 2].astype(f32)
+    nx, ny, nz = normals_b[:, 0].astype(f32), normals_b[:, 1].astype(f32), normals_b[:, 2].astype(f32)
+    logits = np.empty(count_b, dtype=f32)
+    lanes = np.empty(_MAX_LANES, dtype=f32)
     matched = np.empty((count_a, 3))
     mass = np.empty(count_a)
     weights = np.empty(count_a)
@@ -571,65 +627,63 @@ def refine_alignment_kernel(
         rotation = starts[h].copy()
         translation = np.zeros(3)
         for k in range(alpha.shape[0]):
-            a_k, b_k, g_k, s_k = alpha[k], beta[k], gamma[k], slack[k]
+            a_k, b_k, g_k, s_k = f32(alpha[k]), f32(beta[k]), f32(gamma[k]), f32(slack[k])
             for i in range(count_a):
                 # The moved point and its turned normal, as scalars (no small-array allocations).
-                px = (
+                px = f32(
                     rotation[0, 0] * points_a[i, 0]
                     + rotation[0, 1] * points_a[i, 1]
                     + rotation[0, 2] * points_a[i, 2]
                     + translation[0]
                 )
-                py = (
+                py = f32(
                     rotation[1, 0] * points_a[i, 0]
                     + rotation[1, 1] * points_a[i, 1]
                     + rotation[1, 2] * points_a[i, 2]
                     + translation[1]
                 )
-                pz = (
+                pz = f32(
                     rotation[2, 0] * points_a[i, 0]
                     + rotation[2, 1] * points_a[i, 1]
                     + rotation[2, 2] * points_a[i, 2]
                     + translation[2]
                 )
-                qx = (
+                qx = f32(
                     rotation[0, 0] * normals_a[i, 0]
                     + rotation[0, 1] * normals_a[i, 1]
                     + rotation[0, 2] * normals_a[i, 2]
                 )
-                qy = (
+                qy = f32(
                     rotation[1, 0] * normals_a[i, 0]
                     + rotation[1, 1] * normals_a[i, 1]
                     + rotation[1, 2] * normals_a[i, 2]
                 )
-                qz = (
+                qz = f32(
                     rotation[2, 0] * normals_a[i, 0]
                     + rotation[2, 1] * normals_a[i, 1]
                     + rotation[2, 2] * normals_a[i, 2]
                 )
                 row = similarity[i]
-                for j in range(count_b):  # straight-line arithmetic: LLVM vectorises it
+                for j in range(count_b):  # straight-line float32 arithmetic: LLVM vectorises it
                     dx, dy, dz = px - bx[j], py - by[j], pz - bz[j]
                     logits[j] = (
                         a_k * row[j]
                         - b_k * (dx * dx + dy * dy + dz * dz)
                         + g_k * (qx * nx[j] + qy * ny[j] + qz * nz[j])
                     )
-                top = s_k
-                for j in range(count_b):  # the maximum in a loop of its own (a compare-select, no call)
-                    top = logits[j] if logits[j] > top else top
-                slack_share = _exp_nonpositive(s_k - top)
+                top = _maximum(logits, s_k, lanes)
+                slack_share = _exp_nonpositive_f32(s_k - top)
                 total = slack_share
-                mx = my = mz = 0.0
+                mx = my = mz = f32(0.0)
                 for j in range(count_b):  # vectorised too: the exponential is inline arithmetic
-                    e = _exp_nonpositive(logits[j] - top)
+                    e = _exp_nonpositive_f32(logits[j] - top)
                     total += e
                     mx += e * bx[j]
                     my += e * by[j]
                     mz += e * bz[j]
-                matched_share = 1.0 - slack_share / total
+                matched_share = 1.0 - np.float64(slack_share) / np.float64(total)
                 mass[i] = matched_share
-                scale = 1.0 / (total * max(matched_share, 1e-6))
+                scale = 1.0 / (np.float64(total) * max(matched_share, 1e-6))
                 matched[i, 0], matched[i, 1], matched[i, 2] = mx * scale, my * scale, mz * scale
             weight_sum = 0.0
             for i in range(count_a):

@@ -39,6 +39,9 @@ from sb3_cher.perception.kernels import (
 )
 from sb3_cher.perception.rotations import project_to_so3
 
+#: What the classification head can read (:attr:`PointNetConfig.classifier_input`).
+CLASSIFIER_INPUTS = ("latent", "pooled")
+
 
 @dataclass
 class PointNetConfig:
@@ -64,6 +67,12 @@ class PointNetConfig:
         matching made the network's global estimates settle on symmetric copies of the satellite
         (``docs/modules/perception.md``).
     :param refine_extra_beta_factor: see ``refine_extra_iterations``.
+    :param classifier_input: what the classification head reads: ``"latent"`` (``P_c``, the paper's) or
+        ``"pooled"`` (:data:`CLASSIFIER_INPUTS`: the global features of both clouds, each pooled by max
+        and by mean over the points: the encoder's last layer and, with ``correspondence``, the
+        invariant branch's hidden layer). ``P_c`` is trained for the rotation; the pooled features carry
+        more of the shape (measured in ``sb3_cher/pretrained/pose_estimator.md``). Either way the head
+        reads the rotation path without changing it.
     """
 
     in_channels: int = 6
@@ -79,6 +88,13 @@ class PointNetConfig:
     refine_hypotheses: int = 3
     refine_extra_iterations: int = 0
     refine_extra_beta_factor: float = 4.0
+    classifier_input: str = "latent"
+
+    def __post_init__(self) -> None:
+        if self.classifier_input not in CLASSIFIER_INPUTS:
+            raise ValueError(
+                f"classifier_input must be one of {CLASSIFIER_INPUTS}, got {self.classifier_input!r}"
+            )
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -137,6 +153,12 @@ class PointNetEncoder(nn.Module):
     def forward(self, cloud: torch.Tensor) -> torch.Tensor:
         """:param cloud: ``(B, N, C)``. :return: ``(B, out_channels)`` global feature."""
         return self.layers(cloud).amax(dim=1)
+
+    def pooled(self, cloud: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(max-pooled, mean-pooled)`` global features ``(B, out_channels)`` each, from one pass of the
+        per-point layers (the max is :meth:`forward`'s, bit for bit)."""
+        points = self.layers(cloud)
+        return points.amax(dim=1), points.mean(dim=1)
 
 
 def nearest_neighbors(points: torch.Tensor, k: int) -> torch.Tensor:
@@ -208,14 +230,16 @@ class InvariantDescriptor(nn.Module):
         self.out = nn.Sequential(_pointwise([2 * hidden, hidden]), nn.Linear(hidden, channels[-1]))
         self.global_channels = hidden
 
-    def forward(self, cloud: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:return: ``(unit descriptors (B, N, D), invariant global feature (B, hidden))``."""
+    def forward(self, cloud: torch.Tensor, with_mean: bool = False) -> tuple[torch.Tensor, ...]:
+        """:return: ``(unit descriptors (B, N, D), invariant global feature (B, hidden))``, the global
+        feature max-pooled over the points; with ``with_mean``, also its mean-pooled twin (B, hidden)."""
         pair, point = invariant_point_features(cloud, self.neighbors)
         local = self.local(pair).amax(dim=2)  # (B, N, C): max over the neighbours
         hidden = self.point(torch.cat([local, point], dim=2))
         context = hidden.amax(dim=1, keepdim=True)
         descriptor = self.out(torch.cat([hidden, context.expand_as(hidden)], dim=2))
-        return nn.functional.normalize(descriptor, dim=-1), context.squeeze(1)
+        out = (nn.functional.normalize(descriptor, dim=-1), context.squeeze(1))
+        return (*out, hidden.mean(dim=1)) if with_mean else out
 
 
 def soft_correspondence_covariance(
@@ -414,8 +438,10 @@ class RelativeRotationNet(nn.Module):
             self.rotation_head[-1].bias.copy_(start)
         self.classifier: nn.Module | None = None
         if cfg.num_classes > 0:
+            # "pooled": max and mean of the encoder's (and the invariant branch's) features, both clouds.
+            class_in = latent_size if cfg.classifier_input == "latent" else 2 * latent_in
             self.classifier = nn.Sequential(
-                _mlp([latent_size, cfg.head_hidden]),
+                _mlp([class_in, cfg.head_hidden]),
                 nn.Dropout(cfg.dropout),
                 nn.Linear(cfg.head_hidden, cfg.num_classes),
             )
@@ -429,16 +455,30 @@ class RelativeRotationNet(nn.Module):
                 f"got {cloud_a.shape[-1]} and {cloud_b.shape[-1]}"
             )
 
-    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> tuple:
+    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, class_input: bool = False) -> tuple:
         """``(M_head (B, 3, 3), M_corr (B, 3, 3) or None, P_c (B, latent), matching)`` where ``matching``
         is ``(descriptor products (B, N, M), point weight logits (B, N))`` (``None`` without the
-        correspondence branch), what the refinement iterations reuse."""
+        correspondence branch), what the refinement iterations reuse; with ``class_input``, a fifth
+        entry: what the classification head reads (``P_c``, or the pooled global features,
+        :attr:`PointNetConfig.classifier_input`). The first four are the same either way, bit for bit."""
         self._check(cloud_a, cloud_b)
-        feature_a, feature_b = _run_shared(self.encoder, cloud_a, cloud_b)
+        pooled = class_input and self.config.classifier_input == "pooled"
+        means: list[torch.Tensor] = []
+        if pooled:
+            (feature_a, feature_b), (mean_a, mean_b) = _run_shared(self.encoder.pooled, cloud_a, cloud_b)
+            means += [mean_a, mean_b]
+        else:
+            feature_a, feature_b = _run_shared(self.encoder, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
         covariance = matching = None
         if self.descriptor is not None:
-            descriptors, contexts = _run_shared(self.descriptor, cloud_a, cloud_b)
+            if pooled:
+                descriptors, contexts, context_means = _run_shared(
+                    lambda cloud: self.descriptor(cloud, with_mean=True), cloud_a, cloud_b
+                )
+                means += list(context_means)
+            else:
+                descriptors, contexts = _run_shared(self.descriptor, cloud_a, cloud_b)
             (descriptor_a, descriptor_b), (context_a, context_b) = descriptors, contexts
             parts += [context_a, context_b]
             weight_logits = self.match_weight(descriptor_a).squeeze(-1)
@@ -448,7 +488,15 @@ class RelativeRotationNet(nn.Module):
             # Kept for the refinement iterations (invariant: computed once per pair).
             matching = (torch.einsum("bnd,bmd->bnm", descriptor_a, descriptor_b), weight_logits)
         latent = self.latent(torch.cat(parts, dim=1))
-        return self.rotation_head(latent).reshape(-1, 3, 3), covariance, latent, matching
+        out = (self.rotation_head(latent).reshape(-1, 3, 3), covariance, latent, matching)
+        if not class_input:
+            return out
+        return (*out, torch.cat(parts + means, dim=1) if pooled else latent)
+
+    def class_features(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
+        """What the classification head reads, ``(B, features)``: ``P_c`` or the pooled global features
+        (:attr:`PointNetConfig.classifier_input`)."""
+        return self._matrices(cloud_a, cloud_b, class_input=True)[4]
 
     def _refine(
         self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, matching: tuple, starts: torch.Tensor,
@@ -480,9 +528,10 @@ class RelativeRotationNet(nn.Module):
         """Everything training needs: ``(first estimate (B, 3, 3), refinement iterates (each
         (B, H, 3, 3), from the first ``starts`` starting poses of :meth:`_starts`), inlier mass (B, H),
         class logits or None)``. Without refinement the list is empty."""
-        head, covariance, latent, matching = self._matrices(cloud_a, cloud_b)
+        classify = self.classifier is not None
+        head, covariance, latent, matching, *features = self._matrices(cloud_a, cloud_b, classify)
         first = project_to_so3(head if covariance is None else head + covariance)
-        logits = self.classifier(latent) if self.classifier is not None else None
+        logits = self.classifier(features[0]) if classify else None
         if self.config.refine_iterations == 0 or covariance is None:
             return first, [], first.new_ones(first.shape[0], 1), logits
         iterates, mass = self._refine(cloud_a, cloud_b, matching, _starts(head, covariance, starts))
@@ -495,12 +544,13 @@ class RelativeRotationNet(nn.Module):
         :param cloud_b: ``(B, M, C)`` clouds of frame b.
         :return: ``(rotation (B, 3, 3) taking a to b, class logits (B, K) or None, P_c (B, latent))``.
         """
-        head, covariance, latent, matching = self._matrices(cloud_a, cloud_b)
+        classify = self.classifier is not None
+        head, covariance, latent, matching, *features = self._matrices(cloud_a, cloud_b, classify)
         rotation = project_to_so3(head if covariance is None else head + covariance)
         if self.config.refine_iterations > 0 and covariance is not None:
             starts = _starts(head, covariance, self.config.refine_hypotheses)
             rotation = _best_refined(*self._refine(cloud_a, cloud_b, matching, starts, inference=True))
-        logits = self.classifier(latent) if self.classifier is not None else None
+        logits = self.classifier(features[0]) if classify else None
         return rotation, logits, latent
 
     def hypotheses(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
@@ -564,12 +614,23 @@ def _fold_layers(module: nn.Module) -> list[Layer]:
     return layers
 
 
+def _transposed(layers: list[Layer]) -> list[Layer]:
+    """``(W^T, b, relu)`` triples, ``W^T`` contiguous, for :func:`_apply`."""
+    return [(weight.t().contiguous(), bias, relu) for weight, bias, relu in layers]
+
+
 def _apply(layers: list[Layer], x: torch.Tensor) -> torch.Tensor:
-    for weight, bias, relu in layers:
-        x = nn.functional.linear(x, weight, bias)
+    """``x (..., C)`` through ``(W^T, b, relu)`` layers (:func:`_transposed`), as one ``addmm`` per layer
+    on the rows of ``x``. A contiguous ``W^T`` and 2-D operands were measured 7 % faster over the twin's
+    features at batch 1 than ``linear`` with ``W`` (15-35 % on the 128-wide layers); the results differ
+    from it by float32 round-off only (7e-7 on the descriptor products)."""
+    shape = x.shape
+    x = x.reshape(-1, shape[-1])
+    for weight_t, bias, relu in layers:
+        x = torch.addmm(bias, x, weight_t)
         if relu:
             x = x.relu_()
-    return x
+    return x.reshape(*shape[:-1], x.shape[-1])
 
 
 def _invariant_point_features_fast(cloud: torch.Tensor, neighbors: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -609,7 +670,7 @@ class InferenceRotationNet:
     def __init__(self, model: RelativeRotationNet) -> None:
         cfg = model.config
         self.config = cfg
-        self.encoder = _fold_layers(model.encoder.layers)
+        self.encoder = _transposed(_fold_layers(model.encoder.layers))
         self.descriptor: dict | None = None
         if model.descriptor is not None:
             d = model.descriptor
@@ -618,12 +679,12 @@ class InferenceRotationNet:
             hidden = d.global_channels
             self.descriptor = {
                 "neighbors": d.neighbors,
-                "local": _fold_layers(d.local),
-                "point": _fold_layers(d.point),
-                # out[0] acts on [hidden, context]: split its weight into the two halves.
-                "out_hidden": (first_w[:, :hidden].contiguous(), first_b, first_relu),
-                "out_context": first_w[:, hidden:].contiguous(),
-                "out_rest": out[1:],
+                "local": _transposed(_fold_layers(d.local)),
+                "point": _transposed(_fold_layers(d.point)),
+                # out[0] acts on [hidden, context]: split its weight into the two halves (transposed).
+                "out_hidden": (first_w[:, :hidden].t().contiguous(), first_b, first_relu),
+                "out_context": first_w[:, hidden:].t().contiguous(),
+                "out_rest": _transposed(out[1:]),
                 "log_scale": model.match_log_scale.detach().clone(),
                 "weight": (
                     model.match_weight.weight.detach().clone(),
@@ -636,46 +697,61 @@ class InferenceRotationNet:
                 p.detach().double().numpy().copy() for p in model.refinement_parameters(inference=True)
             )
             self.refinement = (np.exp(log_alpha), np.exp(log_beta), np.exp(log_gamma), slack)
-        self.latent = _fold_layers(model.latent)
-        self.rotation_head = _fold_layers(model.rotation_head)
-        self.classifier = _fold_layers(model.classifier) if model.classifier is not None else None
+        self.latent = _transposed(_fold_layers(model.latent))
+        self.rotation_head = _transposed(_fold_layers(model.rotation_head))
+        self.classifier = (
+            _transposed(_fold_layers(model.classifier)) if model.classifier is not None else None
+        )
 
-    def _encode(self, cloud: torch.Tensor) -> torch.Tensor:
+    def _encode(self, cloud: torch.Tensor, with_mean: bool = False):
+        """The encoder's max-pooled global feature; with ``with_mean``, ``(max-pooled, mean-pooled)``."""
         weight, bias, relu = self.encoder[-1]
         hidden = _apply(self.encoder[:-1], cloud)
         if relu:
-            return _apply(self.encoder[-1:], hidden).amax(dim=1)
-        # Without a ReLU the bias commutes with the max-pool: add it once per cloud, not per point.
-        return torch.matmul(hidden, weight.t()).amax(dim=1) + bias
+            points = _apply(self.encoder[-1:], hidden)
+            return (points.amax(dim=1), points.mean(dim=1)) if with_mean else points.amax(dim=1)
+        # Without a ReLU the bias commutes with the max-pool (and the mean): add it once per cloud.
+        points = torch.matmul(hidden, weight)  # weight is W^T (_transposed)
+        if with_mean:
+            return points.amax(dim=1) + bias, points.mean(dim=1) + bias
+        return points.amax(dim=1) + bias
 
-    def _describe(self, cloud: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _describe(self, cloud: torch.Tensor, with_mean: bool = False) -> tuple[torch.Tensor, ...]:
+        """``(unit descriptors, max-pooled hidden feature)``, as :class:`InvariantDescriptor`; with
+        ``with_mean``, also the mean-pooled hidden feature."""
         d = self.descriptor
         assert d is not None
         pair, point = _invariant_point_features_fast(cloud, d["neighbors"])
         # The last local layer's bias and ReLU commute with the max over the neighbours (both are
         # monotonic per channel): add and rectify once per point after pooling, not once per neighbour.
         *first, (weight, bias, relu) = d["local"]
-        local = torch.matmul(_apply(first, pair), weight.t()).amax(dim=2) + bias
+        features = _apply(first, pair)
+        rows = torch.mm(features.reshape(-1, features.shape[-1]), weight)  # weight is W^T
+        local = rows.view(*features.shape[:-1], weight.shape[1]).amax(dim=2) + bias
         if relu:
             local = local.relu_()
         hidden = _apply(d["point"], torch.cat([local, point], dim=2))
         context = hidden.amax(dim=1)  # (B, hidden)
         weight, bias, relu = d["out_hidden"]
         # Linear on [hidden, context]: hidden W_h^T + (context W_c^T + b), the second once per cloud.
-        x = torch.baddbmm(
-            torch.addmm(bias, context, d["out_context"].t()).unsqueeze(1),
-            hidden,
-            weight.t().expand(hidden.shape[0], *weight.t().shape),
-        )
+        batch, count, channels = hidden.shape
+        x = torch.mm(hidden.reshape(-1, channels), weight).view(batch, count, -1)
+        x = x.add_(torch.addmm(bias, context, d["out_context"]).unsqueeze(1))
         if relu:
             x = x.relu_()
         descriptor = _apply(d["out_rest"], x)
-        return nn.functional.normalize(descriptor, dim=-1), context
+        # Unit length (the module's normalize; its 1e-12 floor is never reached by a trained descriptor).
+        descriptor = descriptor * torch.rsqrt(
+            (descriptor * descriptor).sum(-1, keepdim=True).clamp_min(1e-24)
+        )
+        out = (descriptor, context)
+        return (*out, hidden.mean(dim=1)) if with_mean else out
 
-    def _features(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> tuple:
+    def _features(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, class_input: bool = False) -> tuple:
         """``(M_head (B, 3, 3), P_c (B, latent), matching)`` where ``matching`` is ``(descriptor
         products (B, N, M), point weight logits (B, N))``, or ``None`` without the correspondence
-        branch."""
+        branch; with ``class_input``, a fourth entry: what the classification head reads (as
+        :meth:`RelativeRotationNet._matrices`)."""
         channels = self.config.in_channels
         if cloud_a.shape[0] != cloud_b.shape[0]:
             raise ValueError(f"batch sizes differ: {cloud_a.shape[0]} vs {cloud_b.shape[0]}")
@@ -683,13 +759,27 @@ class InferenceRotationNet:
             raise ValueError(
                 f"clouds must have {channels} channels, got {cloud_a.shape[-1]} and {cloud_b.shape[-1]}"
             )
-        feature_a, feature_b = _run_shared(self._encode, cloud_a, cloud_b)
+        pooled = class_input and self.config.classifier_input == "pooled"
+        means: list[torch.Tensor] = []
+        if pooled:
+            (feature_a, feature_b), (mean_a, mean_b) = _run_shared(
+                lambda cloud: self._encode(cloud, with_mean=True), cloud_a, cloud_b
+            )
+            means += [mean_a, mean_b]
+        else:
+            feature_a, feature_b = _run_shared(self._encode, cloud_a, cloud_b)
         parts = [feature_a, feature_b]
         matching = None
         if self.descriptor is not None:
-            (descriptor_a, descriptor_b), (context_a, context_b) = _run_shared(
-                self._describe, cloud_a, cloud_b
-            )
+            if pooled:
+                (descriptor_a, descriptor_b), (context_a, context_b), context_means = _run_shared(
+                    lambda cloud: self._describe(cloud, with_mean=True), cloud_a, cloud_b
+                )
+                means += list(context_means)
+            else:
+                (descriptor_a, descriptor_b), (context_a, context_b) = _run_shared(
+                    self._describe, cloud_a, cloud_b
+                )
             parts += [context_a, context_b]
             weight, bias = self.descriptor["weight"]
             weight_logits = nn.functional.linear(descriptor_a, weight, bias).squeeze(-1)
@@ -697,11 +787,15 @@ class InferenceRotationNet:
             # einsum: torch's einsum costs tens of microseconds of planning per call at batch 1).
             matching = (torch.bmm(descriptor_a, descriptor_b.transpose(1, 2)), weight_logits)
         latent = _apply(self.latent, torch.cat(parts, dim=1))
-        return _apply(self.rotation_head, latent).reshape(-1, 3, 3), latent, matching
+        out = (_apply(self.rotation_head, latent).reshape(-1, 3, 3), latent, matching)
+        if not class_input:
+            return out
+        return (*out, torch.cat(parts + means, dim=1) if pooled else latent)
 
-    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor):
-        """``(M_head, M_corr or None, P_c, matching)``, as :meth:`RelativeRotationNet._matrices`."""
-        head, latent, matching = self._features(cloud_a, cloud_b)
+    def _matrices(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, class_input: bool = False):
+        """``(M_head, M_corr or None, P_c, matching[, class input])``, as
+        :meth:`RelativeRotationNet._matrices`."""
+        head, latent, matching, *features = self._features(cloud_a, cloud_b, class_input)
         covariance = None
         if matching is not None:
             similarity, weight_logits = matching
@@ -711,56 +805,84 @@ class InferenceRotationNet:
             source_mean = (weights * source).sum(1, keepdim=True)
             matched_mean = (weights * matches).sum(1, keepdim=True)
             covariance = torch.bmm((weights * (matches - matched_mean)).transpose(1, 2), source - source_mean)
-        return head, covariance, latent, matching
+        return (head, covariance, latent, matching, *features)
 
-    def _refined(self, cloud_a, cloud_b, head, matching) -> tuple[np.ndarray, np.ndarray]:
-        """The alignment iterations from every starting pose, compiled, one pair at a time: the
-        starting poses (:func:`~sb3_cher.perception.kernels.alignment_starts_kernel`: the first estimate,
-        the correspondence branch's own, the identity) and the iterations from each
+    def _start_count(self, starts: int | None) -> int:
+        """Starting poses of the alignment iterations: ``starts``, or the config's ``refine_hypotheses``
+        when ``None`` (at most 3: the first estimate, the correspondence branch's own, the identity)."""
+        if starts is None:
+            return min(self.config.refine_hypotheses, 3)
+        if isinstance(starts, bool) or not isinstance(starts, int) or not 1 <= starts <= 3:
+            raise ValueError(f"starts must be 1, 2 or 3 starting poses (or None), got {starts!r}")
+        return starts
+
+    def _refined(self, cloud_a, cloud_b, head, matching, starts=None) -> tuple[np.ndarray, np.ndarray]:
+        """The alignment iterations from the first ``starts`` starting poses (:meth:`_start_count`),
+        compiled, one pair at a time: the starting poses
+        (:func:`~sb3_cher.perception.kernels.alignment_starts_kernel`: the first estimate, the
+        correspondence branch's own, the identity) and the iterations from each
         (:func:`~sb3_cher.perception.kernels.refine_alignment_kernel`); at batch 1 the dozens of small
         tensor operations per iteration cost several times the arithmetic. ``(last rotations (B, H, 3,
         3), inlier mass (B, H))``, float64."""
         similarity, point_logits = (x.numpy() for x in matching)
         a, b, head = cloud_a.numpy(), cloud_b.numpy(), head.double().numpy()
-        count = min(self.config.refine_hypotheses, 3)
+        count = self._start_count(starts)
         scale = float(self.descriptor["log_scale"].exp())
         rotations = np.empty((len(a), count, 3, 3))
         mass = np.empty((len(a), count))
         for i in range(len(a)):
             points_a = np.ascontiguousarray(a[i, :, :3], dtype=np.float64)
             points_b = np.ascontiguousarray(b[i, :, :3], dtype=np.float64)
-            starts = alignment_starts_kernel(
+            poses = alignment_starts_kernel(
                 points_a, points_b, similarity[i], scale, point_logits[i], head[i], count
             )
             rotations[i], mass[i] = refine_alignment_kernel(
                 points_a, np.ascontiguousarray(a[i, :, 3:6], dtype=np.float64),
                 points_b, np.ascontiguousarray(b[i, :, 3:6], dtype=np.float64),
-                similarity[i], point_logits[i], starts, *self.refinement,
+                similarity[i], point_logits[i], poses, *self.refinement,
             )  # fmt: skip
         return rotations, mass
 
     def __call__(
-        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, starts: int | None = None, classify: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-        """Same as :meth:`RelativeRotationNet.forward`: ``(rotation, logits or None, P_c)``."""
+        """Same as :meth:`RelativeRotationNet.forward`: ``(rotation, logits or None, P_c)``.
+
+        :param starts: starting poses of the alignment iterations (1-3, see :meth:`_start_count`);
+            ``None``: the config's ``refine_hypotheses``, as the module.
+        :param classify: compute the class logits (``False``: ``None``, for callers that want the
+            rotation only)."""
+        classify = classify and self.classifier is not None
         with torch.inference_mode():
             if self.refinement is not None and self.descriptor is not None:
-                head, latent, matching = self._features(cloud_a, cloud_b)
-                rotations, mass = self._refined(cloud_a, cloud_b, head, matching)
+                head, latent, matching, *features = self._features(cloud_a, cloud_b, classify)
+                rotations, mass = self._refined(cloud_a, cloud_b, head, matching, starts)
                 best = rotations[np.arange(len(mass)), mass.argmax(axis=1)]
                 rotation = torch.from_numpy(best).to(head.dtype)
             else:
-                head, covariance, latent, _ = self._matrices(cloud_a, cloud_b)
+                head, covariance, latent, _, *features = self._matrices(cloud_a, cloud_b, classify)
                 rotation = _project_so3_inference(head if covariance is None else head + covariance)
-            logits = _apply(self.classifier, latent) if self.classifier is not None else None
+            logits = _apply(self.classifier, features[0]) if classify else None
         return rotation, logits, latent
 
-    def hypotheses(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
-        """Same as :meth:`RelativeRotationNet.hypotheses`: ``(B, H, 3, 3)``."""
+    def class_logits(self, cloud_a: torch.Tensor, cloud_b: torch.Tensor) -> torch.Tensor:
+        """Class logits ``(B, classes)`` alone (no alignment iterations), as the module's.
+
+        :raises ValueError: if the network has no classification head."""
+        if self.classifier is None:
+            raise ValueError("this network has no classification head")
+        with torch.inference_mode():
+            return _apply(self.classifier, self._features(cloud_a, cloud_b, class_input=True)[3])
+
+    def hypotheses(
+        self, cloud_a: torch.Tensor, cloud_b: torch.Tensor, starts: int | None = None
+    ) -> torch.Tensor:
+        """Same as :meth:`RelativeRotationNet.hypotheses`: ``(B, H, 3, 3)`` (``starts``: as
+        :meth:`__call__`)."""
         with torch.inference_mode():
             if self.refinement is not None and self.descriptor is not None:
                 head, _, matching = self._features(cloud_a, cloud_b)
-                rotations, mass = self._refined(cloud_a, cloud_b, head, matching)
+                rotations, mass = self._refined(cloud_a, cloud_b, head, matching, starts)
                 order = np.argsort(-mass, axis=1, kind="stable")  # best-matching first
                 ranked = np.take_along_axis(rotations, order[:, :, None, None], axis=1)
                 return torch.from_numpy(ranked).to(head.dtype)

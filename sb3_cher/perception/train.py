@@ -2,7 +2,8 @@
 
 Pairs are generated on the fly from the train split of
 :func:`~sb3_cher.perception.objects.default_object_split` (split by object). The loss is the
-geodesic loss of Eq. 16 plus a weighted cross-entropy of the classification head on ``P_c``.
+geodesic loss of Eq. 16 plus a weighted cross-entropy of the classification head (on ``P_c``, or on the
+pooled global features with ``model: {classifier_input: pooled}``).
 TensorBoard logs, periodic checkpoints (model, optimiser, scheduler, step and generator state) and
 ``--resume`` make long runs restartable; the final weights go to ``OUTPUT/pose_estimator.pt`` in the
 format :meth:`PoseEstimator.pretrained` loads.
@@ -10,8 +11,8 @@ format :meth:`PoseEstimator.pretrained` loads.
 ``trainable: [classifier]`` trains the class head alone on top of frozen initial weights (head-only
 training): the frozen layers keep their weights, batch-norm statistics and eval mode, so every rotation
 the network outputs stays bitwise what it was, which the run checks on its unseen evaluation set before
-it writes the weights. ``P_c`` is then a fixed function of the pair, so ``head_pool_pairs`` pairs can be
-drawn and encoded once and each step's batch taken from that pool.
+it writes the weights. The head's input is then a fixed function of the pair, so ``head_pool_pairs``
+pairs can be drawn and encoded once and each step's batch taken from that pool.
 
 Example::
 
@@ -107,9 +108,9 @@ class TrainConfig:
     :param init_exclude: parts (top-level names, as ``trainable``) that keep their fresh initial values
         (seeded by the run's seed) instead of ``init_weights``' values, e.g. ``[classifier]`` to learn a
         class head anew. Needs ``init_weights``.
-    :param head_pool_pairs: head-only training: draw this many pairs once, compute their ``P_c`` with
-        the frozen network once, and take each step's batch from that pool (0: fresh pairs every step,
-        one frozen forward pass per pair per step).
+    :param head_pool_pairs: head-only training: draw this many pairs once, compute the head's input
+        (``P_c`` or the pooled features) with the frozen network once, and take each step's batch from
+        that pool (0: fresh pairs every step, one frozen forward pass per pair per step).
     :param label_smoothing: label smoothing of the cross-entropy.
     """
 
@@ -313,22 +314,23 @@ def set_training_mode(model: RelativeRotationNet, frozen: list[str]) -> None:
 
 
 @torch.no_grad()
-def frozen_latent(model: RelativeRotationNet, batch: PairBatch) -> torch.Tensor:
-    """``P_c (B, latent)`` of ``batch``, the class head's input, without the refinement iterations (the
-    head does not need them). With the rotation path frozen in eval mode it is a fixed function of the
-    pair."""
-    _, _, latent, _ = model._matrices(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
-    return latent
+def frozen_class_input(model: RelativeRotationNet, batch: PairBatch) -> torch.Tensor:
+    """The class head's input ``(B, features)`` for ``batch`` (``P_c`` or the pooled global features,
+    :attr:`~sb3_cher.perception.pointnet.PointNetConfig.classifier_input`), without the refinement
+    iterations (the head does not need them). With the rotation path frozen in eval mode it is a fixed
+    function of the pair."""
+    return model.class_features(torch.from_numpy(batch.cloud_a), torch.from_numpy(batch.cloud_b))
 
 
 def encode_pairs(
     model: RelativeRotationNet, generator: PairGenerator, count: int, chunk: int = 256
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(P_c (count, latent), class ids (count,))`` of ``count`` fresh pairs of ``generator``."""
+    """``(class head inputs (count, features), class ids (count,))`` of ``count`` fresh pairs of
+    ``generator`` (:func:`frozen_class_input`)."""
     latents, class_ids = [], []
     for start in range(0, count, chunk):
         batch = generator.sample(min(chunk, count - start))
-        latents.append(frozen_latent(model, batch))
+        latents.append(frozen_class_input(model, batch))
         class_ids.append(torch.from_numpy(batch.class_id))
     return torch.cat(latents), torch.cat(class_ids)
 
@@ -342,6 +344,7 @@ def _head_pool(
     key = {name: value for name, value in config.to_dict().items() if name in POOL_KEYS}
     key["seed"] = seed
     key["frozen_weights_sha256"] = _frozen_digest(model)  # "pretrained" may name another file later
+    key["classifier_input"] = model.config.classifier_input  # what the pool holds per pair
     if path.is_file():
         saved = torch.load(path, map_location="cpu", weights_only=True)
         if saved.get("key") == json.dumps(key, sort_keys=True):
@@ -457,7 +460,7 @@ def train(
                 train_objects, rotations, config.num_points, 0.01, seed=30_000 + seed
             ).sample(config.eval_pairs)
         for name, batch in eval_sets.items():
-            eval_encoded[name] = (frozen_latent(model, batch), torch.from_numpy(batch.class_id))
+            eval_encoded[name] = (frozen_class_input(model, batch), torch.from_numpy(batch.class_id))
     set_training_mode(model, frozen)
     history: list[dict] = []
     from tqdm.auto import tqdm
@@ -471,7 +474,7 @@ def train(
                 latent, class_id = head_pool[0][index], head_pool[1][index]
             else:
                 batch = generator.sample(config.batch_size)
-                latent, class_id = frozen_latent(model, batch), torch.from_numpy(batch.class_id)
+                latent, class_id = frozen_class_input(model, batch), torch.from_numpy(batch.class_id)
             class_loss = F.cross_entropy(
                 model.classifier(latent), class_id, label_smoothing=config.label_smoothing
             )
