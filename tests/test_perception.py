@@ -614,15 +614,13 @@ def test_cascade_skips_the_network_on_tracking_pairs_and_not_on_large_rotations(
     assert calls == [1, 1]
 
 
-def test_hybrid_runs_the_network_from_two_starting_poses_and_the_network_alone_from_the_weights():
-    """The hybrid's cascade refines the identity by ICP already, so its network drops that start
-    (:data:`~sb3_cher.perception.estimator.HYBRID_NETWORK_STARTS`); other counts are refused."""
-    from sb3_cher.perception.estimator import HYBRID_NETWORK_STARTS
-
+def test_network_starts_choose_the_first_starting_poses_and_default_to_the_weights():
+    """``network_starts`` runs the alignment iterations from the first 1-3 starting poses (first
+    estimate, correspondence branch, identity); by default every method uses the weights' setting."""
     hybrid = PoseEstimator.pretrained(method="hybrid")
-    network = PoseEstimator(method="network", model=hybrid.model)
-    assert hybrid.network_starts == HYBRID_NETWORK_STARTS == 2 and network.network_starts is None
-    assert hybrid.model.config.refine_hypotheses == 3
+    assert hybrid.network_starts is None and hybrid.model.config.refine_hypotheses == 3
+    two = PoseEstimator(method="hybrid", model=hybrid.model, network_starts=2)
+    assert two.network_starts == 2
     rng = np.random.default_rng(11)
     a, b = sample_pair(random_satellite_mesh(rng).normalized(), random_rotations(1, rng)[0], rng, 128, 0.01)
     ta, tb = torch.as_tensor(a[None], dtype=torch.float32), torch.as_tensor(b[None], dtype=torch.float32)
@@ -630,9 +628,10 @@ def test_hybrid_runs_the_network_from_two_starting_poses_and_the_network_alone_f
     assert twin.hypotheses(ta, tb).shape == (1, 3, 3, 3)
     assert twin.hypotheses(ta, tb, 2).shape == (1, 2, 3, 3)
     # The starting poses come in a fixed order: two starts are the first two of three.
-    three, _ = twin._refined(ta, tb, *[twin._features(ta, tb)[i] for i in (0, 2)])
-    two, _ = twin._refined(ta, tb, *[twin._features(ta, tb)[i] for i in (0, 2)], 2)
-    assert np.array_equal(three[:, :2], two)
+    head, _, matching = twin._features(ta, tb)
+    three, _ = twin._refined(ta, tb, head, matching)
+    first_two, _ = twin._refined(ta, tb, head, matching, 2)
+    assert np.array_equal(three[:, :2], first_two)
     for bad in (0, 4, 1.5, True):
         with pytest.raises(ValueError, match="network_starts"):
             PoseEstimator(method="hybrid", model=hybrid.model, network_starts=bad)

@@ -63,14 +63,6 @@ FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=2e-3)
 #: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).
 CASCADE_FITNESS = 0.8
 
-#: Starting poses of the network's alignment iterations inside ``"hybrid"``: the first estimate and the
-#: correspondence branch's own, not the identity, which the hybrid's cascade already refines by ICP.
-#: Measured on the benchmark's clouds (seed 123, 100 pairs per bin and row, partial views): every
-#: bin's and tracking row's median and share within 5 deg of the hybrid as with 3 starts but for one
-#: row (cube 2.0 rad/s, 91 -> 92 % within 5 deg), a third less time in the iterations. The network
-#: alone keeps 3: with 2 its 10-45 deg bin fell from 77 to 73 % within 5 deg.
-HYBRID_NETWORK_STARTS = 2
-
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
 PRETRAINED_FILE = "pose_estimator.pt"
@@ -290,9 +282,13 @@ class PoseEstimator:
         6-24 ms instead of 0.8-2.3 ms (measured here, 2026-12-15).
     :param network_starts: starting poses of the network's learned alignment iterations on the fast
         path (1-3: the first estimate, the correspondence branch's own estimate, the identity; each
-        costs about a third of the iterations' time); ``None``: :data:`HYBRID_NETWORK_STARTS` for
-        ``"hybrid"`` (at most the weights' ``refine_hypotheses``), the weights' setting for
-        ``"network"``. ``"hybrid_reference"`` always uses the weights' setting.
+        costs about a third of the iterations' time); ``None``: the weights' ``refine_hypotheses`` (3
+        for the shipped file). ``"hybrid_reference"`` always uses the weights' setting. Two starts for
+        ``"hybrid"`` (the identity is refined by its cascade's ICP anyway) were measured on the
+        benchmark's clouds (seed 123, 100 pairs per bin and row): the magnitude bins and tracking rows
+        unchanged within one pair, but RPM-Net's cropped, translated protocol worse (median 1.41 ->
+        3.45 deg, mean 59.9 -> 65.9 deg with Euler sampling; 0.29 -> 0.33 and 38.4 -> 44.4 deg
+        axis-angle), so the default stays the weights' setting.
     """
 
     def __init__(
@@ -360,8 +356,6 @@ class PoseEstimator:
             self.model = model.eval()
             # Folded batch norms etc.: a snapshot of the weights now (see InferenceRotationNet).
             self._inference = InferenceRotationNet(self.model)
-            if network_starts is None and method == "hybrid":
-                network_starts = min(HYBRID_NETWORK_STARTS, max(self.model.config.refine_hypotheses, 1))
         #: Starting poses of the network's alignment iterations on the fast path (``None``: the weights').
         self.network_starts = network_starts
 
