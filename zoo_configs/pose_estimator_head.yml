@@ -1,6 +1,7 @@
-# Head-only training of the shipped network's classification head (class of the object from P_c, 109
-# training classes): every other part of sb3_cher/pretrained/pose_estimator.pt is frozen (weights,
-# batch-norm statistics, eval mode), so its rotation outputs stay bitwise what they were; the run checks
+# Head-only training of a class head on P_c (class of the object, 109 training classes; the head of
+# the file shipped 11:43-14:55 UTC 2026-12-15, since replaced by zoo_configs/pose_estimator_head_pooled.yml's):
+# every other part of sb3_cher/pretrained/pose_estimator.pt is frozen (weights, batch-norm statistics,
+# eval mode), so its rotation outputs stay bitwise what they were; the run checks
 # that on its unseen evaluation set before it writes the weights. The head is learned anew
 # (init_exclude), so starting from any file with this rotation path gives the same head for a seed.
 # Trained by
