@@ -30,7 +30,7 @@ from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
 from sb3_cher.experiments.common import experiment_parser, page_top, provenance
 from sb3_cher.experiments.registry import PAPER_TABLE1, PENALTY_SWEEP, REFERENCE_KEY
-from sb3_cher.experiments.table1 import compare, cost_is_valid
+from sb3_cher.experiments.table1 import compare, cost_is_valid, load_table1_json
 
 #: Provenance lines that must agree between the merged runs: the env steps per run (the part of the
 #: budget line before its seeds; the runs may have different numbers of seeds) and the test episodes.
@@ -52,18 +52,13 @@ class SweepRow:
 
 
 def load_table1(path: Path) -> dict[str, Any]:
-    """A ``table1.json`` of ``sb3-cher experiment table1``.
+    """A ``table1.json`` of ``sb3-cher experiment table1``, read for ``--from``
+    (:func:`~sb3_cher.experiments.table1.load_table1_json`).
 
     :raises FileNotFoundError: if there is no such file.
     :raises ValueError: if it is not a ``table1.json`` (naming the missing keys).
     """
-    if not path.is_file():
-        raise FileNotFoundError(f"--from: no such file {path}")
-    record = json.loads(path.read_text())
-    missing = [key for key in ("env", "provenance", "rows", "per_seed") if key not in record]
-    if missing:
-        raise ValueError(f"--from: {path} is not a table1.json (missing {missing})")
-    return record
+    return load_table1_json(path, "--from")
 
 
 def _shared_line(record: dict[str, Any], start: str) -> str | None:

@@ -375,14 +375,24 @@ class Table1:
     failed: list[dict[str, Any]]
 
 
-def report_from(path: Path, out: Path, argv: Sequence[str]) -> int:
-    """Write the page of an earlier run again from its ``table1.json``, with this version's checks."""
+def load_table1_json(path: Path, option: str = "--report-from") -> dict[str, Any]:
+    """A ``table1.json`` of ``sb3-cher experiment table1``, read for the command-line ``option``.
+
+    :raises FileNotFoundError: if there is no such file.
+    :raises ValueError: if it is not a ``table1.json`` (naming the missing keys).
+    """
     if not path.is_file():
-        raise FileNotFoundError(f"--report-from: no such file {path}")
+        raise FileNotFoundError(f"{option}: no such file {path}")
     record = json.loads(path.read_text())
     missing = [key for key in ("env", "provenance", "rows", "per_seed") if key not in record]
     if missing:
-        raise ValueError(f"--report-from: {path} is not a table1.json (missing {missing})")
+        raise ValueError(f"{option}: {path} is not a table1.json (missing {missing})")
+    return record
+
+
+def report_from(path: Path, out: Path, argv: Sequence[str]) -> int:
+    """Write the page of an earlier run again from its ``table1.json``, with this version's checks."""
+    record = load_table1_json(path, "--report-from")
     rows = {
         k: {m: v for m, v in row.items() if m not in ("label", "kind")} for k, row in record["rows"].items()
     }
