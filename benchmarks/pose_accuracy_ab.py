@@ -14,17 +14,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 import torch
 from pose_estimation import PairMaker, magnitude_section, spin_section  # benchmarks/ is on sys.path
-from pose_latency_ab import REPOSITORY, angle_deg, import_baseline
+from pose_latency_ab import angle_deg, checkout_versions, import_baseline, provenance_lines
 
 from sb3_cher.perception import PoseEstimator
 from sb3_cher.perception.estimator import pretrained_weights_path
@@ -50,12 +47,6 @@ class _Recording:
         return rotations
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(
-        ["git", "-C", str(REPOSITORY), *args], check=True, capture_output=True, text=True
-    ).stdout.strip()
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", required=True, help="the commit to compare with (any git revision)")
@@ -68,8 +59,7 @@ def main() -> None:
     if args.pairs_per_bin < 1:
         raise ValueError(f"--pairs-per-bin must be positive, got {args.pairs_per_bin}")
     torch.set_num_threads(1)
-    baseline_commit, head = _git("rev-parse", "--short", args.baseline), _git("rev-parse", "--short", "HEAD")
-    dirty = bool(_git("status", "--porcelain", "sb3_cher/perception"))
+    baseline_commit, head, dirty = checkout_versions(args.baseline)
     started = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
         BaselineEstimator = import_baseline(args.baseline, Path(folder))
@@ -114,11 +104,14 @@ def main() -> None:
         "of `benchmarks/pose_estimation.py`, drawn from its seed in its order; partial views), batched as "
         "the benchmark runs them. Errors: geodesic angle to the truth, degrees.",
         "",
-        f"Command: `OMP_NUM_THREADS=1 python benchmarks/pose_accuracy_ab.py {' '.join(sys.argv[1:])}`  ",
-        f"Date (UTC): {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')}; baseline {baseline_commit}, "
-        f"this checkout {head}{' with uncommitted changes in sb3_cher/perception' if dirty else ''}; "
-        f"torch {torch.__version__}, 1 torch thread, {os.cpu_count()} cores; wall time "
-        f"{(time.perf_counter() - started) / 60:.1f} min.",
+        *provenance_lines(
+            "pose_accuracy_ab.py",
+            baseline_commit,
+            head,
+            dirty,
+            f"torch {torch.__version__}, 1 torch thread, {os.cpu_count()} cores; wall time "
+            f"{(time.perf_counter() - started) / 60:.1f} min.",
+        ),
         "",
     ]
     print("\n".join(header))

@@ -69,6 +69,32 @@ def import_baseline(commit: str, folder: Path):
     return estimator.PoseEstimator
 
 
+def git(*args: str) -> str:
+    """``git -C REPOSITORY *args``'s output, stripped."""
+    return subprocess.run(
+        ["git", "-C", str(REPOSITORY), *args], check=True, capture_output=True, text=True
+    ).stdout.strip()
+
+
+def checkout_versions(baseline: str) -> tuple[str, str, bool]:
+    """The baseline's and this checkout's short commits, and whether sb3_cher/perception has uncommitted
+    changes."""
+    return (
+        git("rev-parse", "--short", baseline),
+        git("rev-parse", "--short", "HEAD"),
+        bool(git("status", "--porcelain", "sb3_cher/perception")),
+    )
+
+
+def provenance_lines(script: str, baseline_commit: str, head: str, dirty: bool, rest: str) -> list[str]:
+    """A result page's command line and date line (the date line ends with ``rest``)."""
+    return [
+        f"Command: `OMP_NUM_THREADS=1 python benchmarks/{script} {' '.join(sys.argv[1:])}`  ",
+        f"Date (UTC): {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')}; baseline {baseline_commit}, "
+        f"this checkout {head}{' with uncommitted changes in sb3_cher/perception' if dirty else ''}; {rest}",
+    ]
+
+
 def angle_deg(r1: np.ndarray, r2: np.ndarray) -> float:
     """Angle between two rotations in degrees, accurate for tiny angles (from the skew part)."""
     relative = np.asarray(r1, dtype=np.float64) @ np.asarray(r2, dtype=np.float64).T
@@ -89,26 +115,7 @@ def main() -> None:
     if args.rounds < 1:
         raise ValueError(f"--rounds must be positive, got {args.rounds}")
     torch.set_num_threads(1)
-    baseline_commit = subprocess.run(
-        ["git", "-C", str(REPOSITORY), "rev-parse", "--short", args.baseline],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
-    head = subprocess.run(
-        ["git", "-C", str(REPOSITORY), "rev-parse", "--short", "HEAD"],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
-    dirty = bool(
-        subprocess.run(
-            ["git", "-C", str(REPOSITORY), "status", "--porcelain", "sb3_cher/perception"],
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout.strip()
-    )
+    baseline_commit, head, dirty = checkout_versions(args.baseline)
     with tempfile.TemporaryDirectory() as folder:
         BaselineEstimator = import_baseline(args.baseline, Path(folder))
         rng = np.random.default_rng(args.seed)
@@ -162,11 +169,14 @@ def main() -> None:
         "CPU = this thread's CPU time, wall = elapsed time; the last column is the largest angle between the "
         "two versions' rotations over the regime's pairs.",
         "",
-        f"Command: `OMP_NUM_THREADS=1 python benchmarks/pose_latency_ab.py {' '.join(sys.argv[1:])}`  ",
-        f"Date (UTC): {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')}; baseline {baseline_commit}, "
-        f"this checkout {head}{' with uncommitted changes in sb3_cher/perception' if dirty else ''}; "
-        f"torch {torch.__version__}, 1 torch thread; 1-min load average {load_before:.1f} before, "
-        f"{load_after:.1f} after, on {os.cpu_count()} cores.  ",
+        *provenance_lines(
+            "pose_latency_ab.py",
+            baseline_commit,
+            head,
+            dirty,
+            f"torch {torch.__version__}, 1 torch thread; 1-min load average {load_before:.1f} before, "
+            f"{load_after:.1f} after, on {os.cpu_count()} cores.  ",
+        ),
         f"Batch 1, medians over {args.rounds} x {pairs_per_regime} calls per regime and version, "
         "round-robin.",
         "",
