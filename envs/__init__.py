@@ -48,6 +48,11 @@ _register(
     entry_point="sb3_cher.envs.constrained.point_detour:PointDetourGoalEnv",
     max_episode_steps=40,
 )
+_register(
+    "ConstrainedPointWall-v0",
+    entry_point="sb3_cher.envs.constrained.point_wall:PointWallGoalEnv",
+    max_episode_steps=40,
+)
 # panda-gym is an optional extra (sb3-cher[panda]); its envs are made, and pybullet's panda scene
 # loaded, only when one of these IDs is made
 if _find_spec("panda_gym") is not None:
