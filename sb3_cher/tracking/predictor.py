@@ -125,6 +125,7 @@ class _Measurement:
     rotation: np.ndarray
     observed: np.ndarray | None
     center: np.ndarray | None
+    rotation_std: float = 0.02  #: standard deviation of the estimate (rad), for the orientation filter
 
 
 def _is_anchor(measurement: _Measurement, anchor: tuple[int, np.ndarray] | None) -> bool:
@@ -279,6 +280,14 @@ class TargetPredictor:
     :param consensus_deg: how close (deg) an estimate must be to a constant-rate motion to support it
         in a consensus (tighter than the gate: one motion explains good estimates to within their
         error, while a symmetric copy of the object drifts off it).
+    :param orientation_noise: for absolute estimates (``relative_to="reset"``): standard deviation
+        (rad) per step of the object's departure from the constant-spin motion. Given, the orientation
+        is filtered (an error-state Kalman filter on SO(3) with an isotropic covariance): each step
+        predicts it on the spin filter's rate and fuses the estimate with the gain
+        ``P / (P + sigma^2)``, ``sigma`` the estimate's own standard deviation (:meth:`update`'s
+        ``rotation_std``, default ``rotation_noise``), so a poor registration moves it little and the
+        spin model carries it. ``None`` (default): the orientation is each accepted estimate as it
+        is. The spin filter is fed the raw estimates either way.
     """
 
     def __init__(
@@ -296,6 +305,7 @@ class TargetPredictor:
         relock_after: int | None = DEFAULT_RELOCK_AFTER,
         max_step_deg: float = DEFAULT_MAX_STEP_DEG,
         consensus_deg: float = DEFAULT_CONSENSUS_DEG,
+        orientation_noise: float | None = None,
     ) -> None:
         if method not in PREDICTION_METHODS:
             raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(PREDICTION_METHODS)}")
@@ -339,6 +349,12 @@ class TargetPredictor:
         if not 0 < validate_real(consensus_deg, "consensus_deg", " of deg") <= 180:
             raise ValueError(f"consensus_deg must be in (0, 180], got {consensus_deg!r}")
         self.consensus_deg = float(consensus_deg)
+        if orientation_noise is not None and not (
+            validate_real(orientation_noise, "orientation_noise (or None)", " of rad") > 0
+        ):
+            raise ValueError(f"orientation_noise must be > 0 (rad) or None, got {orientation_noise!r}")
+        self.orientation_noise = None if orientation_noise is None else float(orientation_noise)
+        self.rotation_noise = float(rotation_noise)
         self._window = max(4 * self.consensus, self.relock_after or 0)  # estimates a consensus looks at
         self._center: np.ndarray | None = None
         self._points0: np.ndarray | None = None
@@ -370,7 +386,9 @@ class TargetPredictor:
         """
         self._center = validate_vector(center, "center").copy()
         self._points0 = validate_points(points, "points").copy()
-        self._orientation = np.eye(3)
+        self._orientation = np.eye(3)  # the accepted estimates as they are (coasted between them)
+        self._fused = np.eye(3)  # the filtered orientation (``orientation_noise``), else the same
+        self._fused_var = 0.0  # its variance (rad^2, per axis)
         self._observed = self._points0 - self._center  # latest observed offsets from the centre
         self.n_updates = 0
         self.n_coasts = 0
@@ -414,6 +432,7 @@ class TargetPredictor:
         observed_points: np.ndarray | None = None,
         center: np.ndarray | None = None,
         relative_to: Literal["previous", "reset"] = "previous",
+        rotation_std: float | None = None,
     ) -> UpdateOutcome:
         """Fuse the rotation of the object over the last control step (one call per step).
 
@@ -429,6 +448,9 @@ class TargetPredictor:
         :param observed_points: (k, 3) measured positions of the target points now; when omitted they
             are obtained by composing the rotation estimates onto the points given to :meth:`reset`.
         :param center: (3,) new centre of rotation, if the object translates (or a better estimate).
+        :param rotation_std: standard deviation (rad) of this estimate, for the orientation filter
+            (``orientation_noise``); default ``rotation_noise``. E.g. larger for a registration that
+            matched a small share of the points.
         :return: whether the estimate was accepted, rejected or held back, and why.
         :raises RuntimeError: before :meth:`reset`.
         :raises ValueError: for a matrix that is not a rotation, NaN/inf, wrong shapes, or a
@@ -456,9 +478,13 @@ class TargetPredictor:
             )
         if center is not None:
             center = validate_vector(center, "center").copy()
+        if rotation_std is None:
+            rotation_std = self.rotation_noise
+        elif not validate_real(rotation_std, "rotation_std (or None)", " of rad") > 0:
+            raise ValueError(f"rotation_std must be a positive std in rad, got {rotation_std!r}")
         self._mode = relative_to
         self._step += 1
-        measurement = _Measurement(self._step, rot, observed_points, center)
+        measurement = _Measurement(self._step, rot, observed_points, center, float(rotation_std))
         if not self.ready:
             return self._hold_back(measurement)
         deviation = _angle_deg(self._expected_rotation(), rot)
@@ -493,7 +519,7 @@ class TargetPredictor:
     def _expected_rotation(self) -> np.ndarray:
         """What the next estimate should be: the absolute orientation or the step rotation."""
         step = self.spin_filter.rotation_over(self.dt)
-        return step @ self._orientation if self._mode == "reset" else step
+        return step @ self._fused if self._mode == "reset" else step
 
     def _rate_from(self, measurement: _Measurement, anchor: tuple[int, np.ndarray] | None) -> np.ndarray:
         """Angular velocity (rad/s) implied by one estimate: from the anchor (step, orientation) for
@@ -593,6 +619,8 @@ class TargetPredictor:
         by_step = {m.step: m for m in support}
         self._clear_filters()
         self._orientation = orientation
+        self._fused = orientation.copy()
+        self._fused_var = np.inf  # the first supporter is taken as it is
         for step in range(first, self._step + 1):
             if step in by_step:
                 self._fuse(by_step[step])
@@ -606,17 +634,19 @@ class TargetPredictor:
         if measurement.center is not None:
             self._move_center(measurement.center)
         if self._mode == "reset":
+            self._fuse_orientation(rot, measurement.rotation_std)
             # The step rotation between two absolute estimates: consecutive errors cancel when summed,
             # so the spin filter's running mean does not drift either.
             rot, self._orientation = rot @ self._orientation.T, rot
         else:
             self._orientation = rot @ self._orientation
+            self._fused = self._orientation
         self.spin_filter.update(rot)
         if measurement.observed is not None:
             self._observed = measurement.observed - self._center
         else:
             # Dead reckoning: the designated points turned about the (current estimate of the) centre.
-            self._observed = (self._points0 - self._center) @ self._orientation.T
+            self._observed = (self._points0 - self._center) @ self._fused.T
 
         if self.method == "ekf":
             self._update_ekf(self._observed)
@@ -625,11 +655,29 @@ class TargetPredictor:
         self.n_updates += 1
         self.consecutive_coasts = 0
 
+    def _fuse_orientation(self, rotation: np.ndarray, std: float) -> None:
+        """One step of the orientation filter (``orientation_noise``): predict on the spin filter's rate
+        (before it takes this estimate), then fuse ``rotation`` with standard deviation ``std``."""
+        if self.orientation_noise is None:
+            self._fused = rotation
+            return
+        predicted = self.spin_filter.rotation_over(self.dt) @ self._fused
+        variance = self._fused_var + self.orientation_noise**2
+        gain = 1.0 if not np.isfinite(variance) else variance / (variance + std**2)
+        self._fused = exp_map(gain * log_map(rotation @ predicted.T)) @ predicted
+        self._fused_var = std**2 if not np.isfinite(variance) else (1.0 - gain) * variance
+
     def _coast_filters(self) -> None:
         """Advance the spin filter, the orientation and every point filter one step on the prediction."""
         self.spin_filter.coast()
         step = self.spin_filter.rotation_over(self.dt)
         self._orientation = step @ self._orientation
+        if self._mode == "reset":
+            self._fused = step @ self._fused
+            if self.orientation_noise is not None:
+                self._fused_var += self.orientation_noise**2
+        else:
+            self._fused = self._orientation
         self._observed = self._observed @ step.T
         for filt in self._filters:
             if isinstance(filt, _TurnEKF):
@@ -784,9 +832,10 @@ class TargetPredictor:
 
     @property
     def orientation(self) -> np.ndarray:
-        """Composed rotation of the object since :meth:`reset` (dead reckoning of the estimates)."""
+        """Rotation of the object since :meth:`reset`: the composed step estimates, the last accepted
+        absolute estimate, or with ``orientation_noise`` the filtered one."""
         self._require_reset()
-        return self._orientation.copy()
+        return self._fused.copy()
 
     def update_center(self, center: np.ndarray) -> None:
         """Use a new estimate of the rotation centre (the filters' states are moved with it)."""
@@ -796,7 +845,7 @@ class TargetPredictor:
     def predicted_orientation(self, steps: int = 1) -> np.ndarray:
         """Rotation since :meth:`reset` predicted ``steps`` control steps after the current one."""
         self._require_ready("predicted_orientation")
-        return self.spin_filter.rotation_over(self._check_horizon(steps) * self.dt) @ self._orientation
+        return self.spin_filter.rotation_over(self._check_horizon(steps) * self.dt) @ self._fused
 
     @property
     def steps(self) -> int:

@@ -269,6 +269,12 @@ class TargetTracker:
     :param axis_keyframes_after_deg: the object's estimated turn since :meth:`reset` (deg) before the
         axis estimate is trusted for that: with an axis ``a`` off, the projection moves an orientation
         turned by ``theta`` about ``2 sin(theta / 2) a``.
+    :param orientation_drift_deg: filter the orientation (the predictor's ``orientation_noise``, here
+        in deg per step): each accepted estimate is fused with the spin model's prediction, weighted
+        by its fit, instead of replacing it. ``None``: each accepted estimate is the orientation.
+    :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
+        (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
+        view the keyframes do not cover yet move the orientation little.
     """
 
     def __init__(
@@ -294,6 +300,8 @@ class TargetTracker:
         loop_tolerance_deg: float = 1.0,
         axis_keyframes: bool = True,
         axis_keyframes_after_deg: float = 90.0,
+        orientation_drift_deg: float | None = None,
+        estimate_std_deg: float = 0.5,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -342,6 +350,13 @@ class TargetTracker:
         if not (np.isfinite(axis_keyframes_after_deg) and axis_keyframes_after_deg >= 0):
             raise ValueError(f"axis_keyframes_after_deg must be >= 0, got {axis_keyframes_after_deg!r}")
         self.axis_keyframes_after = np.deg2rad(float(axis_keyframes_after_deg))
+        if orientation_drift_deg is not None and not (
+            np.isfinite(orientation_drift_deg) and orientation_drift_deg > 0
+        ):
+            raise ValueError(f"orientation_drift_deg must be > 0 or None, got {orientation_drift_deg!r}")
+        if not (np.isfinite(estimate_std_deg) and estimate_std_deg > 0):
+            raise ValueError(f"estimate_std_deg must be > 0, got {estimate_std_deg!r}")
+        self.estimate_std = np.deg2rad(float(estimate_std_deg))
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -356,7 +371,10 @@ class TargetTracker:
         self.reacquire_after = int(reacquire_after)
         self.max_keyframes = int(max_keyframes)
         # Built now, so that bad predictor settings fail at construction, not at the first scan.
-        self.predictor = TargetPredictor(self.dt, horizon_steps, method, **dict(predictor_kwargs or {}))
+        predictor_kwargs = dict(predictor_kwargs or {})
+        if orientation_drift_deg is not None:
+            predictor_kwargs.setdefault("orientation_noise", np.deg2rad(float(orientation_drift_deg)))
+        self.predictor = TargetPredictor(self.dt, horizon_steps, method, **predictor_kwargs)
         self._targets0: np.ndarray | None = None
 
     # ------------------------------------------------------------------ set-up
@@ -508,7 +526,11 @@ class TargetTracker:
         orientation = relative @ reference.orientation
         center = None if self.known_center is None else self.known_center
         outcome = self.predictor.update(
-            orientation, observed_points=observed_points, center=center, relative_to="reset"
+            orientation,
+            observed_points=observed_points,
+            center=center,
+            relative_to="reset",
+            rotation_std=self.estimate_std / max(fitness, 0.05) ** 2,
         )
         self._provisional = (self.predictor.steps, orientation) if outcome.status == "pending" else None
         gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
