@@ -44,8 +44,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 #: Per-env training settings. The point detour env uses the set-up of the measured collapse case (net
 #: 64x64, batch 128, gamma 0.95, 400 random steps, 40k steps; everything else CHER's default); the point
-#: goal env zoo_configs/cher.yml's; panda reach uses rl-zoo's PandaReach settings (net 64x64, batch 256,
-#: gamma 0.95, 1000 random steps, 20k steps).
+#: goal env zoo_configs/cher.yml's; the point wall env the detour's (its own steps); panda reach uses
+#: rl-zoo's PandaReach settings (net 64x64, batch 256, gamma 0.95, 1000 random steps, 20k steps).
 ENV_SETTINGS: dict[str, dict[str, Any]] = {
     "ConstrainedPointDetour-v0": {
         "timesteps": 40_000,
@@ -63,6 +63,16 @@ ENV_SETTINGS: dict[str, dict[str, Any]] = {
             "train_freq": (1, "episode"),
             "gradient_steps": 10,
         },
+    },
+    "ConstrainedPointWall-v0": {
+        # plain HER on the screening seed 7 (not a reported seed) was at 100 % from the first
+        # evaluation (2500 steps) of 20 000; 10 000 is 4x that, as the detour task's 12 500 is for its
+        # 3750 (benchmarks/results/constrained_goal_envs_defaults_wall.md)
+        "timesteps": 10_000,
+        # a budget of about a fifth of plain HER's cost on the straight path (2.6 per episode), as
+        # 1.0 is for the detour task's 7
+        "cost_limit": 0.5,
+        "kwargs": {"batch_size": 128, "gamma": 0.95, "learning_starts": 400},
     },
     "ConstrainedPandaReach-v0": {
         "timesteps": 20_000,
