@@ -329,6 +329,42 @@ def test_axis_keyframes_take_the_off_axis_drift_out_of_the_chain():
     assert np.mean(keyframe_errors[True]) < 0.7 * np.mean(keyframe_errors[False]), keyframe_errors
 
 
+class _PoorView:
+    """The ground truth, except that for the scans of the given steps every registration matches few
+    points (fitness 0.35) and is 3 deg off (inside the gate), as on a view the keyframes do not cover."""
+
+    def __init__(self, inner: GroundTruthEstimator, steps: set[int]) -> None:
+        self.inner, self.steps = inner, steps
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        if round(self.inner._time_of(cloud_b, "cloud_b") / DT) in self.steps:
+            off = Rotation.from_rotvec(np.deg2rad(3.0) * np.array([0.0, 0.0, 1.0])).as_matrix()
+            return RegistrationEstimate(off @ result.rotation, result.translation, fitness=0.35)
+        return result
+
+
+def test_the_orientation_filter_weights_poor_fits_down():
+    """A stretch of poor fits 3 deg off: taken as they are they move the orientation by their error, and
+    the keyframes they make keep it; filtered (``orientation_drift_deg``), weighted by their fit, the
+    spin model carries the orientation through."""
+    obj = _satellite(2.0, seed=5)
+    during, after = {}, {}
+    for drift in (None, 0.1):
+        truth = GroundTruthEstimator()
+        tracker = TargetTracker(_PoorView(truth, set(range(40, 50))), DT, orientation_drift_deg=drift)
+        errors = _orientation_errors(obj, tracker, truth, 70)
+        during[drift], after[drift] = errors[39:49], errors[50:]
+        assert tracker.rejected == 0
+    # Unfiltered, the poor fits also become keyframes (their fit is poor), and pass their error on.
+    assert np.max(during[None]) > 2.5 and np.max(after[None]) > 2.5
+    assert np.max(during[0.1]) < 0.5 and np.max(after[0.1]) < 0.5, (during, after)
+    with pytest.raises(ValueError, match="orientation_drift_deg"):
+        TargetTracker(truth, DT, orientation_drift_deg=0.0)
+    with pytest.raises(ValueError, match="estimate_std_deg"):
+        TargetTracker(truth, DT, estimate_std_deg=float("nan"))
+
+
 def test_nearest_rotation_about_an_axis():
     from sb3_cher.common.so3 import exp_map, nearest_rotation_about
 

@@ -450,3 +450,71 @@ def test_transform_center_estimator_finds_the_centre_off_the_axis():
         estimator.add(np.eye(3), np.array([np.nan, 0.0, 0.0]))
     with pytest.raises(ValueError, match="prior_weight"):
         TransformCenterEstimator(prior, prior_weight=0.0)
+
+
+# ------------------------------------------------------------------ orientation filter
+def _absolute_errors(predictor: TargetPredictor, obj: SpinningObject, steps: int, noise_deg: float):
+    """Feed absolute estimates (from the reset) with noise of ``noise_deg`` degrees; return the
+    orientation error (deg) of the predictor after each step once the spin is accepted."""
+    rng = np.random.default_rng(3)
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    errors = []
+    for k in range(1, steps + 1):
+        truth = obj.relative_rotation(0.0, k * DT)
+        estimate = exp_map(_unit(rng) * np.deg2rad(noise_deg) * rng.normal()) @ truth
+        predictor.update(estimate, relative_to="reset")
+        if predictor.ready:
+            errors.append(np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T))))
+    return np.array(errors)
+
+
+def axis_angle_vector(rotation: np.ndarray) -> np.ndarray:
+    axis, angle = axis_angle(rotation)
+    return np.asarray(axis) * angle
+
+
+def test_orientation_filter_averages_the_noise_of_absolute_estimates():
+    obj = _object(spin_rate=2.0)
+    raw = _absolute_errors(TargetPredictor(DT, method="spin"), obj, 200, noise_deg=1.0)
+    predictor = TargetPredictor(
+        DT, method="spin", orientation_noise=np.deg2rad(0.05), rotation_noise=np.deg2rad(1.0)
+    )
+    filtered = _absolute_errors(predictor, obj, 200, noise_deg=1.0)
+    # The raw orientation is each estimate (mean error about 1 deg); the filter averages over many.
+    assert np.mean(raw[50:]) > 0.7
+    assert np.mean(filtered[50:]) < 0.5 * np.mean(raw[50:])
+
+
+def test_orientation_filter_is_exact_on_noise_free_estimates():
+    obj = _object(spin_rate=1.5)
+    errors = _absolute_errors(
+        TargetPredictor(DT, method="spin", orientation_noise=np.deg2rad(0.1)), obj, 100, noise_deg=0.0
+    )
+    assert np.max(errors) < 1e-6
+
+
+def test_a_poor_estimate_inside_the_gate_barely_moves_the_filtered_orientation():
+    obj = _object(spin_rate=2.0)
+    for noise, expect_small in ((np.deg2rad(20.0), True), (None, False)):
+        predictor = TargetPredictor(DT, method="spin", orientation_noise=np.deg2rad(0.1))
+        predictor.reset(obj.target_positions(0.0), obj.center)
+        for k in range(1, 41):
+            predictor.update(obj.relative_rotation(0.0, k * DT), relative_to="reset")
+        truth = obj.relative_rotation(0.0, 41 * DT)
+        off = exp_map(np.array([0.0, 0.0, 1.0]) * np.deg2rad(5.0)) @ truth  # inside the 30 deg gate
+        outcome = predictor.update(off, relative_to="reset", rotation_std=noise)
+        assert outcome.status == "accepted"
+        moved = np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T)))
+        # Default std (0.02 rad) against a settled filter: a share of the 5 deg; given 20 deg: nearly none.
+        assert (moved < 0.1) if expect_small else (0.3 < moved < 5.0)
+
+
+def test_orientation_filter_settings_are_checked():
+    with pytest.raises(ValueError, match="orientation_noise"):
+        TargetPredictor(DT, orientation_noise=0.0)
+    with pytest.raises(ValueError, match="orientation_noise"):
+        TargetPredictor(DT, orientation_noise=float("nan"))
+    predictor = TargetPredictor(DT, orientation_noise=0.001)
+    predictor.reset(np.zeros((1, 3)), np.ones(3))
+    with pytest.raises(ValueError, match="rotation_std"):
+        predictor.update(np.eye(3), relative_to="reset", rotation_std=-1.0)

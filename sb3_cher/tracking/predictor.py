@@ -286,8 +286,8 @@ class TargetPredictor:
         predicts it on the spin filter's rate and fuses the estimate with the gain
         ``P / (P + sigma^2)``, ``sigma`` the estimate's own standard deviation (:meth:`update`'s
         ``rotation_std``, default ``rotation_noise``), so a poor registration moves it little and the
-        spin model carries it. ``None`` (default): the orientation is each accepted estimate as it
-        is. The spin filter is fed the raw estimates either way.
+        spin model carries it; the spin filter is fed the steps between filtered orientations.
+        ``None`` (default): the orientation is each accepted estimate as it is.
     """
 
     def __init__(
@@ -634,10 +634,12 @@ class TargetPredictor:
         if measurement.center is not None:
             self._move_center(measurement.center)
         if self._mode == "reset":
+            previous = self._fused
             self._fuse_orientation(rot, measurement.rotation_std)
             # The step rotation between two absolute estimates: consecutive errors cancel when summed,
-            # so the spin filter's running mean does not drift either.
-            rot, self._orientation = rot @ self._orientation.T, rot
+            # so the spin filter's running mean does not drift either. Filtered, the step between the
+            # filtered orientations: a poor estimate's jump would otherwise pull the spin rate.
+            rot, self._orientation = self._fused @ previous.T, rot
         else:
             self._orientation = rot @ self._orientation
             self._fused = self._orientation

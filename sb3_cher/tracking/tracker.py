@@ -537,7 +537,11 @@ class TargetTracker:
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
             reference.uses += 1
-            chain_orientation = relative @ reference.chain_orientation
+            # The accepted orientation (filtered, with ``orientation_drift_deg``) on the reference's
+            # chain: without the filter this is the registration times the reference's chain orientation.
+            chain_orientation = (
+                self.predictor.orientation @ reference.orientation.T @ reference.chain_orientation
+            )
             if self._last_chain_orientation is not None:
                 self._chain_turn += log_map(chain_orientation @ self._last_chain_orientation.T)
             self._last_chain_orientation = chain_orientation
