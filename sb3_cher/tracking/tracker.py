@@ -271,7 +271,10 @@ class TargetTracker:
         turned by ``theta`` about ``2 sin(theta / 2) a``.
     :param orientation_drift_deg: filter the orientation (the predictor's ``orientation_noise``, here
         in deg per step): each accepted estimate is fused with the spin model's prediction, weighted
-        by its fit, instead of replacing it. ``None``: each accepted estimate is the orientation.
+        by its fit, instead of replacing it, and keyframes take the filtered orientation. ``None`` (the
+        default): each accepted estimate is the orientation. Off because it did not help on the
+        development seeds (300-304, 2026-12-15; ``docs/modules/tracking.md``): with 0.1 deg the mean
+        over the seeds went 0.023 -> 0.024 m at 2 rad/s and 0.030 -> 0.033 m at 3 rad/s.
     :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
         (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
         view the keyframes do not cover yet move the orientation little.
