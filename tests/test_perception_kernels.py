@@ -1,6 +1,6 @@
 """The compiled pieces of the pose estimator's fast path against the plain numpy / torch computations
 they replace: the softmax's exponential, the starting poses of the learned alignment, the one-pair ICP
-call, the principal spreads of the degenerate-cloud check."""
+call, the principal spreads of the degenerate-cloud check, the one-pair network kernel."""
 
 from __future__ import annotations
 
@@ -16,9 +16,11 @@ from sb3_cher.perception.kernels import (
     _exp_nonpositive_f32,
     _maximum,
     alignment_starts_kernel,
+    network_pair_kernel,
     point_spreads_kernel,
 )
 from sb3_cher.perception.pointnet import (
+    InferenceRotationNet,
     PointNetConfig,
     RelativeRotationNet,
     _starts,
@@ -114,3 +116,60 @@ def test_degenerate_check_names_a_cloud_of_the_wrong_shape():
         check_not_degenerate(np.zeros(12), "cloud_a")
     with pytest.raises(ValueError, match="collinear"):
         check_not_degenerate(np.c_[np.linspace(0, 1, 32), np.zeros(32), np.zeros(32)])
+
+
+def _angle_deg(r1: np.ndarray, r2: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(r1 @ r2.T) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def test_one_pair_network_kernel_gives_the_tensor_features():
+    """M_head, the descriptor products and the point weights of the compiled one-pair kernel are the
+    inference twin's tensor outputs (float32 round-off), also for clouds of different sizes."""
+    torch.manual_seed(1)
+    config = PointNetConfig(encoder_channels=(16, 32), latent_dims=(32, 24), head_hidden=16,
+                            descriptor_channels=(8, 16, 8), refine_iterations=2)  # fmt: skip
+    model = RelativeRotationNet(config)
+    for module in model.modules():  # batch-norm statistics other than the defaults, so folding matters
+        if isinstance(module, torch.nn.BatchNorm1d):
+            module.running_mean.uniform_(-0.2, 0.2)
+            module.running_var.uniform_(0.5, 2.0)
+    twin = InferenceRotationNet(model.eval())
+    assert twin.has_one_pair_kernel
+    rng = np.random.default_rng(5)
+    a, b = sample_pair(random_satellite_mesh(rng).normalized(), random_rotations(1, rng)[0], rng, 64, 0.01)
+    for cloud_a, cloud_b in ((a, b), (a[:50], b)):
+        ta = torch.as_tensor(cloud_a[None], dtype=torch.float32)
+        tb = torch.as_tensor(cloud_b[None], dtype=torch.float32)
+        with torch.inference_mode():
+            head, _, (similarity, logits) = twin._features(ta, tb)
+        got = network_pair_kernel(
+            ta[0].numpy(), tb[0].numpy(), *twin._packed, config.neighbors
+        )  # fmt: skip
+        assert got[1].shape == (len(cloud_a), len(cloud_b))
+        for mine, theirs in zip(got, (head[0], similarity[0], logits[0])):
+            np.testing.assert_allclose(mine, theirs.numpy(), atol=2e-5 * (1 + float(theirs.abs().max())))
+
+
+def test_one_pair_rotation_of_the_shipped_network_is_the_tensor_paths():
+    """The estimator's batch-1 network path (rotation_one_pair) answers as the batched tensor path, to
+    float32 round-off amplified by the alignment iterations' sharp matching (measured: at most 0.015 deg
+    on 128 benchmark pairs); without a one-pair kernel (no alignment iterations) it says so."""
+    from sb3_cher.perception import PoseEstimator
+
+    estimator = PoseEstimator.pretrained(method="network")
+    twin = estimator._inference
+    rng = np.random.default_rng(6)
+    for rotation in random_rotations(4, rng):
+        a, b = sample_pair(random_satellite_mesh(rng).normalized(), rotation, rng, 128, 0.01)
+        a, b = estimator._prepare(a, b)
+        one = estimator.relative_rotation(a, b)  # batch 1: the kernel
+        ta, tb = torch.as_tensor(a[None], dtype=torch.float32), torch.as_tensor(b[None], dtype=torch.float32)
+        tensors = twin(ta, tb, classify=False)[0][0].double().numpy()
+        assert np.allclose(one @ one.T, np.eye(3), atol=1e-9)
+        assert _angle_deg(one, tensors) < 0.05
+    plain = InferenceRotationNet(RelativeRotationNet(PointNetConfig(refine_iterations=0)).eval())
+    assert not plain.has_one_pair_kernel
+    with pytest.raises(ValueError, match="no one-pair kernel"):
+        plain.rotation_one_pair(a, b)
+    with pytest.raises(ValueError, match=r"need \(N, 6\)"):
+        twin.rotation_one_pair(a[:, :3], b[:, :3])

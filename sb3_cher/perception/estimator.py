@@ -415,6 +415,9 @@ class PoseEstimator:
         assert self.model is not None and self._inference is not None
         model = self.model if reference else self._inference
         thinned = [(self._thin(a), self._thin(b)) for a, b in pairs]
+        if len(pairs) == 1 and not (hypotheses or reference) and self._inference.has_one_pair_kernel:
+            # Batch 1: the forward pass in compiled calls, no tensors (rotation_one_pair).
+            return self._inference.rotation_one_pair(*thinned[0], self.network_starts)[None]
         out: np.ndarray | None = None
         # One forward pass per group of equally sized clouds.
         groups: dict[tuple[int, int], list[int]] = {}

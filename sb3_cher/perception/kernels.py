@@ -694,3 +694,142 @@ def refine_alignment_kernel(
         out_rotation[h] = rotation
         out_mass[h] = mass.mean()
     return out_rotation, out_mass
+
+
+# ---------------------------------------------------------------------------- the network, one pair
+#: Columns of a layer row of :func:`network_pair_kernel`'s table: where ``W^T`` starts in the flat
+#: weights, its fan-in and fan-out, where the bias starts (-1: none) and whether a ReLU follows.
+LAYER_COLUMNS = ("weight_offset", "fan_in", "fan_out", "bias_offset", "relu")
+
+
+@_jit
+def _layer_weight(weights: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """``W^T`` ``(fan_in, fan_out)`` of a layer row, a view of the flat weights."""
+    return weights[row[0] : row[0] + row[1] * row[2]].reshape(row[1], row[2])
+
+
+@_jit
+def _dense(x: np.ndarray, weights: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """One folded layer on the rows of ``x`` ``(R, fan_in)`` float32: ``x W^T + b`` (ReLU if the row
+    says so), the product by BLAS (``np.dot``), bias and ReLU in the same pass over the output."""
+    out = np.dot(x, _layer_weight(weights, row))
+    fan_out = row[2]
+    if row[3] >= 0:
+        bias = weights[row[3] : row[3] + fan_out]
+        for r in range(out.shape[0]):
+            for c in range(fan_out):
+                out[r, c] += bias[c]
+    if row[4]:
+        for r in range(out.shape[0]):
+            for c in range(fan_out):
+                if out[r, c] < 0:
+                    out[r, c] = 0
+    return out
+
+
+@_jit
+def _dense_stack(x: np.ndarray, weights: np.ndarray, layers: np.ndarray, first: int, end: int) -> np.ndarray:
+    for index in range(first, end):
+        x = _dense(x, weights, layers[index])
+    return x
+
+
+@_jit
+def _row_max_bias(values: np.ndarray, weights: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """Column maxima of ``values`` ``(R, C)`` plus the layer's bias (ReLU if it says so): a layer's
+    bias and ReLU commute with a max-pool over rows (both are monotonic per channel)."""
+    out = values[0].copy()
+    for r in range(1, values.shape[0]):
+        for c in range(values.shape[1]):
+            if values[r, c] > out[c]:
+                out[c] = values[r, c]
+    if row[3] >= 0:
+        out += weights[row[3] : row[3] + row[2]]
+    if row[4]:
+        for c in range(out.shape[0]):
+            if out[c] < 0:
+                out[c] = 0
+    return out
+
+
+@_jit
+def _cloud_features(
+    cloud: np.ndarray, weights: np.ndarray, layers: np.ndarray, blocks: np.ndarray, neighbors: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One cloud's ``(encoder feature (E,), invariant context (H,), unit descriptors (N, D))``, the
+    per-cloud part of :meth:`sb3_cher.perception.pointnet.InferenceRotationNet._features` (see
+    :func:`network_pair_kernel` for ``layers`` and ``blocks``)."""
+    count = cloud.shape[0]
+    # Encoder: per-point layers, then the last (linear) layer max-pooled, its bias added once.
+    encoder_end = blocks[0]
+    hidden = _dense_stack(cloud.copy(), weights, layers, 0, encoder_end - 1)
+    last = layers[encoder_end - 1]
+    feature = _row_max_bias(np.dot(hidden, _layer_weight(weights, last)), weights, last)
+    # Invariant descriptors: point-pair features of the k nearest neighbours, a PointNet over them.
+    pair, point = point_pair_features_kernel(cloud.reshape(1, count, cloud.shape[1]), neighbors)
+    k = pair.shape[2]
+    local_end = blocks[1]
+    x = _dense_stack(pair.reshape(count * k, 4), weights, layers, encoder_end, local_end - 1)
+    last = layers[local_end - 1]
+    rows = np.dot(x, _layer_weight(weights, last))  # (count * k, C): max over each point's k rows
+    channels = rows.shape[1]
+    joined = np.empty((count, channels + 2), dtype=np.float32)
+    for i in range(count):
+        joined[i, :channels] = _row_max_bias(rows[i * k : (i + 1) * k], weights, last)
+        joined[i, channels] = point[0, i, 0]
+        joined[i, channels + 1] = point[0, i, 1]
+    point_end = blocks[2]
+    hidden = _dense_stack(joined, weights, layers, local_end, point_end)
+    context = hidden[0].copy()
+    for r in range(1, count):
+        for c in range(hidden.shape[1]):
+            if hidden[r, c] > context[c]:
+                context[c] = hidden[r, c]
+    # [hidden, context] W^T + b = hidden W_h^T + (context W_c^T + b): the context term once per cloud.
+    out_hidden, out_context = layers[point_end], layers[point_end + 1]
+    shared = np.dot(context.reshape(1, context.shape[0]), _layer_weight(weights, out_context))[0]
+    shared += weights[out_hidden[3] : out_hidden[3] + out_hidden[2]]
+    x = np.dot(hidden, _layer_weight(weights, out_hidden))
+    for r in range(count):
+        for c in range(x.shape[1]):
+            value = x[r, c] + shared[c]
+            x[r, c] = value if value > 0 or not out_hidden[4] else 0
+    descriptor = _dense_stack(x, weights, layers, point_end + 2, blocks[3])
+    for r in range(count):
+        norm2 = np.float32(0.0)
+        for c in range(descriptor.shape[1]):
+            norm2 += descriptor[r, c] * descriptor[r, c]
+        inverse = np.float32(1.0) / np.sqrt(max(norm2, np.float32(1e-24)))
+        for c in range(descriptor.shape[1]):
+            descriptor[r, c] *= inverse
+    return feature, context, descriptor
+
+
+@_jit
+def network_pair_kernel(
+    cloud_a: np.ndarray, cloud_b: np.ndarray, weights: np.ndarray, layers: np.ndarray,
+    blocks: np.ndarray, neighbors: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The inference twin's features of one pair in one compiled call (at batch 1 the twin's few dozen
+    tensor operations cost more in dispatch than in arithmetic): ``(M_head (3, 3), descriptor products
+    (N, M), point weight logits (N,))``, float32, as
+    :meth:`sb3_cher.perception.pointnet.InferenceRotationNet._features` gives them for a batch of one.
+
+    :param cloud_a: ``(N, 6)`` float32 centred cloud (points and unit normals); ``cloud_b`` ``(M, 6)``.
+    :param weights: every folded layer's ``W^T`` and bias, flat float32.
+    :param layers: ``(L, 5)`` int64 rows (:data:`LAYER_COLUMNS`) in this order: the encoder's layers, the
+        descriptor's local layers, its point layers, its first output layer split into the
+        ``hidden`` half (with the bias) and the ``context`` half (no bias), its remaining output
+        layers, the latent MLP, the rotation head, and the point-weight layer (fan-out 1).
+    :param blocks: ``(6,)`` int64, where each group ends in ``layers``: encoder, local, point, output
+        (after the remaining output layers), latent, rotation head (the point-weight layer follows).
+    :param neighbors: neighbours per point of the invariant features.
+    """
+    feature_a, context_a, descriptor_a = _cloud_features(cloud_a, weights, layers, blocks, neighbors)
+    feature_b, context_b, descriptor_b = _cloud_features(cloud_b, weights, layers, blocks, neighbors)
+    parts = np.concatenate((feature_a, feature_b, context_a, context_b))
+    latent = _dense_stack(parts.reshape(1, parts.shape[0]), weights, layers, blocks[3], blocks[4])
+    head = _dense_stack(latent, weights, layers, blocks[4], blocks[5]).reshape(3, 3)
+    logits = _dense(descriptor_a, weights, layers[blocks[5]])[:, 0].copy()
+    similarity = np.dot(descriptor_a, np.ascontiguousarray(descriptor_b.T))
+    return head, similarity, logits

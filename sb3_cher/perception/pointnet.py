@@ -34,6 +34,7 @@ from torch import nn
 
 from sb3_cher.perception.kernels import (
     alignment_starts_kernel,
+    network_pair_kernel,
     point_pair_features_kernel,
     refine_alignment_kernel,
 )
@@ -692,6 +693,10 @@ class InferenceRotationNet:
                 ),
             }
         self.refinement: tuple[np.ndarray, ...] | None = None
+        #: ``exp(log_scale)`` of the descriptor matching, as :meth:`_refined` computes it.
+        self._match_scale = (
+            float(self.descriptor["log_scale"].exp()) if self.descriptor is not None else float("nan")
+        )
         if cfg.refine_iterations > 0:
             log_alpha, log_beta, log_gamma, slack = (
                 p.detach().double().numpy().copy() for p in model.refinement_parameters(inference=True)
@@ -702,6 +707,91 @@ class InferenceRotationNet:
         self.classifier = (
             _transposed(_fold_layers(model.classifier)) if model.classifier is not None else None
         )
+        self._packed = self._pack_for_one_pair()
+
+    def _pack_for_one_pair(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The folded layers as :func:`~sb3_cher.perception.kernels.network_pair_kernel` takes them:
+        ``(flat float32 weights, layer table, group ends)``; ``None`` where that kernel does not apply
+        (no correspondence branch or no alignment iterations, or an encoder whose last layer has a
+        ReLU, which would not commute with its max-pool's bias as the kernel assumes)."""
+        d = self.descriptor
+        if d is None or self.refinement is None or self.encoder[-1][2]:
+            return None
+        chunks: list[np.ndarray] = []
+        rows: list[list[int]] = []
+        size = 0
+
+        def add(weight_t: torch.Tensor, bias: torch.Tensor | None, relu: bool) -> None:
+            nonlocal size
+            w = weight_t.detach().to(torch.float32).contiguous().numpy().ravel()
+            chunks.append(w)
+            row = [size, int(weight_t.shape[0]), int(weight_t.shape[1]), -1, int(relu)]
+            size += w.size
+            if bias is not None:
+                b = bias.detach().to(torch.float32).contiguous().numpy().ravel()
+                chunks.append(b)
+                row[3] = size
+                size += b.size
+            rows.append(row)
+
+        ends = []
+        for group in (self.encoder, d["local"], d["point"]):
+            for weight_t, bias, relu in group:
+                add(weight_t, bias, relu)
+            ends.append(len(rows))
+        weight_t, bias, relu = d["out_hidden"]
+        add(weight_t, bias, relu)
+        add(d["out_context"], None, False)
+        for weight_t, bias, relu in d["out_rest"]:
+            add(weight_t, bias, relu)
+        ends.append(len(rows))
+        for group in (self.latent, self.rotation_head):
+            for weight_t, bias, relu in group:
+                add(weight_t, bias, relu)
+            ends.append(len(rows))
+        match_weight, match_bias = d["weight"]
+        add(match_weight.t(), match_bias, False)
+        return np.concatenate(chunks), np.array(rows, dtype=np.int64), np.array(ends, dtype=np.int64)
+
+    @property
+    def has_one_pair_kernel(self) -> bool:
+        """Whether :meth:`rotation_one_pair` applies to this network (see :meth:`_pack_for_one_pair`)."""
+        return self._packed is not None
+
+    def rotation_one_pair(
+        self, cloud_a: np.ndarray, cloud_b: np.ndarray, starts: int | None = None
+    ) -> np.ndarray:
+        """:meth:`__call__`'s rotation for one pair of centred ``(N, 6)`` / ``(M, 6)`` clouds, float64
+        ``(3, 3)``: the features in one compiled call
+        (:func:`~sb3_cher.perception.kernels.network_pair_kernel`) instead of the tensor path, whose few
+        dozen operations cost more in dispatch than in arithmetic at batch 1; then the same starting
+        poses and alignment iterations. The products run in BLAS (numpy's) instead of torch's, so the
+        result equals the tensor path's to float32 round-off.
+
+        :raises ValueError: if the network has no one-pair kernel (see :meth:`_pack_for_one_pair`) or the
+            clouds do not have the network's channels."""
+        if self._packed is None:
+            raise ValueError(
+                "this network has no one-pair kernel (it needs correspondences and alignment iterations)"
+            )
+        channels = self.config.in_channels
+        a = np.ascontiguousarray(cloud_a, dtype=np.float32)
+        b = np.ascontiguousarray(cloud_b, dtype=np.float32)
+        if a.ndim != 2 or b.ndim != 2 or a.shape[1] != channels or b.shape[1] != channels:
+            raise ValueError(f"need (N, {channels}) and (M, {channels}) clouds, got {a.shape} and {b.shape}")
+        count = self._start_count(starts)
+        head, similarity, logits = network_pair_kernel(a, b, *self._packed, self.descriptor["neighbors"])
+        points_a = np.ascontiguousarray(a[:, :3], dtype=np.float64)
+        points_b = np.ascontiguousarray(b[:, :3], dtype=np.float64)
+        poses = alignment_starts_kernel(
+            points_a, points_b, similarity, self._match_scale, logits, head.astype(np.float64), count
+        )
+        rotations, mass = refine_alignment_kernel(
+            points_a, np.ascontiguousarray(a[:, 3:6], dtype=np.float64),
+            points_b, np.ascontiguousarray(b[:, 3:6], dtype=np.float64),
+            similarity, logits, poses, *self.refinement,
+        )  # fmt: skip
+        return rotations[int(np.argmax(mass))]
 
     def _encode(self, cloud: torch.Tensor, with_mean: bool = False):
         """The encoder's max-pooled global feature; with ``with_mean``, ``(max-pooled, mean-pooled)``."""
