@@ -365,6 +365,36 @@ def test_the_orientation_filter_weights_poor_fits_down():
         TargetTracker(truth, DT, estimate_std_deg=float("nan"))
 
 
+def test_center_on_axis_gives_the_centre_rotations_about_the_chain_axis():
+    """With ``center_on_axis`` the centre estimate gets each registration's rotation as the nearest one
+    about the chain's axis, the translation moved so that the reference cloud's centroid maps to the
+    same point; with exact estimates the centre still converges on the truth."""
+    obj = _satellite(2.0, seed=6)
+    truth = GroundTruthEstimator(noise_deg=1.0)
+    tracker = TargetTracker(truth, DT, center_on_axis=True)
+    _orientation_errors(obj, tracker, truth, 40)
+    axis = tracker.chain_axis()
+    key = tracker._keyframes[0]
+    rng = np.random.default_rng(1)
+    rotation = Rotation.from_rotvec(rng.normal(size=3) * 0.2).as_matrix()
+    translation = rng.normal(size=3)
+    on_axis, moved = tracker._center_measurement(key, rotation, translation)
+    assert np.degrees(np.linalg.norm(np.cross(log_map(on_axis), axis))) < 1e-6  # about the axis
+    centroid = key.cloud[:, :3].mean(axis=0)
+    np.testing.assert_allclose(on_axis @ centroid + moved, rotation @ centroid + translation, atol=1e-12)
+    off = TargetTracker(truth, DT)
+    kept = off._center_measurement(key, rotation, translation)
+    assert kept[0] is rotation and kept[1] is translation
+    exact = GroundTruthEstimator()
+    tracker = TargetTracker(exact, DT, center_on_axis=True)
+    _orientation_errors(obj, tracker, exact, 80)
+    radial = tracker.center - obj.center
+    radial -= (radial @ obj.axis) * obj.axis
+    assert np.linalg.norm(radial) < 1e-3
+    with pytest.raises(TypeError, match="center_on_axis"):
+        TargetTracker(exact, DT, center_on_axis="yes")
+
+
 def test_nearest_rotation_about_an_axis():
     from sb3_cher.common.so3 import exp_map, nearest_rotation_about
 

@@ -278,6 +278,11 @@ class TargetTracker:
     :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
         (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
         view the keyframes do not cover yet move the orientation little.
+    :param center_on_axis: give the centre estimate each registration's rotation as the nearest
+        rotation about the chain's spin axis (:meth:`chain_axis`), its translation moved to match
+        (``t = (I - R) c`` then has the axis exactly in the null space of ``I - R``, so the
+        unobservable axial part, held at the first scan's centroid, cannot leak into the part that
+        matters).
     """
 
     def __init__(
@@ -305,6 +310,7 @@ class TargetTracker:
         axis_keyframes_after_deg: float = 90.0,
         orientation_drift_deg: float | None = None,
         estimate_std_deg: float = 0.5,
+        center_on_axis: bool = False,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -360,6 +366,9 @@ class TargetTracker:
         if not (np.isfinite(estimate_std_deg) and estimate_std_deg > 0):
             raise ValueError(f"estimate_std_deg must be > 0, got {estimate_std_deg!r}")
         self.estimate_std = np.deg2rad(float(estimate_std_deg))
+        if not isinstance(center_on_axis, (bool, np.bool_)):
+            raise TypeError(f"center_on_axis must be a bool, got {center_on_axis!r}")
+        self.center_on_axis = bool(center_on_axis)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -553,7 +562,7 @@ class TargetTracker:
                 self._measure_loop(self._loop_candidate)
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
-                self._center_estimator.add(relative, translation)
+                self._center_estimator.add(*self._center_measurement(reference, relative, translation))
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
             nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
@@ -728,6 +737,19 @@ class TargetTracker:
         axis = self.chain_axis()
         for key in self._keyframes:
             key.orientation = nearest_rotation_about(key.chain_orientation, axis)
+
+    def _center_measurement(
+        self, reference: _Keyframe, rotation: np.ndarray, translation: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The transform given to the centre estimate: the registration's, or with ``center_on_axis``
+        its rotation replaced by the nearest one about the chain's axis and its translation moved to
+        match at the reference cloud's centroid ``a`` (``t' = t + (R - R') a``, the translation the
+        same matched points imply under ``R'``)."""
+        axis = self.chain_axis() if self.center_on_axis else None
+        if axis is None:
+            return rotation, translation
+        on_axis = nearest_rotation_about(rotation, axis)
+        return on_axis, translation + (rotation - on_axis) @ reference.cloud[:, :3].mean(axis=0)
 
     def chain_axis(self) -> np.ndarray | None:
         """The spin axis of the keyframe chain before any projection (``None`` before two accepted
