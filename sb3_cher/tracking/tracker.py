@@ -282,7 +282,8 @@ class TargetTracker:
         rotation about the chain's spin axis (:meth:`chain_axis`), its translation moved to match
         (``t = (I - R) c`` then has the axis exactly in the null space of ``I - R``, so the
         unobservable axial part, held at the first scan's centroid, cannot leak into the part that
-        matters).
+        matters). Off: worse on the development seeds (300-302, 2026-12-15: 0.5 rad/s worst seed
+        0.020 -> 0.026 m, 3.0 rad/s 0.032 -> 0.035 m; ``docs/modules/tracking.md``).
     """
 
     def __init__(
