@@ -27,7 +27,7 @@ from sb3_cher.perception import (
     sample_surface,
     symmetric_icp_register,
 )
-from sb3_cher.perception.icp import batched_symmetric_icp, symmetric_icp_pair
+from sb3_cher.perception.icp import SymmetricICPConfig, batched_symmetric_icp, symmetric_icp_pair
 from sb3_cher.perception.objects import box_mesh
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.sampling import normalize_pair, transform_cloud
@@ -637,3 +637,42 @@ def test_network_starts_choose_the_first_starting_poses_and_default_to_the_weigh
             PoseEstimator(method="hybrid", model=hybrid.model, network_starts=bad)
         with pytest.raises(ValueError, match="starts must be 1, 2 or 3"):
             twin(ta, tb, starts=bad)
+
+
+def test_hybrid_refines_the_network_estimate_with_its_own_settings(monkeypatch):
+    """The identity (or ``init``) is refined with ``refinement_config``, the network's estimate with
+    ``network_refinement_config`` (at most 4 steps per stage by default), on the batch-1, batched and
+    ``estimate`` paths."""
+    from sb3_cher.perception import estimator as estimator_module
+    from sb3_cher.perception import random_urdf_mesh
+    from sb3_cher.perception.estimator import FAST_REFINEMENT, NETWORK_REFINEMENT
+
+    assert NETWORK_REFINEMENT.max_iterations == 4 and NETWORK_REFINEMENT.stages == FAST_REFINEMENT.stages
+    network = PoseEstimator.pretrained(method="network")
+    own = SymmetricICPConfig(max_iterations=3, tolerance=1e-3)
+    hybrid = PoseEstimator(method="hybrid", model=network.model, network_refinement_config=own)
+    assert hybrid.network_refinement_config is own and hybrid.refinement_config is FAST_REFINEMENT
+    used: list[SymmetricICPConfig] = []
+    pair_icp, batched_icp = estimator_module.symmetric_icp_pair, estimator_module.batched_symmetric_icp
+
+    def recording_pair(a, b, init=None, config=None, init_translation=None):
+        used.append(config)
+        return pair_icp(a, b, init, config, init_translation)
+
+    def recording_batched(a, b, init=None, config=None, init_translation=None):
+        used.append(config)
+        return batched_icp(a, b, init, config, init_translation)
+
+    monkeypatch.setattr(estimator_module, "symmetric_icp_pair", recording_pair)
+    monkeypatch.setattr(estimator_module, "batched_symmetric_icp", recording_batched)
+    rng = np.random.default_rng(16)
+    large = random_rotations_with_angle(np.deg2rad(np.array([150.0])), rng)[0]
+    hard = sample_pair(random_urdf_mesh(999).normalized(), large, rng, 128, 0.01)  # goes to the network
+    hybrid.relative_rotation(*hard)
+    assert used == [FAST_REFINEMENT, own]
+    used.clear()
+    hybrid.relative_rotations([hard[0], hard[0]], [hard[1], hard[1]])
+    assert used == [FAST_REFINEMENT, own]
+    used.clear()
+    assert hybrid.estimate(*hard).source in ("network", "icp")
+    assert used == [FAST_REFINEMENT, own]

@@ -59,6 +59,15 @@ from sb3_cher.perception.sampling import normalize_pair
 #: pairs move by at most 0.36 deg) with 5.4 instead of 7.8 iterations per pair in the tracking regime.
 FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=2e-3)
 
+#: Settings of the hybrid's refinement of the network's estimate: :data:`FAST_REFINEMENT` with at most 4
+#: iterations per stage. The network's own alignment iterations have already matched the clouds at
+#: finer and finer distances, so where its estimate is in the right basin ICP converges within a few
+#: steps; where it is not, the extra steps only wander (from the network, 84 % of uniform-rotation
+#: pairs ran into the 6-step limit of the first stage). Measured on 150 pairs per magnitude bin (seed
+#: 7, partial views, not the benchmark's seed): the same medians at 0-10 and 10-45 deg and the same
+#: share within 5 deg at 45-180 deg (16.7 %) as 6 steps.
+NETWORK_REFINEMENT = SymmetricICPConfig(max_iterations=4, tolerance=2e-3)
+
 #: Identity-first cascade of ``"hybrid"``: accept the refined identity when at least this share of the
 #: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).
 CASCADE_FITNESS = 0.8
@@ -261,8 +270,10 @@ class PoseEstimator:
     :param icp_config: open3d ICP settings (normalised units).
     :param symmetric_icp_config: symmetric ICP settings of ``"symmetric_icp"`` and of the reference
         hybrid's refinement.
-    :param refinement_config: symmetric ICP settings of ``"hybrid"``'s refinement
-        (:data:`FAST_REFINEMENT` if ``None``).
+    :param refinement_config: symmetric ICP settings of ``"hybrid"``'s refinement of the identity or
+        ``init`` (:data:`FAST_REFINEMENT` if ``None``).
+    :param network_refinement_config: symmetric ICP settings of ``"hybrid"``'s refinement of the network's
+        estimate (:data:`NETWORK_REFINEMENT` if ``None``).
     :param fpfh_config: FPFH + RANSAC settings.
     :param cascade_fitness: the hybrid's identity-first cascade (:meth:`_cascade`): the identity is
         refined first, and a pair whose fit matches at least this share of the points is accepted without
@@ -300,6 +311,7 @@ class PoseEstimator:
         icp_config: ICPConfig | None = None,
         symmetric_icp_config: SymmetricICPConfig | None = None,
         refinement_config: SymmetricICPConfig | None = None,
+        network_refinement_config: SymmetricICPConfig | None = None,
         fpfh_config: FPFHConfig | None = None,
         accept_fitness: float = 0.8,
         switch_margin: float = 0.1,
@@ -341,6 +353,7 @@ class PoseEstimator:
         self.icp_config = icp_config or ICPConfig()
         self.symmetric_icp_config = symmetric_icp_config or SymmetricICPConfig()
         self.refinement_config = refinement_config or FAST_REFINEMENT
+        self.network_refinement_config = network_refinement_config or NETWORK_REFINEMENT
         self.accept_fitness = float(accept_fitness)
         self.switch_margin = float(switch_margin)
         self.cascade_fitness = None if cascade_fitness is None else float(cascade_fitness)
@@ -493,7 +506,7 @@ class PoseEstimator:
         ``accept_fitness`` then refine the identity, again at once (or take it from ``identity``,
         ``(rotations, fitness)`` already refined by the cascade), and keep it if it fits
         ``switch_margin`` better: the same decision as the reference loop."""
-        rotation, fitness, _ = self._symmetric_icp(pairs, network)
+        rotation, fitness, _ = self._symmetric_icp(pairs, network, self.network_refinement_config)
         retry = np.flatnonzero(fitness < self.accept_fitness)
         if len(retry):
             if identity is None:
@@ -546,11 +559,17 @@ class PoseEstimator:
         )
 
     def _refine_one(
-        self, a: np.ndarray, b: np.ndarray, start: np.ndarray | None, shift: np.ndarray | None = None
+        self,
+        a: np.ndarray,
+        b: np.ndarray,
+        start: np.ndarray | None,
+        shift: np.ndarray | None = None,
+        config: SymmetricICPConfig | None = None,
     ) -> tuple:
         """Fast symmetric ICP of one normalised pair from rotation ``start`` and translation ``shift``
-        (centroids aligned if ``None``): ``(rotation, translation, fitness)``."""
-        result = symmetric_icp_pair(a, b, start, self.refinement_config, shift)
+        (centroids aligned if ``None``) with ``config`` (:attr:`refinement_config` if ``None``):
+        ``(rotation, translation, fitness)``."""
+        result = symmetric_icp_pair(a, b, start, config or self.refinement_config, shift)
         return result.rotation, result.translation, result.fitness
 
     def estimate(
@@ -609,7 +628,9 @@ class PoseEstimator:
                 self.cascade_fitness is None or fitness < self.cascade_fitness
             ):
                 calls = 1
-                r_net, t_net, f_net = self._refine_one(a, b, self._network([(a, b)])[0])
+                r_net, t_net, f_net = self._refine_one(
+                    a, b, self._network([(a, b)])[0], config=self.network_refinement_config
+                )
                 if f_net >= self.accept_fitness or not fitness > f_net + self.switch_margin:
                     rotation, translation, fitness, source = r_net, t_net, f_net, "network"
         elif self.method == "network":
