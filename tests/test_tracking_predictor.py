@@ -518,3 +518,27 @@ def test_orientation_filter_settings_are_checked():
     predictor.reset(np.zeros((1, 3)), np.ones(3))
     with pytest.raises(ValueError, match="rotation_std"):
         predictor.update(np.eye(3), relative_to="reset", rotation_std=-1.0)
+
+
+@pytest.mark.parametrize("relock_max_deg", [None, 30.0])
+def test_a_run_of_a_symmetric_copy_relocks_only_without_a_limit(relock_max_deg):
+    """After a good lock, a run of estimates of a quarter-turn copy (consistent among themselves, at the
+    true rate) is rejected by the gate; ``relock_after`` of them re-lock onto the copy unless the re-lock
+    is limited to ``relock_max_deg`` from the coasted prediction."""
+    obj = _object(spin_rate=2.0)
+    predictor = TargetPredictor(
+        DT, method="spin", gate_deg=5.0, relock_after=4, relock_max_deg=relock_max_deg
+    )
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    copy = exp_map(obj.axis * np.pi / 2)  # a quarter turn about the spin axis
+    for k in range(1, 61):
+        truth = obj.relative_rotation(0.0, k * DT)
+        predictor.update(copy @ truth if 30 < k <= 40 else truth, relative_to="reset")
+        if k == 40:
+            error = np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T)))
+    if relock_max_deg is None:
+        assert predictor.n_relocks >= 1 and error > 80
+    else:
+        assert predictor.n_relocks == 0 and predictor.n_relocks_refused >= 1 and error < 1e-6
+    with pytest.raises(ValueError, match="relock_max_deg"):
+        TargetPredictor(DT, relock_max_deg=0.0)

@@ -288,6 +288,10 @@ class TargetPredictor:
         ``rotation_std``, default ``rotation_noise``), so a poor registration moves it little and the
         spin model carries it; the spin filter is fed the steps between filtered orientations.
         ``None`` (default): the orientation is each accepted estimate as it is.
+    :param relock_max_deg: a re-lock (``relock_after``) may move the orientation at most this far (deg)
+        from the coasted prediction, and the spin rate by at most half of it; ``None`` (default): any
+        re-lock. A run of well-fitting registrations of a quarter-turn symmetric copy otherwise re-locks
+        onto the copy.
     """
 
     def __init__(
@@ -306,6 +310,7 @@ class TargetPredictor:
         max_step_deg: float = DEFAULT_MAX_STEP_DEG,
         consensus_deg: float = DEFAULT_CONSENSUS_DEG,
         orientation_noise: float | None = None,
+        relock_max_deg: float | None = None,
     ) -> None:
         if method not in PREDICTION_METHODS:
             raise ValueError(f"unknown method {method!r}; valid choices: {', '.join(PREDICTION_METHODS)}")
@@ -354,6 +359,12 @@ class TargetPredictor:
         ):
             raise ValueError(f"orientation_noise must be > 0 (rad) or None, got {orientation_noise!r}")
         self.orientation_noise = None if orientation_noise is None else float(orientation_noise)
+        if relock_max_deg is not None and not (
+            0 < validate_real(relock_max_deg, "relock_max_deg (or None)", " of deg") <= 180
+        ):
+            raise ValueError(f"relock_max_deg must be in (0, 180] or None, got {relock_max_deg!r}")
+        self.relock_max_deg = None if relock_max_deg is None else float(relock_max_deg)
+        self.n_relocks_refused = 0
         self.rotation_noise = float(rotation_noise)
         self._window = max(4 * self.consensus, self.relock_after or 0)  # estimates a consensus looks at
         self._center: np.ndarray | None = None
@@ -394,6 +405,7 @@ class TargetPredictor:
         self.n_coasts = 0
         self.n_rejected = 0
         self.n_relocks = 0
+        self.n_relocks_refused = 0
         self.consecutive_coasts = 0
         self._step = 0  # control steps since reset: one per update() or coast()
         self._mode: str | None = None  # relative_to of this episode's estimates
@@ -593,11 +605,31 @@ class TargetPredictor:
             return False
         run = self._rejected_run[-self.relock_after :]
         found = self._find_consensus(run, self._anchors(run))
-        if found is None:
+        if found is None or not self._relock_plausible(*found):
             return False
         self._lock(*found)
         self._rejected_run = []
         self.n_relocks += 1
+        return True
+
+    def _relock_plausible(
+        self, support: list[_Measurement], omega: np.ndarray, anchor: tuple[int, np.ndarray] | None
+    ) -> bool:
+        """Whether a re-lock on ``omega`` from ``anchor`` stays within ``relock_max_deg`` of the coasted
+        orientation now and within half of the spin rate (always, without ``relock_max_deg``)."""
+        if self.relock_max_deg is None:
+            return True
+        rate = self.spin_filter.spin_rate
+        if abs(float(np.linalg.norm(omega)) - rate) > 0.5 * rate:
+            self.n_relocks_refused += 1
+            return False
+        if anchor is None:  # step rotations: the orientation is not re-locked, only the rate
+            return True
+        step0, orientation0 = anchor
+        relocked = exp_map(omega * (self._step - step0) * self.dt) @ orientation0
+        if _angle_deg(relocked, self._fused) > self.relock_max_deg:
+            self.n_relocks_refused += 1
+            return False
         return True
 
     def _lock(
