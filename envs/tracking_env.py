@@ -272,13 +272,19 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.estimate_gate_deg = estimate_gate_deg
         self.prediction_method = prediction_method
         self.prediction_horizon = prediction_horizon
+        self.tracker_kwargs = dict(tracker_kwargs or {})
+        # Predictor arguments given inside tracker_kwargs (as the tracking experiment's --tracker JSON
+        # does) join the env's own instead of reaching TargetTracker twice.
+        nested = self.tracker_kwargs.pop("predictor_kwargs", None) or {}
+        if not isinstance(nested, Mapping):
+            raise ValueError(f"tracker_kwargs['predictor_kwargs'] must be a dict, got {nested!r}")
         self.predictor_kwargs = {
             "gate_deg": estimate_gate_deg,
             "relock_after": TRACKING_RELOCK_AFTER,
             "consensus": TRACKING_CONSENSUS,
+            **dict(nested),
             **dict(predictor_kwargs or {}),
         }
-        self.tracker_kwargs = dict(tracker_kwargs or {})
         self.cloud_points = int(cloud_points)
         self.cloud_noise = float(cloud_noise)
         self.frame_drop_probability = float(frame_drop_probability)

@@ -310,6 +310,15 @@ def test_bad_gate_is_refused():
         SpaceRobotDualArmTrackingEnv(estimate_gate_deg=0.0)
 
 
+def test_predictor_arguments_inside_tracker_kwargs_join_the_envs():
+    env = SpaceRobotDualArmTrackingEnv(tracker_kwargs={"predictor_kwargs": {"relock_max_deg": 30.0}})
+    assert env.predictor_kwargs["relock_max_deg"] == 30.0 and "predictor_kwargs" not in env.tracker_kwargs
+    assert env.predictor_kwargs["gate_deg"] == env.estimate_gate_deg  # the env's own are kept
+    env.close()
+    with pytest.raises(ValueError, match=r"tracker_kwargs\['predictor_kwargs'\] must be a dict"):
+        SpaceRobotDualArmTrackingEnv(tracker_kwargs={"predictor_kwargs": [1]})
+
+
 def test_the_spinning_satellite_is_a_task_that_owns_the_moving_goal(env):
     from sb3_cher.envs.tasks.spinning_satellite import SpinningSatellite
 
