@@ -42,6 +42,12 @@ TRACKING_GATE_DEG = 5.0
 #: with the tight gate, one wrong estimate that got through shifts the prediction enough to reject the
 #: good ones after it; measured on the same episode, 10 kept them out for 10 steps, 4 for 4.
 TRACKING_RELOCK_AFTER = 4
+#: The most a re-lock may move the env's predictor from its coasted orientation (deg;
+#: ``TargetPredictor(relock_max_deg=)``): the satellite is nearly symmetric under quarter turns, and a
+#: run of well-fitting registrations of a copy 90 deg off re-locked onto it (measured on 2026-12-15:
+#: seed 4004 at 2.0 rad/s 0.403 m, seed 5000 at 2.5 rad/s 0.488 m); the re-locks it is there for, after
+#: one wrong estimate got through the 5 deg gate, move it a few degrees.
+TRACKING_RELOCK_MAX_DEG = 30.0
 #: Agreeing first estimates the env's predictor waits for (``TargetPredictor(consensus=)``). At 3 rad/s
 #: the satellite turns 8.6 deg per step and registrations against the first scan degrade within a few
 #: steps (fit 0.91, 0.74, 0.59 at steps 1-3 of a development episode, seed 200, none of the
@@ -281,6 +287,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.predictor_kwargs = {
             "gate_deg": estimate_gate_deg,
             "relock_after": TRACKING_RELOCK_AFTER,
+            "relock_max_deg": TRACKING_RELOCK_MAX_DEG,
             "consensus": TRACKING_CONSENSUS,
             **dict(nested),
             **dict(predictor_kwargs or {}),

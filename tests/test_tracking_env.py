@@ -315,6 +315,9 @@ def test_predictor_arguments_inside_tracker_kwargs_join_the_envs():
     assert env.predictor_kwargs["relock_max_deg"] == 30.0 and "predictor_kwargs" not in env.tracker_kwargs
     assert env.predictor_kwargs["gate_deg"] == env.estimate_gate_deg  # the env's own are kept
     env.close()
+    default = SpaceRobotDualArmTrackingEnv()
+    assert default.predictor_kwargs["relock_max_deg"] == 30.0  # the env's default
+    default.close()
     with pytest.raises(ValueError, match=r"tracker_kwargs\['predictor_kwargs'\] must be a dict"):
         SpaceRobotDualArmTrackingEnv(tracker_kwargs={"predictor_kwargs": [1]})
 
