@@ -211,3 +211,29 @@ def test_point_wall_refuses_bad_actions_goals_and_options():
         env.compute_cost(np.full((2, 3), np.nan), np.zeros((2, 3)), None)
     with pytest.raises(ValueError, match="unknown PointWallGoalEnv.reset option"):
         env.reset(options={"goal": (25.0, 15.0, 15.0)})
+
+
+def test_point_wall_exploring_straight_episodes_seldom_find_the_window():
+    """Why CHER's defaults do not lower the cost here (docs/algorithms/cher.md, issue 16): training
+    episodes of a policy that has learnt the straight path, with CHER's exploration (30 % uniform
+    actions, Gaussian noise 0.2), still succeed mostly (so penalty_ramp_success gives the full
+    penalty) but hardly ever pass through the window (measured: 80 % success, 0 of these 100 episodes
+    through the window)."""
+    env = gym.make(ENV_ID)
+    rng = np.random.default_rng(0)
+    successes, through = [], 0
+    for seed in range(100):
+        obs, _ = env.reset(seed=seed)
+        passed, truncated = False, False
+        while not truncated:
+            if rng.random() < 0.3:
+                action = rng.uniform(-1, 1, 3)
+            else:
+                action = np.clip(_straight(obs, env.unwrapped, {}) + rng.normal(0, 0.2, 3), -1, 1)
+            obs, _, _, truncated, info = env.step(action.astype(np.float32))
+            point = obs["achieved_goal"]
+            passed |= bool(env.unwrapped.hazard.in_wall(point) and env.unwrapped.hazard.in_window(point))
+        successes.append(info["is_success"])
+        through += passed
+    assert np.mean(successes) >= 0.6, np.mean(successes)
+    assert through <= 5, through
