@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
 
+from sb3_cher.envs.continuing_goal_env import ContinuingGoalEnv
 from sb3_cher.envs.validation import (
     goal_pair,
     non_negative_number,
@@ -23,7 +23,7 @@ from sb3_cher.envs.validation import (
 )
 
 
-class ConstrainedPointGoalEnv(GoalEnv):
+class ConstrainedPointGoalEnv(ContinuingGoalEnv):
     r"""A 2-D point that must reach goals while a costly disc lies on the direct path.
 
     ## Description
@@ -144,14 +144,6 @@ class ConstrainedPointGoalEnv(GoalEnv):
         achieved, _ = goal_pair(achieved_goal, desired_goal, 2)
         distance = np.linalg.norm(achieved - self.hazard_center, axis=-1)
         return (distance < self.hazard_radius).astype(np.float32)
-
-    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
-        """Never terminate: HER relabelling does not recompute terminations."""
-        return False
-
-    def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
-        """Truncation is left to the ``TimeLimit`` wrapper."""
-        return False
 
     # ----------------------------------------------------------------------------------------------
     # Gymnasium API

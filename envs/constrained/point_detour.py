@@ -6,12 +6,12 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
 
 from sb3_cher.envs.constrained.costs import KeepOutSphere
+from sb3_cher.envs.continuing_goal_env import ContinuingGoalEnv
 
 
-class PointDetourGoalEnv(GoalEnv):
+class PointDetourGoalEnv(ContinuingGoalEnv):
     r"""A 2-D point in a 10 m arena whose every goal lies behind a costly disc.
 
     ## Description
@@ -111,14 +111,6 @@ class PointDetourGoalEnv(GoalEnv):
     def compute_cost(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """Cost of being at ``achieved_goal`` (batched): 1 inside the disc, else 0."""
         return self.hazard(achieved_goal)
-
-    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
-        """Never terminate: HER relabelling does not recompute terminations."""
-        return False
-
-    def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
-        """Truncation is left to the ``TimeLimit`` wrapper."""
-        return False
 
     # ----------------------------------------------------------------------------------------------
     def reset(

@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
 
 from sb3_cher.envs.constrained.costs import StateCost
+from sb3_cher.envs.continuing_goal_env import ContinuingGoalEnv
 from sb3_cher.envs.validation import goal_pair, number_in_range, positive_number, real_array, reset_options
 
 
@@ -75,7 +75,7 @@ class WallWithWindow(StateCost):
         )
 
 
-class PointWallGoalEnv(GoalEnv):
+class PointWallGoalEnv(ContinuingGoalEnv):
     r"""A 3-D point mass in a 30 m cube whose goals lie behind a costly wall with one window.
 
     ## Description
@@ -207,14 +207,6 @@ class PointWallGoalEnv(GoalEnv):
         """
         achieved, _ = goal_pair(achieved_goal, desired_goal, 3)
         return self.hazard(achieved)
-
-    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
-        """Never terminate: HER relabelling does not recompute terminations."""
-        return False
-
-    def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
-        """Truncation is left to the ``TimeLimit`` wrapper."""
-        return False
 
     # ----------------------------------------------------------------------------------------------
     # Gymnasium API
