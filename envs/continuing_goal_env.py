@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 from gymnasium_robotics.core import GoalEnv
 
+from sb3_cher.envs.validation import real_array
+
 
 class ContinuingGoalEnv(GoalEnv):
     """A ``GoalEnv`` that never terminates and leaves truncation to the ``TimeLimit`` wrapper.
@@ -23,3 +25,26 @@ class ContinuingGoalEnv(GoalEnv):
     def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
         """Truncation is left to the ``TimeLimit`` wrapper."""
         return False
+
+    @staticmethod
+    def _checked_action(action: Any, dim: int) -> np.ndarray:
+        """``action`` as a (dim,) float array, or a ValueError naming what is wrong with it."""
+        try:
+            action = real_array(action, "action")
+        except ValueError as error:  # a string, a complex number, a ragged list
+            raise ValueError(f"action must be {dim} numbers: {error}") from error
+        if action.shape != (dim,):
+            raise ValueError(f"action must have shape ({dim},), got {action.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError(f"action must be finite, got {action}")
+        return action
+
+    def _scored_step(self) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """The step's return for the current state: observation, reward, terminated, truncated, info
+        (``_get_obs`` and ``_get_info`` are the env's)."""
+        obs = self._get_obs()
+        info = self._get_info()
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
+        truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
+        return obs, reward, terminated, truncated, info

@@ -167,22 +167,10 @@ class ConstrainedPointGoalEnv(ContinuingGoalEnv):
 
         :raises ValueError: on an action that is not 2 finite real numbers.
         """
-        try:
-            action = real_array(action, "action")
-        except ValueError as error:  # a string, a complex number, a ragged list
-            raise ValueError(f"action must be 2 numbers: {error}") from error
-        if action.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got {action.shape}")
-        if not np.isfinite(action).all():
-            raise ValueError(f"action must be finite, got {action}")
+        action = self._checked_action(action, 2)
         velocity = np.clip(action, -1.0, 1.0) * self.max_speed
         self._position = np.clip(self._position + velocity, -1.0, 1.0).astype(np.float32)
-        obs = self._get_obs()
-        info = self._get_info()
-        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
-        terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
-        truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
-        return obs, reward, terminated, truncated, info
+        return self._scored_step()
 
     def render(self) -> np.ndarray | None:
         """Top view (64 x 64 RGB): hazard in red, goal in green, point in blue."""

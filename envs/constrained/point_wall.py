@@ -231,14 +231,7 @@ class PointWallGoalEnv(ContinuingGoalEnv):
 
         :raises ValueError: on an action that is not 3 finite real numbers.
         """
-        try:
-            action = real_array(action, "action")
-        except ValueError as error:  # a string, a complex number, a ragged list
-            raise ValueError(f"action must be 3 numbers: {error}") from error
-        if action.shape != (3,):
-            raise ValueError(f"action must have shape (3,), got {action.shape}")
-        if not np.isfinite(action).all():
-            raise ValueError(f"action must be finite, got {action}")
+        action = self._checked_action(action, 3)
         commanded = np.clip(action, -1.0, 1.0) * self.max_speed
         velocity = self.velocity_retention * self._velocity + (1.0 - self.velocity_retention) * commanded
         position = self._position + velocity
@@ -246,12 +239,7 @@ class PointWallGoalEnv(ContinuingGoalEnv):
         velocity[at_face] = 0.0  # a face stops the motion across it
         self._position = np.clip(position, 0.0, self.arena_size).astype(np.float32)
         self._velocity = velocity.astype(np.float32)
-        obs = self._get_obs()
-        info = self._get_info()
-        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
-        terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
-        truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
-        return obs, reward, terminated, truncated, info
+        return self._scored_step()
 
     # ----------------------------------------------------------------------------------------------
     def _get_obs(self) -> dict[str, np.ndarray]:
