@@ -229,6 +229,9 @@ def test_network_runs_on_the_inference_thread_count_and_restores_it(monkeypatch)
         rng = np.random.default_rng(11)
         a, b = view_pair(satellite_mesh().normalized(), np.eye(3), rng, num_points=64)
         estimator.relative_rotation(a, b)
+        # One pair runs the network's compiled kernel (no torch); a batch runs the tensor path.
+        assert seen == [] and torch.get_num_threads() == 2
+        estimator.relative_rotations([a, a], [b, b])
         assert seen == [1] and torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
