@@ -48,3 +48,13 @@ class ContinuingGoalEnv(GoalEnv):
         terminated = self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info)
         truncated = self.compute_truncated(obs["achieved_goal"], obs["desired_goal"], info)
         return obs, reward, terminated, truncated, info
+
+    def _get_info(self) -> dict[str, Any]:
+        """The step's ``info`` of a point env (``_position``, ``_goal``, ``distance_threshold``): the cost
+        of the position, success within the threshold, and the distance to the goal."""
+        distance = float(np.linalg.norm(self._position - self._goal))
+        return {
+            "cost": float(self.compute_cost(self._position, self._goal, None)),
+            "is_success": float(distance <= self.distance_threshold),
+            "distance": distance,
+        }

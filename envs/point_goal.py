@@ -193,11 +193,3 @@ class ConstrainedPointGoalEnv(ContinuingGoalEnv):
             "achieved_goal": self._position.copy(),
             "desired_goal": self._goal.copy(),
         }
-
-    def _get_info(self) -> dict[str, Any]:
-        distance = float(np.linalg.norm(self._position - self._goal))
-        return {
-            "cost": float(self.compute_cost(self._position, self._goal, None)),
-            "is_success": float(distance <= self.distance_threshold),
-            "distance": distance,
-        }

@@ -248,11 +248,3 @@ class PointWallGoalEnv(ContinuingGoalEnv):
             "achieved_goal": self._position.copy(),
             "desired_goal": self._goal.copy(),
         }
-
-    def _get_info(self) -> dict[str, Any]:
-        distance = float(np.linalg.norm(self._position - self._goal))
-        return {
-            "cost": float(self.hazard(self._position)),
-            "is_success": float(distance <= self.distance_threshold),
-            "distance": distance,
-        }
