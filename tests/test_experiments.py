@@ -397,6 +397,26 @@ def test_fig4_end_to_end_with_the_controller(tmp_path):
         fig4.main(["--model", "jacobian", "--masses", "0", "--output", str(tmp_path)])
 
 
+def test_fig4_notes_say_how_a_model_file_was_trained(tmp_path):
+    from sb3_cher.experiments import fig4
+
+    argv = [
+        "--model", "jacobian", "--pairs", "1", "--repetitions", "1", "--masses", "1.0",
+        "--mass-episodes", "1", "--output", str(tmp_path), "--no-progress",
+        "--note", "trained by sb3-cher train --seed 0", "--note=fixed start only, 300000 env steps",
+    ]  # fmt: skip
+    assert fig4.main(argv) == 0
+    text = (tmp_path / "fig4.md").read_text()
+    assert "Note 1: trained by sb3-cher train --seed 0  " in text
+    assert "Note 2: fixed start only, 300000 env steps  " in text
+    command = next(line for line in text.splitlines() if line.startswith("Command:"))
+    assert command.count("--note ...") == 2 and "fixed start" not in command
+    provenance = json.loads((tmp_path / "fig4.json").read_text())["provenance"]
+    assert provenance["Note 2"] == "fixed start only, 300000 env steps"
+    with pytest.raises(ValueError, match="--note"):
+        fig4.main([*argv, "--note", " "])
+
+
 def test_fig4_auto_without_a_policy_says_what_to_pass(tmp_path, monkeypatch):
     from sb3_cher.experiments import fig4
 

@@ -185,6 +185,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quick", action="store_true", help="10 repetitions, 5 episodes per mass, 3 masses")
     parser.add_argument("--log-dir", default="logs/experiments", help="where --model auto looks for runs")
     parser.add_argument("--output", default=None, help="output folder (default: docs/results)")
+    parser.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        help="a line printed under the policy on the page (e.g. how a model file was trained: its "
+        "command, steps, start states); repeatable",
+    )
     parser.add_argument("--no-progress", action="store_true")
     return parser
 
@@ -200,6 +207,8 @@ def main(argv: list[str]) -> int:
         raise ValueError(f"--masses must be fractions in (0, 2], got {fractions}")
     if args.action_noise < 0:
         raise ValueError(f"--action-noise must be >= 0, got {args.action_noise}")
+    if any(not note.strip() for note in args.note):
+        raise ValueError("--note must not be empty")
     # one small forward pass per step: a second torch thread only adds contention (measured: an
     # episode took 4.9 s with 2 threads and 0.39 s with 1 on the shared 2-core machine)
     import torch
@@ -244,8 +253,10 @@ def main(argv: list[str]) -> int:
         masses.append({"fraction": fraction, "mass_kg": fraction * nominal, **summarise(np.stack(runs))})
     bar.close()
 
-    details = {
-        "Policy": description,
+    # A model file says nothing of its training (a shipped policy has its record): the notes do.
+    details: dict[str, Any] = {"Policy": description}
+    details |= {f"Note {i + 1}" if len(args.note) > 1 else "Note": n for i, n in enumerate(args.note)}
+    details |= {
         "a)": f"{args.pairs} pairs (random_start=True, seeds {args.seed}..{args.seed + args.pairs - 1}), "
         f"{repetitions} repetitions each with action noise std {args.action_noise}",
         "b)": f"base mass fractions {', '.join(f'{f:g}' for f in sorted(fractions))} of {nominal:g} kg, "
@@ -253,7 +264,14 @@ def main(argv: list[str]) -> int:
         f"episodes each (seeds {args.seed}..{args.seed + mass_episodes - 1}, nominal start, no noise)",
     }
     title = f"Fig. 4 on {ENV_ID}: robustness of the trained policy"
-    lines = page_header(title, "fig4.png", "Fig. 4", "fig4", argv, details)
+    # the notes are printed under the policy; the command line only says there were some
+    shown = [
+        a
+        for i, a in enumerate(argv)
+        if a != "--note" and not a.startswith("--note=") and (i == 0 or argv[i - 1] != "--note")
+    ]
+    shown += ["--note", "..."] * len(args.note)
+    lines = page_header(title, "fig4.png", "Fig. 4", "fig4", shown, details)
     lines += [
         "",
         "## a) Random start/target pairs",
