@@ -542,3 +542,58 @@ def test_a_run_of_a_symmetric_copy_relocks_only_without_a_limit(relock_max_deg):
         assert predictor.n_relocks == 0 and predictor.n_relocks_refused >= 1 and error < 1e-6
     with pytest.raises(ValueError, match="relock_max_deg"):
         TargetPredictor(DT, relock_max_deg=0.0)
+
+
+def test_translation_information_is_along_the_normal_of_a_face():
+    """A plate seen face-on fixes the registration's translation along its normal only; a box's three
+    faces fix it all (symmetric ICP's matches, normalised clouds with normals)."""
+    from sb3_cher.perception.icp import translation_information
+
+    rng = np.random.default_rng(0)
+
+    def face(normal: np.ndarray, count: int = 300) -> np.ndarray:
+        u = np.cross(normal, [0.3, 0.5, 0.8])
+        u /= np.linalg.norm(u)
+        v = np.cross(normal, u)
+        points = rng.uniform(-1, 1, (count, 1)) * u + rng.uniform(-1, 1, (count, 1)) * v
+        return np.hstack([points, np.tile(normal, (count, 1))])
+
+    plate = face(np.array([0.0, 0.0, 1.0]))
+    values, vectors = np.linalg.eigh(translation_information(plate, plate, np.eye(3), np.zeros(3)))
+    assert abs(vectors[:, -1] @ np.array([0.0, 0.0, 1.0])) > 0.999
+    assert values[1] < 1e-6 * values[-1]
+    corner = np.vstack([face(np.eye(3)[k]) + np.r_[np.eye(3)[k], 0, 0, 0] for k in range(3)])
+    rot = exp_map(np.array([0.0, 0.0, 0.2]))
+    moved = np.hstack([corner[:, :3] @ rot.T + 0.1, corner[:, 3:] @ rot.T])
+    values = np.linalg.eigvalsh(translation_information(corner, moved, rot, np.full(3, 0.1)))
+    assert values[0] > 0.1 * values[-1]
+    far = translation_information(corner, moved + np.r_[5.0, 0, 0, 0, 0, 0], rot, np.full(3, 0.1))
+    np.testing.assert_allclose(far, 0.0)  # no matches: no information
+    with pytest.raises(ValueError, match="6"):
+        translation_information(plate[:, :3], plate, np.eye(3), np.zeros(3))
+
+
+def test_transform_center_estimator_weights_directions_by_information():
+    """Translations that echo a wrong start along the directions the views do not constrain (as ICP's does
+    along a face) pull the unweighted centre off; weighted by the views' information it is found."""
+    from sb3_cher.tracking import TransformCenterEstimator
+
+    centre, axis = np.array([0.9, 0.0, 0.1]), np.array([0.0, 1.0, 0.0])
+    prior = centre + np.array([0.14, 0.0, 0.05])
+    plain, weighted = TransformCenterEstimator(prior), TransformCenterEstimator(prior)
+    for k in range(1, 60):
+        rot = exp_map(axis * 0.25 * k)
+        # The face seen is fixed in the body and turns with it: it constrains along its normal only.
+        normal = rot @ np.array([1.0, 0.0, 0.0])
+        along = np.cross(axis, normal)
+        information = np.outer(normal, normal) + 1e-3 * np.eye(3)
+        for estimator, weights in ((plain, None), (weighted, information)):
+            echo = ((np.eye(3) - rot) @ (estimator.center - centre)) @ along * along  # from its own estimate
+            estimator.add(rot, (np.eye(3) - rot) @ centre + echo, weights)
+    radial = lambda c: np.linalg.norm((c - centre) - ((c - centre) @ axis) * axis)  # noqa: E731
+    assert radial(weighted.center) < 0.01
+    assert radial(plain.center) > 2 * radial(weighted.center)
+    with pytest.raises(ValueError, match="information"):
+        weighted.add(np.eye(3), np.zeros(3), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="information"):
+        weighted.add(np.eye(3), np.zeros(3), np.full((2, 2), 1.0))

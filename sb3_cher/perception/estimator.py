@@ -40,6 +40,7 @@ from sb3_cher.perception.icp import (
     icp_register,
     symmetric_icp_pair,
     symmetric_icp_register,
+    translation_information,
 )
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.preprocess import (
@@ -92,6 +93,9 @@ class PoseEstimate:
         ``"network"`` (the network's estimate, refined by ICP for the hybrid), or the method's name for
         the classical baselines.
     :param network_calls: forward passes of the network this estimate took (0 or 1).
+    :param translation_information: ``(3, 3)`` the final ICP fit's information about the translation
+        (1/m^2 up to the residuals' variance, :func:`~sb3_cher.perception.icp.translation_information`),
+        when :meth:`PoseEstimator.estimate` was asked for it; ``None`` otherwise.
     """
 
     rotation: np.ndarray
@@ -99,6 +103,7 @@ class PoseEstimate:
     fitness: float
     source: str
     network_calls: int
+    translation_information: np.ndarray | None = None
 
 
 def pretrained_weights_path() -> Path:
@@ -579,6 +584,7 @@ class PoseEstimator:
         init: np.ndarray | None = None,
         viewpoint: np.ndarray | None = None,
         init_translation: np.ndarray | None = None,
+        information: bool = False,
     ) -> PoseEstimate:
         """Register cloud a to cloud b: rotation, translation, fit score and which stage produced it.
 
@@ -598,6 +604,9 @@ class PoseEstimator:
             init_translation``, the clouds' coordinates). Without it ICP starts by aligning the
             centroids, which is wrong by the shift of the visible part between two partial views of a
             turning object; a tracker that knows the spin centre ``c`` passes ``c - init @ c``.
+        :param information: also return the final fit's information about the translation
+            (``translation_information``; the ICP methods ``"hybrid"`` and ``"symmetric_icp"`` only,
+            one more match of the clouds).
         :raises ValueError: on empty, too small, non-finite, degenerate or mismatched clouds or a bad
             ``init``.
         """
@@ -642,9 +651,16 @@ class PoseEstimator:
         else:
             result = fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config)
             rotation, translation, fitness = result.rotation, result.translation, result.fitness
+        translation_info = None
+        if information and self.method in ("hybrid", "hybrid_reference", "symmetric_icp"):
+            config = self.network_refinement_config if source == "network" else self.refinement_config
+            # Normalised lengths are metres / scale: information in 1/m^2 is divided by scale^2.
+            translation_info = translation_information(a, b, rotation, translation, config) / scale**2
         # Undo the normalisation: b = scale * b' + c_b and b' = R a' + t' with a' = (a - c_a) / scale.
         translation = centroid_b - rotation @ centroid_a + scale * np.asarray(translation, dtype=np.float64)
-        return PoseEstimate(np.asarray(rotation), translation, float(fitness), source, calls)
+        return PoseEstimate(
+            np.asarray(rotation), translation, float(fitness), source, calls, translation_info
+        )
 
     def relative_rotation(
         self, cloud_a: np.ndarray, cloud_b: np.ndarray, init: np.ndarray | None = None

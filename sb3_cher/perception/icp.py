@@ -11,7 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_cher.perception.kernels import batched_symmetric_icp_kernel, symmetric_icp_kernel
+from sb3_cher.perception.kernels import (
+    batched_symmetric_icp_kernel,
+    point_to_plane_system,
+    symmetric_icp_kernel,
+)
 from sb3_cher.perception.preprocess import estimate_normals, to_open3d
 
 
@@ -347,3 +351,40 @@ def symmetric_icp_pair(
         float(config.tolerance),
     )
     return RegistrationResult(rotation, translation, float(fitness), float(rmse))
+
+
+def translation_information(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    config: SymmetricICPConfig | None = None,
+) -> np.ndarray:
+    """Information ``(3, 3)`` of a symmetric ICP registration about its translation, with the rotation
+    marginalised out: the Schur complement of the translation block of the Gauss-Newton system
+    (:func:`~sb3_cher.perception.kernels.point_to_plane_system`) at the registration's result, for the
+    matches of the finest stage of ``config``. A view dominated by one face constrains the translation
+    along the face's normal and hardly at all along the face (ICP then keeps the translation it started
+    from): the information says which.
+
+    :param cloud_a: ``(N, 6)`` normalised source cloud with unit normals (as registered).
+    :param cloud_b: ``(M, 6)`` normalised target cloud with unit normals.
+    :param rotation: ``(3, 3)`` the registration's rotation.
+    :param translation: ``(3,)`` its translation (normalised units).
+    :return: symmetric ``(3, 3)``, in the clouds' (normalised) units; zero without matches.
+    """
+    a, b = np.asarray(cloud_a), np.asarray(cloud_b)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
+        raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
+    config = config or SymmetricICPConfig()
+    finest = min(config.stages, key=lambda stage: stage[0])
+    system = point_to_plane_system(
+        *_split_clouds(a, b),
+        np.ascontiguousarray(rotation, dtype=np.float64),
+        np.ascontiguousarray(translation, dtype=np.float64).reshape(3),
+        float(finest[0]),
+        float(finest[1]),
+    )
+    rotation_block = system[:3, :3] + 1e-9 * max(np.trace(system[:3, :3]), 1e-12) * np.eye(3)
+    info = system[3:, 3:] - system[3:, :3] @ np.linalg.solve(rotation_block, system[:3, 3:])
+    return (info + info.T) / 2.0

@@ -222,6 +222,35 @@ def symmetric_icp_kernel(
 
 
 @_jit
+def point_to_plane_system(
+    points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
+    rotation: np.ndarray, translation: np.ndarray, distance: float, normal_cos: float,
+) -> np.ndarray:  # fmt: skip
+    """``J^T J`` ``(6, 6)`` (rotation, then translation) of :func:`symmetric_icp_kernel`'s Gauss-Newton
+    system at the transform ``(rotation, translation)``, for the matches of one stage ``(distance,
+    normal_cos)``: how well the registration's matches pin each direction of the transform down (its
+    information, up to the residuals' variance)."""
+    count_a, count_b = points_a.shape[0], points_b.shape[0]
+    target, order, axis = _sorted_target(points_b, normals_b)
+    p, n = np.empty((count_a, 3)), np.empty((count_a, 3))
+    row_best, row_index = np.empty(count_a), np.empty(count_a, dtype=np.int64)
+    col_best, col_index = np.empty(count_b), np.empty(count_b, dtype=np.int64)
+    _transform(points_a, normals_a, rotation, translation, p, n)
+    _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
+    rows = np.zeros((count_a + count_b, 7))
+    for i in range(count_a):
+        if row_index[i] >= 0:
+            j = row_index[i]
+            _set_row(rows, i, p[i], normals_b[j], 0.0)
+    for j in range(count_b):
+        if col_index[j] >= 0:
+            i = col_index[j]
+            _set_row(rows, count_a + j, points_b[j], n[i], 0.0)
+    system = rows.T @ rows
+    return system[:6, :6].copy()
+
+
+@_jit
 def batched_symmetric_icp_kernel(
     points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
     init: np.ndarray, init_translation: np.ndarray, stages: np.ndarray, max_iterations: int,

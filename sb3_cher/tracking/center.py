@@ -6,6 +6,17 @@ fixed centre ``c``: then ``b - c = R (a - c)``, so ``t = (I - R) c``, a linear m
 whatever part of the object each scan saw. Its component along the spin axis is not observable
 (``I - R`` has the axis in its null space) and does not matter.
 
+A registration does not pin its translation down equally in every direction: a view dominated by one
+face (a plate seen face-on) fixes the translation along the face's normal and hardly at all along the
+face, where ICP keeps what it started from. The tracker starts ICP's translation from the current centre
+estimate, so in those directions the measured translation echoes the estimate back and a wrong first
+centre (the first scan's centroid, off the centre by the shift of the visible part) confirms itself
+(measured on one episode of the tracking experiment: the registrations' error regressed on their start's
+error with slope 0.63). :meth:`TransformCenterEstimator.add` weights each measurement with the
+registration's point-to-plane information about its translation
+(:func:`sb3_cher.perception.icp.translation_information`), so the directions a view constrains are the
+ones it measures.
+
 :class:`SpinCenterEstimator` uses the scans' centroids instead, which works only when every scan
 samples the whole surface: with a sensor's partial views the centroid moves with what is visible.
 
@@ -96,13 +107,32 @@ class TransformCenterEstimator:
         self._rhs = self.prior_weight * self.prior
         self.num_transforms = 0
 
-    def add(self, rotation: np.ndarray, translation: np.ndarray) -> None:
-        """Add one transform: cloud b ``~ rotation @ a + translation`` (world frame)."""
+    def add(
+        self, rotation: np.ndarray, translation: np.ndarray, information: np.ndarray | None = None
+    ) -> None:
+        """Add one transform: cloud b ``~ rotation @ a + translation`` (world frame).
+
+        :param information: ``(3, 3)`` information of the translation (e.g. the registration's,
+            :func:`sb3_cher.perception.icp.translation_information`), used for its directions only:
+            scaled so that its largest eigenvalue is 1, a direction the registration constrains best
+            keeps the weight of an unweighted transform (the prior's unit) and one it hardly constrains
+            gets next to none. ``None``: every direction alike.
+        """
         rot = validate_rotation(rotation, "rotation")
         t = validate_vector(translation, "translation")
         design = np.eye(3) - rot
-        self._normal += design.T @ design
-        self._rhs += design.T @ t
+        weight = np.eye(3)
+        if information is not None:
+            info = np.asarray(information, dtype=np.float64)
+            if info.shape != (3, 3) or not np.all(np.isfinite(info)):
+                raise ValueError(f"information must be a finite (3, 3) matrix, got {info!r}")
+            info = (info + info.T) / 2.0
+            largest = float(np.linalg.eigvalsh(info)[-1])
+            if not largest > 0:
+                raise ValueError(f"information must have a positive eigenvalue, got {info!r}")
+            weight = info / largest
+        self._normal += design.T @ weight @ design
+        self._rhs += design.T @ weight @ t
         self.num_transforms += 1
 
     @property

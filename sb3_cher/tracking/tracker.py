@@ -278,6 +278,14 @@ class TargetTracker:
     :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
         (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
         view the keyframes do not cover yet move the orientation little.
+    :param center_information: weight each transform given to the centre estimate by its registration's
+        information about the translation (``PoseEstimate.translation_information``, asked of estimators
+        whose ``estimate`` takes ``information``): a view dominated by one face fixes the translation
+        along the face's normal only, and along the face ICP keeps the translation it started from, the
+        prediction about the centre estimate, so unweighted those directions echo the estimate back and a
+        first centroid far off the centre confirms itself (measured: 142 mm off at the first scan,
+        306 mm at 0.85 s, 16 mm after 10 s on one 0.5 rad/s episode; 1-2 mm within 1-2 s with the
+        weights). See ``docs/modules/tracking.md`` for the development seeds.
     :param center_on_axis: give the centre estimate each registration's rotation as the nearest
         rotation about the chain's spin axis (:meth:`chain_axis`), its translation moved to match
         (``t = (I - R) c`` then has the axis exactly in the null space of ``I - R``, so the
@@ -312,6 +320,7 @@ class TargetTracker:
         orientation_drift_deg: float | None = None,
         estimate_std_deg: float = 0.5,
         center_on_axis: bool = False,
+        center_information: bool = True,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -370,6 +379,9 @@ class TargetTracker:
         if not isinstance(center_on_axis, (bool, np.bool_)):
             raise TypeError(f"center_on_axis must be a bool, got {center_on_axis!r}")
         self.center_on_axis = bool(center_on_axis)
+        if not isinstance(center_information, (bool, np.bool_)):
+            raise TypeError(f"center_information must be a bool, got {center_information!r}")
+        self.center_information = bool(center_information)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -563,7 +575,12 @@ class TargetTracker:
                 self._measure_loop(self._loop_candidate)
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
-                self._center_estimator.add(*self._center_measurement(reference, relative, translation))
+                information = getattr(result, "translation_information", None)
+                if not self.center_information:
+                    information = None
+                self._center_estimator.add(
+                    *self._center_measurement(reference, relative, translation), information
+                )
                 self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
             nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
@@ -782,6 +799,8 @@ class TargetTracker:
                 # With partial views the clouds' centroids are no guess of the translation; the
                 # predicted rotation about the centre estimate is.
                 extra["init_translation"] = (np.eye(3) - init) @ self.center
+        if self.center_information and "information" in inspect.signature(estimator.estimate).parameters:
+            extra["information"] = True
         result = estimator.estimate(reference.cloud, cloud, init=init, viewpoint=viewpoint, **extra)
         self.network_calls += int(getattr(result, "network_calls", 0))
         self.registrations += 1
