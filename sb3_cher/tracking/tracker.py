@@ -283,9 +283,10 @@ class TargetTracker:
         whose ``estimate`` takes ``information``): a view dominated by one face fixes the translation
         along the face's normal only, and along the face ICP keeps the translation it started from, the
         prediction about the centre estimate, so unweighted those directions echo the estimate back and a
-        first centroid far off the centre confirms itself (measured: 142 mm off at the first scan,
-        306 mm at 0.85 s, 16 mm after 10 s on one 0.5 rad/s episode; 1-2 mm within 1-2 s with the
-        weights). See ``docs/modules/tracking.md`` for the development seeds.
+        first centroid far off the centre confirms itself (measured on one 0.5 rad/s episode: the
+        centre 306 mm off the axis at 0.85 s and 16 mm at the end unweighted, 1 mm from 1.1 s on
+        weighted). ``False``: every direction alike (the code before 2026-12-15's session 9). See
+        ``docs/modules/tracking.md`` for the development seeds.
     :param center_on_axis: give the centre estimate each registration's rotation as the nearest
         rotation about the chain's spin axis (:meth:`chain_axis`), its translation moved to match
         (``t = (I - R) c`` then has the axis exactly in the null space of ``I - R``, so the
