@@ -147,6 +147,30 @@ def _point_to_plane(p: np.ndarray, q: np.ndarray, normal: np.ndarray) -> float:
 
 
 @_jit
+def _stack_rows(
+    p: np.ndarray, n: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray, row_index: np.ndarray,
+    col_index: np.ndarray, rows: np.ndarray,
+) -> int:  # fmt: skip
+    """The symmetric system ``[J | r]`` of the matches :func:`_match` found, into ``rows`` (a to b: lever
+    the moved point ``p_i``, normal of b; b to a: lever ``q_j``, normal of the moved a; unmatched rows
+    zero). Returns the number of matches."""
+    count_a, count_b = p.shape[0], points_b.shape[0]
+    rows[:] = 0.0
+    matches = 0
+    for i in range(count_a):
+        if row_index[i] >= 0:
+            j = row_index[i]
+            _set_row(rows, i, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
+            matches += 1
+    for j in range(count_b):
+        if col_index[j] >= 0:
+            i = col_index[j]
+            _set_row(rows, count_a + j, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
+            matches += 1
+    return matches
+
+
+@_jit
 def symmetric_icp_kernel(
     points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
     init: np.ndarray, init_translation: np.ndarray, stages: np.ndarray, max_iterations: int,
@@ -184,18 +208,7 @@ def symmetric_icp_kernel(
         for _ in range(max_iterations):
             _transform(points_a, normals_a, rotation, translation, p, n)
             _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
-            rows[:] = 0.0
-            matches = 0
-            for i in range(count_a):
-                if row_index[i] >= 0:
-                    j = row_index[i]
-                    _set_row(rows, i, p[i], normals_b[j], _point_to_plane(p[i], points_b[j], normals_b[j]))
-                    matches += 1
-            for j in range(count_b):
-                if col_index[j] >= 0:
-                    i = col_index[j]
-                    _set_row(rows, count_a + j, points_b[j], n[i], _point_to_plane(p[i], points_b[j], n[i]))
-                    matches += 1
+            matches = _stack_rows(p, n, points_b, normals_b, row_index, col_index, rows)
             if matches < 6:
                 break
             system = rows.T @ rows
@@ -237,17 +250,10 @@ def point_to_plane_system(
     col_best, col_index = np.empty(count_b), np.empty(count_b, dtype=np.int64)
     _transform(points_a, normals_a, rotation, translation, p, n)
     _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
-    rows = np.zeros((count_a + count_b, 7))
-    for i in range(count_a):
-        if row_index[i] >= 0:
-            j = row_index[i]
-            _set_row(rows, i, p[i], normals_b[j], 0.0)
-    for j in range(count_b):
-        if col_index[j] >= 0:
-            i = col_index[j]
-            _set_row(rows, count_a + j, points_b[j], n[i], 0.0)
-    system = rows.T @ rows
-    return system[:6, :6].copy()
+    rows = np.empty((count_a + count_b, 7))
+    _stack_rows(p, n, points_b, normals_b, row_index, col_index, rows)
+    jacobian = np.ascontiguousarray(rows[:, :6])
+    return jacobian.T @ jacobian
 
 
 @_jit
