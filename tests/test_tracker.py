@@ -297,7 +297,10 @@ def test_the_loop_closure_takes_the_chain_drift_out_of_later_turns():
     later_turns = {}
     for loop_closure in (False, True):
         truth = GroundTruthEstimator()
-        tracker = TargetTracker(_Shortfall(truth, 0.03), DT, loop_closure=loop_closure)
+        # The raw chain (no orientation filter), whose drift the loop closure measures.
+        tracker = TargetTracker(
+            _Shortfall(truth, 0.03), DT, loop_closure=loop_closure, orientation_drift_share=None
+        )
         errors = _orientation_errors(obj, tracker, truth, 200)
         later_turns[loop_closure] = errors[100:]
         assert tracker.counters()["loop_closures"] == int(loop_closure) and tracker.rejected == 0
@@ -315,7 +318,7 @@ def test_axis_keyframes_take_the_off_axis_drift_out_of_the_chain():
     keyframe_errors = {}
     for axis_keyframes in (False, True):
         truth = GroundTruthEstimator(noise_deg=1.0)
-        tracker = TargetTracker(truth, DT, axis_keyframes=axis_keyframes)
+        tracker = TargetTracker(truth, DT, axis_keyframes=axis_keyframes, orientation_drift_share=None)
         _orientation_errors(obj, tracker, truth, 200)
         assert tracker.rejected == 0 and tracker.num_keyframes >= 10
         axis = tracker.chain_axis()
@@ -346,19 +349,27 @@ class _PoorView:
 
 def test_the_orientation_filter_weights_poor_fits_down():
     """A stretch of poor fits 3 deg off: taken as they are they move the orientation by their error, and
-    the keyframes they make keep it; filtered (``orientation_drift_deg``), weighted by their fit, the
-    spin model carries the orientation through."""
+    the keyframes they make keep it; filtered (``orientation_drift_deg``, or the default
+    ``orientation_drift_share``), weighted by their fit, the spin model carries the orientation through."""
     obj = _satellite(2.0, seed=5)
     during, after = {}, {}
-    for drift in (None, 0.1):
+    settings = {
+        "raw": dict(orientation_drift_share=None),
+        "fixed": dict(orientation_drift_deg=0.1, orientation_drift_share=None),
+        "default": {},  # orientation_drift_share=0.07: 0.29 deg a step at 2 rad/s
+    }
+    for name, kwargs in settings.items():
         truth = GroundTruthEstimator()
-        tracker = TargetTracker(_PoorView(truth, set(range(40, 50))), DT, orientation_drift_deg=drift)
+        tracker = TargetTracker(_PoorView(truth, set(range(40, 50))), DT, **kwargs)
         errors = _orientation_errors(obj, tracker, truth, 70)
-        during[drift], after[drift] = errors[39:49], errors[50:]
+        during[name], after[name] = errors[39:49], errors[50:]
         assert tracker.rejected == 0
     # Unfiltered, the poor fits also become keyframes (their fit is poor), and pass their error on.
-    assert np.max(during[None]) > 2.5 and np.max(after[None]) > 2.5
-    assert np.max(during[0.1]) < 0.5 and np.max(after[0.1]) < 0.5, (during, after)
+    assert np.max(during["raw"]) > 2.5 and np.max(after["raw"]) > 2.5
+    assert np.max(during["fixed"]) < 0.5 and np.max(after["fixed"]) < 0.5, (during, after)
+    # The default's share lets the orientation follow the estimates more at 2 rad/s (measured 1.16 deg
+    # during, 1.09 deg after): a fifth of the raw chain's error.
+    assert np.max(during["default"]) < 1.5 and np.max(after["default"]) < 1.5, (during, after)
     with pytest.raises(ValueError, match="orientation_drift_deg"):
         TargetTracker(truth, DT, orientation_drift_deg=0.0)
     with pytest.raises(ValueError, match="estimate_std_deg"):

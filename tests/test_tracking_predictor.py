@@ -597,3 +597,23 @@ def test_transform_center_estimator_weights_directions_by_information():
         weighted.add(np.eye(3), np.zeros(3), np.zeros((3, 3)))
     with pytest.raises(ValueError, match="information"):
         weighted.add(np.eye(3), np.zeros(3), np.full((2, 2), 1.0))
+
+
+def test_orientation_noise_share_scales_the_filter_with_the_spin():
+    """The share's per-step noise is share x estimated spin rate x dt: at 0.5 rad/s a share of 0.07
+    filters as 0.1 deg a step does; at 3 rad/s its step noise is six times that."""
+    slow, fast = _object(spin_rate=0.5), _object(spin_rate=3.0)
+    fixed = _absolute_errors(
+        TargetPredictor(DT, method="spin", orientation_noise=np.deg2rad(0.1)), slow, 120, 1.0
+    )
+    share = _absolute_errors(TargetPredictor(DT, method="spin", orientation_noise_share=0.07), slow, 120, 1.0)
+    np.testing.assert_allclose(share, fixed, atol=0.05)
+    predictor = TargetPredictor(DT, method="spin", orientation_noise_share=0.07)
+    _absolute_errors(predictor, fast, 60, 1.0)
+    assert predictor.filters_orientation
+    np.testing.assert_allclose(predictor._orientation_step_noise(), 0.07 * 3.0 * DT, rtol=0.02)
+    assert not TargetPredictor(DT).filters_orientation
+    with pytest.raises(ValueError, match="orientation_noise_share"):
+        TargetPredictor(DT, orientation_noise_share=0.0)
+    with pytest.raises(ValueError, match="orientation_noise_share"):
+        TargetPredictor(DT, orientation_noise_share=float("nan"))

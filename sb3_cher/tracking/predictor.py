@@ -288,6 +288,12 @@ class TargetPredictor:
         ``rotation_std``, default ``rotation_noise``), so a poor registration moves it little and the
         spin model carries it; the spin filter is fed the steps between filtered orientations.
         ``None`` (default): the orientation is each accepted estimate as it is.
+    :param orientation_noise_share: the same departure as a share of each step's rotation (rad per rad
+        of the estimated spin rate times ``dt``), added to ``orientation_noise``: the spin model's own
+        errors (its axis, its rate) and a registration's grow with the step, so a filter that trusts the
+        model over a poor fit at 0.5 rad/s (1.4 deg a step) need not hold the orientation back at
+        3 rad/s (8.6 deg a step). Given (with or without ``orientation_noise``), the orientation is
+        filtered.
     :param relock_max_deg: a re-lock (``relock_after``) may move the orientation at most this far (deg)
         from the coasted prediction, and the spin rate by at most half of it; ``None`` (default): any
         re-lock. A run of well-fitting registrations of a quarter-turn symmetric copy otherwise re-locks
@@ -310,6 +316,7 @@ class TargetPredictor:
         max_step_deg: float = DEFAULT_MAX_STEP_DEG,
         consensus_deg: float = DEFAULT_CONSENSUS_DEG,
         orientation_noise: float | None = None,
+        orientation_noise_share: float | None = None,
         relock_max_deg: float | None = None,
     ) -> None:
         if method not in PREDICTION_METHODS:
@@ -359,6 +366,13 @@ class TargetPredictor:
         ):
             raise ValueError(f"orientation_noise must be > 0 (rad) or None, got {orientation_noise!r}")
         self.orientation_noise = None if orientation_noise is None else float(orientation_noise)
+        if orientation_noise_share is not None and not (
+            validate_real(orientation_noise_share, "orientation_noise_share (or None)", "") > 0
+        ):
+            raise ValueError(f"orientation_noise_share must be > 0 or None, got {orientation_noise_share!r}")
+        self.orientation_noise_share = (
+            None if orientation_noise_share is None else float(orientation_noise_share)
+        )
         if relock_max_deg is not None and not (
             0 < validate_real(relock_max_deg, "relock_max_deg (or None)", " of deg") <= 180
         ):
@@ -689,14 +703,26 @@ class TargetPredictor:
         self.n_updates += 1
         self.consecutive_coasts = 0
 
+    @property
+    def filters_orientation(self) -> bool:
+        """Whether the orientation is filtered (``orientation_noise`` or ``orientation_noise_share``)."""
+        return self.orientation_noise is not None or self.orientation_noise_share is not None
+
+    def _orientation_step_noise(self) -> float:
+        """Standard deviation (rad) of one step's departure from the constant-spin motion."""
+        noise = self.orientation_noise or 0.0
+        if self.orientation_noise_share is not None:
+            noise += self.orientation_noise_share * self.spin_filter.spin_rate * self.dt
+        return noise
+
     def _fuse_orientation(self, rotation: np.ndarray, std: float) -> None:
         """One step of the orientation filter (``orientation_noise``): predict on the spin filter's rate
         (before it takes this estimate), then fuse ``rotation`` with standard deviation ``std``."""
-        if self.orientation_noise is None:
+        if not self.filters_orientation:
             self._fused = rotation
             return
         predicted = self.spin_filter.rotation_over(self.dt) @ self._fused
-        variance = self._fused_var + self.orientation_noise**2
+        variance = self._fused_var + self._orientation_step_noise() ** 2
         gain = 1.0 if not np.isfinite(variance) else variance / (variance + std**2)
         self._fused = exp_map(gain * log_map(rotation @ predicted.T)) @ predicted
         self._fused_var = std**2 if not np.isfinite(variance) else (1.0 - gain) * variance
@@ -708,8 +734,8 @@ class TargetPredictor:
         self._orientation = step @ self._orientation
         if self._mode == "reset":
             self._fused = step @ self._fused
-            if self.orientation_noise is not None:
-                self._fused_var += self.orientation_noise**2
+            if self.filters_orientation:
+                self._fused_var += self._orientation_step_noise() ** 2
         else:
             self._fused = self._orientation
         self._observed = self._observed @ step.T

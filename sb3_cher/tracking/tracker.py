@@ -272,9 +272,19 @@ class TargetTracker:
     :param orientation_drift_deg: filter the orientation (the predictor's ``orientation_noise``, here
         in deg per step): each accepted estimate is fused with the spin model's prediction, weighted
         by its fit, instead of replacing it, and keyframes take the filtered orientation. ``None`` (the
-        default): each accepted estimate is the orientation. Off because it did not help on the
-        development seeds (300-304, 2026-12-15; ``docs/modules/tracking.md``): with 0.1 deg the mean
-        over the seeds went 0.023 -> 0.024 m at 2 rad/s and 0.030 -> 0.033 m at 3 rad/s.
+        default): no fixed term; the default filter is ``orientation_drift_share``'s, which grows with
+        the spin. A fixed 0.1 deg did not help on the development seeds (300-304, 2026-12-15, before the
+        centre's information weighting; ``docs/modules/tracking.md``): the mean over the seeds went
+        0.023 -> 0.024 m at 2 rad/s and 0.030 -> 0.033 m at 3 rad/s.
+    :param orientation_drift_share: filter the orientation with a per-step departure that is this share
+        of the step's rotation (the predictor's ``orientation_noise_share``; with
+        ``orientation_drift_deg`` the two add): 0.07 is 0.1 deg a step at 0.5 rad/s and 0.6 deg at
+        3 rad/s. ``None``: no such term (and without ``orientation_drift_deg`` no filter: each accepted
+        estimate is the orientation). On by default since 2026-12-15 (session 9): a stretch of poor fits
+        (matching 75-83 % of the points, each 2-4 deg off the prediction) carried one 0.5 rad/s episode
+        9 deg off, then onto a quarter-turn copy (0.531 m); with 0.1 deg a step it stayed within
+        1.1 deg (0.017 m). A fixed 0.1 deg a step held 3 rad/s back (development seeds 300-304, mean
+        0.028 -> 0.034 m), 0.07 of the step did not (0.028 m); ``docs/modules/tracking.md``.
     :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
         (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
         view the keyframes do not cover yet move the orientation little.
@@ -319,6 +329,7 @@ class TargetTracker:
         axis_keyframes: bool = True,
         axis_keyframes_after_deg: float = 90.0,
         orientation_drift_deg: float | None = None,
+        orientation_drift_share: float | None = 0.07,
         estimate_std_deg: float = 0.5,
         center_on_axis: bool = False,
         center_information: bool = True,
@@ -400,6 +411,12 @@ class TargetTracker:
         predictor_kwargs = dict(predictor_kwargs or {})
         if orientation_drift_deg is not None:
             predictor_kwargs.setdefault("orientation_noise", np.deg2rad(float(orientation_drift_deg)))
+        if orientation_drift_share is not None:
+            if not (np.isfinite(orientation_drift_share) and orientation_drift_share > 0):
+                raise ValueError(
+                    f"orientation_drift_share must be > 0 or None, got {orientation_drift_share!r}"
+                )
+            predictor_kwargs.setdefault("orientation_noise_share", float(orientation_drift_share))
         self.predictor = TargetPredictor(self.dt, horizon_steps, method, **predictor_kwargs)
         self._targets0: np.ndarray | None = None
 
