@@ -349,14 +349,14 @@ class _PoorView:
 
 def test_the_orientation_filter_weights_poor_fits_down():
     """A stretch of poor fits 3 deg off: taken as they are they move the orientation by their error, and
-    the keyframes they make keep it; filtered (``orientation_drift_deg``, or the default
+    the keyframes they make keep it; filtered (``orientation_drift_deg`` or
     ``orientation_drift_share``), weighted by their fit, the spin model carries the orientation through."""
     obj = _satellite(2.0, seed=5)
     during, after = {}, {}
     settings = {
         "raw": dict(orientation_drift_share=None),
         "fixed": dict(orientation_drift_deg=0.1, orientation_drift_share=None),
-        "default": {},  # orientation_drift_share=0.07: 0.29 deg a step at 2 rad/s
+        "share": dict(orientation_drift_share=0.07),  # 0.29 deg a step at 2 rad/s
     }
     for name, kwargs in settings.items():
         truth = GroundTruthEstimator()
@@ -367,9 +367,9 @@ def test_the_orientation_filter_weights_poor_fits_down():
     # Unfiltered, the poor fits also become keyframes (their fit is poor), and pass their error on.
     assert np.max(during["raw"]) > 2.5 and np.max(after["raw"]) > 2.5
     assert np.max(during["fixed"]) < 0.5 and np.max(after["fixed"]) < 0.5, (during, after)
-    # The default's share lets the orientation follow the estimates more at 2 rad/s (measured 1.16 deg
-    # during, 1.09 deg after): a fifth of the raw chain's error.
-    assert np.max(during["default"]) < 1.5 and np.max(after["default"]) < 1.5, (during, after)
+    # The share lets the orientation follow the estimates more at 2 rad/s (measured 1.16 deg during,
+    # 1.09 deg after): a fifth of the raw chain's error.
+    assert np.max(during["share"]) < 1.5 and np.max(after["share"]) < 1.5, (during, after)
     with pytest.raises(ValueError, match="orientation_drift_deg"):
         TargetTracker(truth, DT, orientation_drift_deg=0.0)
     with pytest.raises(ValueError, match="estimate_std_deg"):

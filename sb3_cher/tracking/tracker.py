@@ -272,19 +272,22 @@ class TargetTracker:
     :param orientation_drift_deg: filter the orientation (the predictor's ``orientation_noise``, here
         in deg per step): each accepted estimate is fused with the spin model's prediction, weighted
         by its fit, instead of replacing it, and keyframes take the filtered orientation. ``None`` (the
-        default): no fixed term; the default filter is ``orientation_drift_share``'s, which grows with
-        the spin. A fixed 0.1 deg did not help on the development seeds (300-304, 2026-12-15, before the
-        centre's information weighting; ``docs/modules/tracking.md``): the mean over the seeds went
-        0.023 -> 0.024 m at 2 rad/s and 0.030 -> 0.033 m at 3 rad/s.
+        default): each accepted estimate is the orientation (unless ``orientation_drift_share``). Off
+        because it did not help on the development seeds (300-304, 2026-12-15;
+        ``docs/modules/tracking.md``): with 0.1 deg the mean over the seeds went 0.023 -> 0.024 m at
+        2 rad/s and 0.030 -> 0.033 m at 3 rad/s (before the centre's information weighting), 0.028 ->
+        0.034 m at 3 rad/s with it.
     :param orientation_drift_share: filter the orientation with a per-step departure that is this share
         of the step's rotation (the predictor's ``orientation_noise_share``; with
         ``orientation_drift_deg`` the two add): 0.07 is 0.1 deg a step at 0.5 rad/s and 0.6 deg at
-        3 rad/s. ``None``: no such term (and without ``orientation_drift_deg`` no filter: each accepted
-        estimate is the orientation). On by default since 2026-12-15 (session 9): a stretch of poor fits
-        (matching 75-83 % of the points, each 2-4 deg off the prediction) carried one 0.5 rad/s episode
-        9 deg off, then onto a quarter-turn copy (0.531 m); with 0.1 deg a step it stayed within
-        1.1 deg (0.017 m). A fixed 0.1 deg a step held 3 rad/s back (development seeds 300-304, mean
-        0.028 -> 0.034 m), 0.07 of the step did not (0.028 m); ``docs/modules/tracking.md``.
+        3 rad/s. ``None`` (the default): no such term. Off: on a fresh seed set (7000-7004, 2026-12-15)
+        0.07 lost seed 7001 at 0.5, 1.0, 2.5 and 3.0 rad/s (0.058-0.453 m; 0.015 and 0.024 m at 1.0 and
+        3.0 rad/s without it): right after the spin is accepted its rate is still off, the filter trusts
+        the spin model over the estimates, and the spin filter, fed the steps between filtered
+        orientations, takes the drift as the rate (at 3.0 rad/s the orientation error went 4.6 -> 12.9
+        deg over the first 1.5 s, then onto a wrong copy). It had repaired a stretch of poor fits on
+        another episode (0.531 -> 0.017 m); a step noise that includes the spin filter's own rate
+        uncertainty is the next thing to try (``docs/modules/tracking.md``).
     :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
         (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
         view the keyframes do not cover yet move the orientation little.
@@ -329,7 +332,7 @@ class TargetTracker:
         axis_keyframes: bool = True,
         axis_keyframes_after_deg: float = 90.0,
         orientation_drift_deg: float | None = None,
-        orientation_drift_share: float | None = 0.07,
+        orientation_drift_share: float | None = None,
         estimate_std_deg: float = 0.5,
         center_on_axis: bool = False,
         center_information: bool = True,
