@@ -617,3 +617,25 @@ def test_orientation_noise_share_scales_the_filter_with_the_spin():
         TargetPredictor(DT, orientation_noise_share=0.0)
     with pytest.raises(ValueError, match="orientation_noise_share"):
         TargetPredictor(DT, orientation_noise_share=float("nan"))
+
+
+def test_orientation_rate_uncertainty_widens_the_filter_until_the_rate_is_known():
+    """With the spin filter's rate uncertainty in the step noise, the orientation filter's step noise is
+    large right after the consensus and shrinks as the rate settles."""
+    obj = _object(spin_rate=1.0)
+    predictor = TargetPredictor(
+        DT, method="spin", orientation_noise_share=0.07, orientation_rate_uncertainty=True
+    )
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    noises = []
+    for k in range(1, 80):
+        predictor.update(obj.relative_rotation(0.0, k * DT), relative_to="reset")
+        if predictor.ready:
+            noises.append(predictor._orientation_step_noise())
+    share_term = 0.07 * predictor.spin_rate * DT
+    assert noises[0] > 3 * share_term  # the rate is barely known yet (measured 4.3x)
+    assert noises[-1] < 0.5 * noises[0]  # and better known 77 steps on (measured 0.38x)
+    plain = TargetPredictor(DT, method="spin", orientation_noise_share=0.07)
+    assert not plain.orientation_rate_uncertainty
+    with pytest.raises(TypeError, match="orientation_rate_uncertainty"):
+        TargetPredictor(DT, orientation_rate_uncertainty="yes")

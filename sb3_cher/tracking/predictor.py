@@ -294,6 +294,10 @@ class TargetPredictor:
         model over a poor fit at 0.5 rad/s (1.4 deg a step) need not hold the orientation back at
         3 rad/s (8.6 deg a step). Given (with or without ``orientation_noise``), the orientation is
         filtered.
+    :param orientation_rate_uncertainty: add the spin filter's own rate uncertainty to the orientation
+        filter's step noise (``sqrt(trace(P_omega) / 3) * dt``): large just after the consensus, when
+        the rate is still off and a filter that trusts the spin model would take its drift for the rate,
+        small once the rate is known. Only with ``orientation_noise`` or ``orientation_noise_share``.
     :param relock_max_deg: a re-lock (``relock_after``) may move the orientation at most this far (deg)
         from the coasted prediction, and the spin rate by at most half of it; ``None`` (default): any
         re-lock. A run of well-fitting registrations of a quarter-turn symmetric copy otherwise re-locks
@@ -317,6 +321,7 @@ class TargetPredictor:
         consensus_deg: float = DEFAULT_CONSENSUS_DEG,
         orientation_noise: float | None = None,
         orientation_noise_share: float | None = None,
+        orientation_rate_uncertainty: bool = False,
         relock_max_deg: float | None = None,
     ) -> None:
         if method not in PREDICTION_METHODS:
@@ -373,6 +378,11 @@ class TargetPredictor:
         self.orientation_noise_share = (
             None if orientation_noise_share is None else float(orientation_noise_share)
         )
+        if not isinstance(orientation_rate_uncertainty, (bool, np.bool_)):
+            raise TypeError(
+                f"orientation_rate_uncertainty must be a bool, got {orientation_rate_uncertainty!r}"
+            )
+        self.orientation_rate_uncertainty = bool(orientation_rate_uncertainty)
         if relock_max_deg is not None and not (
             0 < validate_real(relock_max_deg, "relock_max_deg (or None)", " of deg") <= 180
         ):
@@ -713,6 +723,8 @@ class TargetPredictor:
         noise = self.orientation_noise or 0.0
         if self.orientation_noise_share is not None:
             noise += self.orientation_noise_share * self.spin_filter.spin_rate * self.dt
+        if self.orientation_rate_uncertainty:
+            noise += float(np.sqrt(np.trace(self.spin_filter.covariance) / 3.0)) * self.dt
         return noise
 
     def _fuse_orientation(self, rotation: np.ndarray, std: float) -> None:
