@@ -74,6 +74,8 @@ NETWORK_REFINEMENT = SymmetricICPConfig(max_iterations=4, tolerance=2e-3)
 CASCADE_FITNESS = 0.8
 
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
+#: The methods whose estimate ends in symmetric ICP (and so has its matches' information).
+SYMMETRIC_ICP_METHODS = ("hybrid", "hybrid_reference", "symmetric_icp")
 WEIGHTS_FORMAT = "sb3_cher.pose_estimator/1"
 PRETRAINED_FILE = "pose_estimator.pt"
 #: The record of the shipped weights (how they were made, and their SHA-256).
@@ -630,7 +632,7 @@ class PoseEstimator:
             # b' = R a' + t' in normalised coordinates (a' = (a - c_a) / scale, the same for b).
             shift = (start @ centroid_a + init_translation - centroid_b) / scale
         calls, source = 0, self.method
-        if self.method in ("hybrid", "hybrid_reference", "symmetric_icp"):
+        if self.method in SYMMETRIC_ICP_METHODS:
             rotation, translation, fitness = self._refine_one(a, b, start, shift)
             source = "icp"
             if self.method != "symmetric_icp" and (
@@ -652,7 +654,7 @@ class PoseEstimator:
             result = fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config)
             rotation, translation, fitness = result.rotation, result.translation, result.fitness
         translation_info = None
-        if information and self.method in ("hybrid", "hybrid_reference", "symmetric_icp"):
+        if information and self.method in SYMMETRIC_ICP_METHODS:
             config = self.network_refinement_config if source == "network" else self.refinement_config
             # Normalised lengths are metres / scale: information in 1/m^2 is divided by scale^2.
             translation_info = translation_information(a, b, rotation, translation, config) / scale**2

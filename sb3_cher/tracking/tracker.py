@@ -596,9 +596,9 @@ class TargetTracker:
                 self._measure_loop(self._loop_candidate)
             if self.known_center is None and fitness >= self.keyframe_fitness:
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
-                information = getattr(result, "translation_information", None)
-                if not self.center_information:
-                    information = None
+                information = (
+                    getattr(result, "translation_information", None) if self.center_information else None
+                )
                 self._center_estimator.add(
                     *self._center_measurement(reference, relative, translation), information
                 )
@@ -814,14 +814,15 @@ class TargetTracker:
     ) -> Any:
         """One ``estimator.estimate`` of the reference scan to ``cloud`` (network calls counted)."""
         extra = {}
+        accepts = inspect.signature(estimator.estimate).parameters
         if init is not None:
             init = exp_map(log_map(init))  # re-orthonormalised: products of rotations drift
-            if "init_translation" in inspect.signature(estimator.estimate).parameters:
+            if "init_translation" in accepts:
                 # With partial views the clouds' centroids are no guess of the translation; the
                 # predicted rotation about the centre estimate is.
                 extra["init_translation"] = (np.eye(3) - init) @ self.center
-        if self.center_information and "information" in inspect.signature(estimator.estimate).parameters:
-            extra["information"] = True
+        if self.center_information and self.known_center is None and "information" in accepts:
+            extra["information"] = True  # only the centre estimate uses it
         result = estimator.estimate(reference.cloud, cloud, init=init, viewpoint=viewpoint, **extra)
         self.network_calls += int(getattr(result, "network_calls", 0))
         self.registrations += 1
