@@ -355,8 +355,13 @@ def test_the_orientation_filter_weights_poor_fits_down():
     during, after = {}, {}
     settings = {
         "raw": dict(orientation_drift_share=None),
-        "fixed": dict(orientation_drift_deg=0.1, orientation_drift_share=None),
-        "share": dict(orientation_drift_share=0.07),  # 0.29 deg a step at 2 rad/s
+        "fixed": dict(
+            orientation_drift_deg=0.1, orientation_drift_share=None, orientation_rate_uncertainty=False
+        ),
+        "share": dict(
+            orientation_drift_share=0.07, orientation_rate_uncertainty=False
+        ),  # 0.4 deg a step at 2 rad/s
+        "default": {},  # the share plus the spin filter's rate uncertainty (0.17 deg a step here)
     }
     for name, kwargs in settings.items():
         truth = GroundTruthEstimator()
@@ -370,6 +375,12 @@ def test_the_orientation_filter_weights_poor_fits_down():
     # The share lets the orientation follow the estimates more at 2 rad/s (measured 1.16 deg during,
     # 1.09 deg after): a fifth of the raw chain's error.
     assert np.max(during["share"]) < 1.5 and np.max(after["share"]) < 1.5, (during, after)
+    # The default also widens the filter by the rate's uncertainty, so it follows the poor fits more
+    # (measured 1.63 deg during, 2.62 after): still about a third of the raw chain's 7.7 deg.
+    assert np.max(during["default"]) < 2.0 and np.max(after["default"]) < 0.5 * np.max(after["raw"]), (
+        during,
+        after,
+    )
     with pytest.raises(ValueError, match="orientation_drift_deg"):
         TargetTracker(truth, DT, orientation_drift_deg=0.0)
     with pytest.raises(ValueError, match="estimate_std_deg"):
@@ -437,3 +448,24 @@ def test_loop_closure_settings_are_checked():
         TargetTracker(truth, DT, axis_keyframes=1)
     with pytest.raises(ValueError, match="axis_keyframes_after_deg"):
         TargetTracker(truth, DT, axis_keyframes=True, axis_keyframes_after_deg=-1.0)
+
+
+def test_the_default_orientation_filter_widens_with_the_rate_uncertainty():
+    """By default the orientation is filtered with a share of the step's rotation plus the spin filter's
+    rate uncertainty; the rate term only applies to a filtered orientation, and a bad flag is refused."""
+    truth = GroundTruthEstimator()
+    default = TargetTracker(truth, DT).predictor
+    assert default.filters_orientation and default.orientation_noise_share == 0.07
+    assert default.orientation_rate_uncertainty
+    assert not TargetTracker(
+        truth, DT, orientation_rate_uncertainty=False
+    ).predictor.orientation_rate_uncertainty
+    raw = TargetTracker(truth, DT, orientation_drift_share=None).predictor
+    assert not raw.filters_orientation and not raw.orientation_rate_uncertainty
+    # A filter asked for through the predictor's own arguments gets the rate term too.
+    fixed = TargetTracker(
+        truth, DT, orientation_drift_share=None, predictor_kwargs={"orientation_noise": 0.002}
+    )
+    assert fixed.predictor.orientation_rate_uncertainty
+    with pytest.raises(TypeError, match="orientation_rate_uncertainty"):
+        TargetTracker(truth, DT, orientation_rate_uncertainty="yes")

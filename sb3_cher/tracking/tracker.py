@@ -272,22 +272,29 @@ class TargetTracker:
     :param orientation_drift_deg: filter the orientation (the predictor's ``orientation_noise``, here
         in deg per step): each accepted estimate is fused with the spin model's prediction, weighted
         by its fit, instead of replacing it, and keyframes take the filtered orientation. ``None`` (the
-        default): each accepted estimate is the orientation (unless ``orientation_drift_share``). Off
+        default): no fixed term (the filter's step noise is ``orientation_drift_share``'s). Off
         because it did not help on the development seeds (300-304, 2026-12-15;
         ``docs/modules/tracking.md``): with 0.1 deg the mean over the seeds went 0.023 -> 0.024 m at
         2 rad/s and 0.030 -> 0.033 m at 3 rad/s (before the centre's information weighting), 0.028 ->
         0.034 m at 3 rad/s with it.
     :param orientation_drift_share: filter the orientation with a per-step departure that is this share
         of the step's rotation (the predictor's ``orientation_noise_share``; with
-        ``orientation_drift_deg`` the two add): 0.07 is 0.1 deg a step at 0.5 rad/s and 0.6 deg at
-        3 rad/s. ``None`` (the default): no such term. Off: on a fresh seed set (7000-7004, 2026-12-15)
-        0.07 lost seed 7001 at 0.5, 1.0, 2.5 and 3.0 rad/s (0.058-0.453 m; 0.015 and 0.024 m at 1.0 and
-        3.0 rad/s without it): right after the spin is accepted its rate is still off, the filter trusts
-        the spin model over the estimates, and the spin filter, fed the steps between filtered
-        orientations, takes the drift as the rate (at 3.0 rad/s the orientation error went 4.6 -> 12.9
-        deg over the first 1.5 s, then onto a wrong copy). It had repaired a stretch of poor fits on
-        another episode (0.531 -> 0.017 m); a step noise that includes the spin filter's own rate
-        uncertainty is the next thing to try (``docs/modules/tracking.md``).
+        ``orientation_drift_deg`` the two add): 0.07 (the default) is 0.1 deg a step at 0.5 rad/s and
+        0.6 deg at 3 rad/s; ``None``: no such term (with ``orientation_drift_deg=None`` too, each
+        accepted estimate is the orientation). It carries the orientation through a stretch of poor
+        fits that the raw chain accepts a few degrees off and drifts on (one 0.5 rad/s episode: 0.531 ->
+        0.017 m). Alone (without ``orientation_rate_uncertainty``) it lost seed 7001 at 0.5, 1.0, 2.5
+        and 3.0 rad/s (0.058-0.453 m): right after the spin is accepted its rate is still off, the
+        filter trusts the spin model over the estimates, and the spin filter, fed the steps between
+        filtered orientations, takes the drift as the rate (``docs/modules/tracking.md``).
+    :param orientation_rate_uncertainty: add the spin filter's own rate uncertainty to the
+        orientation filter's step noise (the predictor's ``orientation_rate_uncertainty``), so the filter
+        follows the estimates while the rate is still uncertain and trusts the spin model once it is
+        known; used only when the orientation is filtered. On by default with
+        ``orientation_drift_share=0.07``: chosen on the development seeds 300-304 (0.5 and 3.0 rad/s,
+        no worse), six episodes that either part alone lost (all within 0.031 m) and the seed set
+        9000-9004 (worst seed 0.030 m, 0.049 m without the filter); evaluated on other sets in
+        ``docs/modules/tracking.md``.
     :param estimate_std_deg: standard deviation (deg) given to an estimate that matched every point
         (fitness 1); one of fitness ``f`` gets ``estimate_std_deg / f**2``, so the few poor fits of a
         view the keyframes do not cover yet move the orientation little.
@@ -332,7 +339,8 @@ class TargetTracker:
         axis_keyframes: bool = True,
         axis_keyframes_after_deg: float = 90.0,
         orientation_drift_deg: float | None = None,
-        orientation_drift_share: float | None = None,
+        orientation_drift_share: float | None = 0.07,
+        orientation_rate_uncertainty: bool = True,
         estimate_std_deg: float = 0.5,
         center_on_axis: bool = False,
         center_information: bool = True,
@@ -420,6 +428,15 @@ class TargetTracker:
                     f"orientation_drift_share must be > 0 or None, got {orientation_drift_share!r}"
                 )
             predictor_kwargs.setdefault("orientation_noise_share", float(orientation_drift_share))
+        if not isinstance(orientation_rate_uncertainty, (bool, np.bool_)):
+            raise TypeError(
+                f"orientation_rate_uncertainty must be a bool, got {orientation_rate_uncertainty!r}"
+            )
+        filtered = any(
+            predictor_kwargs.get(k) is not None for k in ("orientation_noise", "orientation_noise_share")
+        )
+        if orientation_rate_uncertainty and filtered:
+            predictor_kwargs.setdefault("orientation_rate_uncertainty", True)
         self.predictor = TargetPredictor(self.dt, horizon_steps, method, **predictor_kwargs)
         self._targets0: np.ndarray | None = None
 
