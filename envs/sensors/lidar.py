@@ -153,6 +153,10 @@ class LidarConfig:
     :param ray_budget: the most rays per scan; with ``angular_resolution_deg`` set, the grid must fit in
         it (``None``: no limit).
     :param max_range: ray length (m): nothing farther is seen.
+    :param min_range: the sensor's blind zone (m): a surface nearer than this returns nothing (the ray
+        is lost, not passed through), as a real LiDAR cannot range what is directly in front of its
+        window. 0.1 m by default: the tracking satellite's antenna tip passes 3-5 cm from the sensor once
+        a turn, where an ideal sensor would spend most of its rays on one small face.
     :param range_noise_std: standard deviation (m) of the Gaussian noise on each measured range, along
         the ray.
     :param min_returns: a scan with fewer hits on the target is a :class:`ScanDropout`.
@@ -165,6 +169,7 @@ class LidarConfig:
     angular_resolution_deg: float | None = None
     ray_budget: int | None = 800
     max_range: float = 3.0
+    min_range: float = 0.1
     range_noise_std: float = 0.002
     min_returns: int = DEFAULT_MIN_RETURNS
 
@@ -202,6 +207,10 @@ class LidarConfig:
         if max_range <= 0:
             raise ValueError(f"max_range must be positive, got {max_range}")
         set_field(self, "max_range", max_range)
+        min_range = _finite_number(self.min_range, "min_range")
+        if not 0 <= min_range < max_range:
+            raise ValueError(f"min_range must be in [0, max_range={max_range}), got {min_range}")
+        set_field(self, "min_range", min_range)
         noise = _finite_number(self.range_noise_std, "range_noise_std")
         if noise < 0:
             raise ValueError(f"range_noise_std must be >= 0, got {noise}")
@@ -395,14 +404,16 @@ class LidarSensor:
         candidates = np.flatnonzero(self._may_hit(origin, directions, target_rotation, np.asarray(target)))
         ends = origin + self.config.max_range * directions[candidates]
         hits = cast_rays(np.broadcast_to(origin, ends.shape), ends, self._client, self._body)
-        indices = candidates[hits.hit]
-        ranges = hits.fraction[hits.hit] * self.config.max_range
+        # The blind zone: a hit nearer than min_range is lost, not replaced by what lies behind it.
+        seen = hits.hit & (hits.fraction * self.config.max_range >= self.config.min_range)
+        indices = candidates[seen]
+        ranges = hits.fraction[seen] * self.config.max_range
         if self.config.range_noise_std > 0:
             rng = np.random.default_rng() if rng is None else rng
             ranges = np.maximum(ranges + rng.normal(scale=self.config.range_noise_std, size=len(ranges)), 0.0)
         return LidarReturns(
             points=origin + ranges[:, None] * directions[indices],
-            normals=hits.normal[hits.hit],
+            normals=hits.normal[seen],
             ranges=ranges,
             ray_indices=indices,
             sensor_position=origin,

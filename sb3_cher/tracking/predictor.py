@@ -298,10 +298,17 @@ class TargetPredictor:
         filter's step noise (``sqrt(trace(P_omega) / 3) * dt``): large just after the consensus, when
         the rate is still off and a filter that trusts the spin model would take its drift for the rate,
         small once the rate is known. Only with ``orientation_noise`` or ``orientation_noise_share``.
+    :param gate_rate_sigmas: widen the gate by this many standard deviations of the orientation the
+        spin filter's rate uncertainty adds since the last fused estimate (``sqrt(trace(P_omega) / 3)``
+        times the time since then): right after a consensus or a re-lock on a few estimates the rate
+        may be off by a share of itself, and a fixed tight gate then rejects the good estimates that
+        would correct it. ``None`` (default): the gate is ``gate_deg`` alone.
     :param relock_max_deg: a re-lock (``relock_after``) may move the orientation at most this far (deg)
         from the coasted prediction, and the spin rate by at most half of it; ``None`` (default): any
         re-lock. A run of well-fitting registrations of a quarter-turn symmetric copy otherwise re-locks
-        onto the copy.
+        onto the copy. The limits apply once the lock is confirmed (``relock_after`` estimates accepted
+        through the gate since the consensus or the last re-lock): before that any re-lock is taken, so
+        a consensus that was wrong from the start can be left.
     """
 
     def __init__(
@@ -322,6 +329,7 @@ class TargetPredictor:
         orientation_noise: float | None = None,
         orientation_noise_share: float | None = None,
         orientation_rate_uncertainty: bool = False,
+        gate_rate_sigmas: float | None = None,
         relock_max_deg: float | None = None,
     ) -> None:
         if method not in PREDICTION_METHODS:
@@ -383,6 +391,11 @@ class TargetPredictor:
                 f"orientation_rate_uncertainty must be a bool, got {orientation_rate_uncertainty!r}"
             )
         self.orientation_rate_uncertainty = bool(orientation_rate_uncertainty)
+        if gate_rate_sigmas is not None and not (
+            validate_real(gate_rate_sigmas, "gate_rate_sigmas (or None)", "") >= 0
+        ):
+            raise ValueError(f"gate_rate_sigmas must be >= 0 or None, got {gate_rate_sigmas!r}")
+        self.gate_rate_sigmas = None if gate_rate_sigmas is None else float(gate_rate_sigmas)
         if relock_max_deg is not None and not (
             0 < validate_real(relock_max_deg, "relock_max_deg (or None)", " of deg") <= 180
         ):
@@ -435,6 +448,8 @@ class TargetPredictor:
         self._mode: str | None = None  # relative_to of this episode's estimates
         self._pending: list[_Measurement] = []  # held back until the consensus
         self._rejected_run: list[_Measurement] = []  # rejected in a row since the last acceptance
+        self._confirmations = 0  # estimates accepted through the gate since the last lock
+        self._last_fused_step = 0  # the step of the last fused estimate
         self._clear_filters()
 
     def _clear_filters(self) -> None:
@@ -524,7 +539,7 @@ class TargetPredictor:
         if not self.ready:
             return self._hold_back(measurement)
         deviation = _angle_deg(self._expected_rotation(), rot)
-        if self.gate_deg is not None and deviation > self.gate_deg:
+        if self.gate_deg is not None and deviation > self._gate():
             self._coast_filters()
             self.n_rejected += 1
             self._rejected_run.append(measurement)
@@ -534,6 +549,7 @@ class TargetPredictor:
             return UpdateOutcome("rejected", deviation, reason)
         self._fuse(measurement)
         self._rejected_run.clear()
+        self._confirmations += 1
         return UpdateOutcome("accepted", deviation)
 
     def coast(self) -> None:
@@ -552,6 +568,14 @@ class TargetPredictor:
         self.consecutive_coasts += 1
 
     # ------------------------------------------------------- gate and consensus
+    def _gate(self) -> float:
+        """The gate (deg) for this step's estimate: ``gate_deg``, widened by ``gate_rate_sigmas``."""
+        if self.gate_rate_sigmas is None:
+            return self.gate_deg
+        elapsed = (self._step - self._last_fused_step) * self.dt
+        sigma = float(np.sqrt(np.trace(self.spin_filter.covariance) / 3.0)) * elapsed
+        return self.gate_deg + float(np.degrees(self.gate_rate_sigmas * sigma))
+
     def _expected_rotation(self) -> np.ndarray:
         """What the next estimate should be: the absolute orientation or the step rotation."""
         step = self.spin_filter.rotation_over(self.dt)
@@ -633,6 +657,7 @@ class TargetPredictor:
             return False
         self._lock(*found)
         self._rejected_run = []
+        self._confirmations = 0
         self.n_relocks += 1
         return True
 
@@ -642,6 +667,13 @@ class TargetPredictor:
         """Whether a re-lock on ``omega`` from ``anchor`` stays within ``relock_max_deg`` of the coasted
         orientation now and within half of the spin rate (always, without ``relock_max_deg``)."""
         if self.relock_max_deg is None:
+            return True
+        if self._confirmations < self.relock_after:
+            # An unconfirmed lock (fewer than relock_after estimates through the gate since it): the
+            # limits protect an established track from a symmetric copy, not a consensus that was
+            # wrong from the start, e.g. the first estimates agreeing on almost no motion because the
+            # first view hardly constrains the rotation (measured: a 1 rad/s episode locked at
+            # 0.13 rad/s and refused every re-lock onto the true rate).
             return True
         rate = self.spin_filter.spin_rate
         if abs(float(np.linalg.norm(omega)) - rate) > 0.5 * rate:
@@ -687,6 +719,7 @@ class TargetPredictor:
     def _fuse(self, measurement: _Measurement) -> None:
         """Fuse one estimate that passed the gate (the pre-gate update of the paper's chain)."""
         rot = measurement.rotation
+        self._last_fused_step = measurement.step
         if measurement.center is not None:
             self._move_center(measurement.center)
         if self._mode == "reset":
