@@ -80,8 +80,10 @@ def test_satellite_scan_is_self_occluded(env):
 
 
 def test_ray_culling_loses_no_hit(env):
-    """The scan casts only the rays that meet a box; casting every ray gives the same hits."""
-    exact = LidarSensor(replace(env.sensor.config, range_noise_std=0.0), env.object.boxes, env.object_center)
+    """The scan casts only the rays that meet a box; casting every ray gives the same hits (no blind
+    zone here: the random poses bring faces nearer than it)."""
+    config = replace(env.sensor.config, range_noise_std=0.0, min_range=0.0)
+    exact = LidarSensor(config, env.object.boxes, env.object_center)
     rng = np.random.default_rng(5)
     origin, rotation = exact.world_pose(np.zeros(3), IDENTITY)
     directions = exact.ray_directions @ rotation.T
@@ -161,6 +163,26 @@ def test_dropout_when_the_target_is_out_of_view_or_range():
         _sensor(min_returns=len(returns.points) + 1).scan(np.zeros(3), IDENTITY, CUBE_CENTRE, np.eye(3))
 
 
+def test_a_surface_in_the_blind_zone_returns_nothing():
+    """A face nearer than ``min_range`` is lost (not seen through): the cube 0.05 m ahead of the sensor
+    gives no return with a 0.1 m blind zone, and its front face without one (the default)."""
+    near = np.array([0.55, 0.0, 0.0])  # the -x face 0.05 m from the sensor
+    assert LidarConfig().min_range == 0.0
+    assert (
+        len(_sensor(range_noise_std=0.0, min_range=0.1).cast(np.zeros(3), IDENTITY, near, np.eye(3)).points)
+        == 0
+    )
+    blind_free = _sensor(range_noise_std=0.0, min_range=0.0).cast(np.zeros(3), IDENTITY, near, np.eye(3))
+    assert len(blind_free.points) > 50
+    np.testing.assert_allclose(blind_free.points[:, 0], 0.05, atol=1e-6)
+    # Beyond the blind zone nothing changes.
+    far = [
+        _sensor(range_noise_std=0.0, min_range=m).cast(np.zeros(3), IDENTITY, CUBE_CENTRE, np.eye(3))
+        for m in (0.0, 0.1)
+    ]
+    np.testing.assert_array_equal(far[0].points, far[1].points)
+
+
 def test_sensor_moves_with_the_base():
     config = {"mount_position": (0.4, 0.1, 0.2), "range_noise_std": 0.0}
     sensor = LidarSensor(config, CUBE, aim_point=CUBE_CENTRE)
@@ -215,6 +237,9 @@ def test_cast_rays_checks_its_arrays():
         ({"min_returns": 10_000}, ValueError, "min_returns"),
         ({"range_noise_std": -0.001}, ValueError, "range_noise_std"),
         ({"max_range": float("inf")}, ValueError, "max_range"),
+        ({"min_range": -0.1}, ValueError, "min_range"),
+        ({"min_range": 3.0}, ValueError, "min_range"),
+        ({"min_range": float("nan")}, ValueError, "min_range"),
         ({"mount_position": (0.0, 0.0)}, ValueError, "mount_position"),
         ({"mount_orientation": (0.0, 0.0, 0.0, 0.0)}, ValueError, "mount_orientation"),
         ({"field_of_view": 90.0}, TypeError, "field_of_view"),

@@ -639,3 +639,52 @@ def test_orientation_rate_uncertainty_widens_the_filter_until_the_rate_is_known(
     assert not plain.orientation_rate_uncertainty
     with pytest.raises(TypeError, match="orientation_rate_uncertainty"):
         TargetPredictor(DT, orientation_rate_uncertainty="yes")
+
+
+def test_a_wrong_first_lock_is_left_before_it_is_confirmed():
+    """The first estimates of a view that hardly constrains the rotation agree on almost no motion: the
+    consensus locks on a slow rate and the tight gate rejects the true estimates after it. The re-lock
+    limits (``relock_max_deg``) protect a confirmed track; an unconfirmed lock re-locks onto the true
+    motion, a confirmed one does not (a quarter of the true rate is beyond the rate limit)."""
+    obj = _object(spin_rate=2.0)
+    errors = {}
+    for confirmed in (False, True):
+        predictor = TargetPredictor(
+            DT, method="spin", gate_deg=5.0, consensus=2, relock_after=4, relock_max_deg=30.0
+        )
+        predictor.reset(obj.target_positions(0.0), obj.center)
+        slow = 0.25
+        for k in range(1, 41):
+            truth = obj.relative_rotation(0.0, k * DT)
+            stuck = obj.relative_rotation(0.0, slow * k * DT)  # the consensus's wrong, slow motion
+            # Confirmed: the slow motion passes the gate for six more steps before the truth appears.
+            wrong = k <= (8 if confirmed else 2)
+            predictor.update(stuck if wrong else truth, relative_to="reset")
+        errors[confirmed] = np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T)))
+        if confirmed:
+            assert predictor.n_relocks == 0 and predictor.n_relocks_refused >= 1
+        else:
+            assert predictor.n_relocks >= 1
+    assert errors[False] < 1.0 < errors[True], errors
+
+
+def test_the_gate_widens_with_the_rate_uncertainty():
+    """``gate_rate_sigmas`` widens the gate by the orientation error the spin filter's rate uncertainty
+    adds since the last fused estimate: wide right after the consensus, ``gate_deg`` once the rate is
+    known; without it the gate is ``gate_deg`` at every step."""
+    obj = _object(spin_rate=2.0)
+    widened = TargetPredictor(DT, method="spin", gate_deg=5.0, consensus=2, gate_rate_sigmas=3.0)
+    fixed = TargetPredictor(DT, method="spin", gate_deg=5.0, consensus=2)
+    gates = {id(widened): [], id(fixed): []}
+    for predictor in (widened, fixed):
+        predictor.reset(obj.target_positions(0.0), obj.center)
+        for k in range(1, 101):
+            predictor.update(obj.relative_rotation(0.0, k * DT), relative_to="reset")
+            predictor._step += 1  # the gate the next estimate would meet
+            gates[id(predictor)].append(predictor._gate())
+            predictor._step -= 1
+    wide = np.array(gates[id(widened)])
+    assert wide[2] > 5.5 and wide[-1] < wide[2] and np.all(wide >= 5.0)
+    np.testing.assert_array_equal(gates[id(fixed)], 5.0)
+    with pytest.raises(ValueError, match="gate_rate_sigmas"):
+        TargetPredictor(DT, gate_rate_sigmas=-1.0)

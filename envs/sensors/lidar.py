@@ -155,8 +155,8 @@ class LidarConfig:
     :param max_range: ray length (m): nothing farther is seen.
     :param min_range: the sensor's blind zone (m): a surface nearer than this returns nothing (the ray
         is lost, not passed through), as a real LiDAR cannot range what is directly in front of its
-        window. 0.1 m by default: the tracking satellite's antenna tip passes 3-5 cm from the sensor once
-        a turn, where an ideal sensor would spend most of its rays on one small face.
+        window. 0 (default): an ideal sensor. The tracking satellite's antenna tip passes 3-5 cm from
+        the sensor once a turn; ``docs/envs/space_robot_tracking.md`` measures what 0.1 m changes.
     :param range_noise_std: standard deviation (m) of the Gaussian noise on each measured range, along
         the ray.
     :param min_returns: a scan with fewer hits on the target is a :class:`ScanDropout`.
@@ -169,7 +169,7 @@ class LidarConfig:
     angular_resolution_deg: float | None = None
     ray_budget: int | None = 800
     max_range: float = 3.0
-    min_range: float = 0.1
+    min_range: float = 0.0
     range_noise_std: float = 0.002
     min_returns: int = DEFAULT_MIN_RETURNS
 

@@ -306,9 +306,9 @@ class TargetPredictor:
     :param relock_max_deg: a re-lock (``relock_after``) may move the orientation at most this far (deg)
         from the coasted prediction, and the spin rate by at most half of it; ``None`` (default): any
         re-lock. A run of well-fitting registrations of a quarter-turn symmetric copy otherwise re-locks
-        onto the copy. The limits apply once the lock is confirmed (``relock_after`` estimates accepted
-        through the gate since the consensus or the last re-lock): before that any re-lock is taken, so
-        a consensus that was wrong from the start can be left.
+        onto the copy. The rate limit applies once the lock is confirmed (``relock_after`` estimates
+        accepted through the gate since the consensus or the last re-lock), so a consensus on a wrong
+        rate can be left before that.
     """
 
     def __init__(
@@ -668,15 +668,13 @@ class TargetPredictor:
         orientation now and within half of the spin rate (always, without ``relock_max_deg``)."""
         if self.relock_max_deg is None:
             return True
-        if self._confirmations < self.relock_after:
-            # An unconfirmed lock (fewer than relock_after estimates through the gate since it): the
-            # limits protect an established track from a symmetric copy, not a consensus that was
-            # wrong from the start, e.g. the first estimates agreeing on almost no motion because the
-            # first view hardly constrains the rotation (measured: a 1 rad/s episode locked at
-            # 0.13 rad/s and refused every re-lock onto the true rate).
-            return True
         rate = self.spin_filter.spin_rate
-        if abs(float(np.linalg.norm(omega)) - rate) > 0.5 * rate:
+        # An unconfirmed lock (fewer than relock_after estimates through the gate since it) may have
+        # the wrong rate: the first estimates of a view that hardly constrains the rotation agree on
+        # almost no motion (measured: a 1 rad/s episode locked at 0.13 rad/s and refused every re-lock
+        # onto the true rate). Its rate may change; its orientation stays limited (a symmetric copy).
+        confirmed = self._confirmations >= self.relock_after
+        if confirmed and abs(float(np.linalg.norm(omega)) - rate) > 0.5 * rate:
             self.n_relocks_refused += 1
             return False
         if anchor is None:  # step rotations: the orientation is not re-locked, only the rate
