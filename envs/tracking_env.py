@@ -48,13 +48,6 @@ TRACKING_RELOCK_AFTER = 4
 #: seed 4004 at 2.0 rad/s 0.403 m, seed 5000 at 2.5 rad/s 0.488 m); the re-locks it is there for, after
 #: one wrong estimate got through the 5 deg gate, move it a few degrees.
 TRACKING_RELOCK_MAX_DEG = 30.0
-#: Standard deviations of the spin filter's rate uncertainty by which the env's predictor widens its gate
-#: (``TargetPredictor(gate_rate_sigmas=)``): right after a consensus on a few estimates the rate may be
-#: off by a share of itself, and the 5 deg gate then rejects the good estimates that would correct it
-#: (measured on 2026-12-24: seed 10002 at 1.0 rad/s, whose first view hardly constrains the rotation,
-#: locked at 0.13 rad/s; with 3 sigmas 0.407 -> 0.080 m; development seeds 300-304 at every speed equal
-#: to the digit with and without it).
-TRACKING_GATE_RATE_SIGMAS = 3.0
 #: Agreeing first estimates the env's predictor waits for (``TargetPredictor(consensus=)``). At 3 rad/s
 #: the satellite turns 8.6 deg per step and registrations against the first scan degrade within a few
 #: steps (fit 0.91, 0.74, 0.59 at steps 1-3 of a development episode, seed 200, none of the
@@ -296,7 +289,6 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             "relock_after": TRACKING_RELOCK_AFTER,
             "relock_max_deg": TRACKING_RELOCK_MAX_DEG,
             "consensus": TRACKING_CONSENSUS,
-            "gate_rate_sigmas": TRACKING_GATE_RATE_SIGMAS,
             **dict(nested),
             **dict(predictor_kwargs or {}),
         }
