@@ -358,9 +358,8 @@ def test_the_orientation_filter_weights_poor_fits_down():
         "fixed": dict(
             orientation_drift_deg=0.1, orientation_drift_share=None, orientation_rate_uncertainty=False
         ),
-        "share": dict(
-            orientation_drift_share=0.07, orientation_rate_uncertainty=False
-        ),  # 0.4 deg a step at 2 rad/s
+        # 0.4 deg a step at 2 rad/s
+        "share": dict(orientation_drift_share=0.07, orientation_rate_uncertainty=False),
         "default": {},  # the share plus the spin filter's rate uncertainty (0.17 deg a step here)
     }
     for name, kwargs in settings.items():

@@ -302,7 +302,9 @@ class TargetPredictor:
         spin filter's rate uncertainty adds since the last fused estimate (``sqrt(trace(P_omega) / 3)``
         times the time since then): right after a consensus or a re-lock on a few estimates the rate
         may be off by a share of itself, and a fixed tight gate then rejects the good estimates that
-        would correct it. ``None`` (default): the gate is ``gate_deg`` alone.
+        would correct it. ``None`` (default): the gate is ``gate_deg`` alone. Not the tracking env's
+        default: with 3 it brought no miss within the goal without the LiDAR's blind zone and lost
+        seed 13001 at 0.5 and 2.0 rad/s (0.036 -> 0.058 m, 0.029 -> 0.158 m; ``docs/modules/tracking.md``).
     :param relock_max_deg: a re-lock (``relock_after``) may move the orientation at most this far (deg)
         from the coasted prediction, and the spin rate by at most half of it; ``None`` (default): any
         re-lock. A run of well-fitting registrations of a quarter-turn symmetric copy otherwise re-locks
