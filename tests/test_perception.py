@@ -287,7 +287,7 @@ def test_estimator_output_is_a_rotation_for_any_input_layout(small_network_estim
     # round-off (test_perception_kernels.py), which this untrained network's alignment iterations amplify
     # into a small rotation (measured 0.051 deg on 2026-12-24's CI machine; equal to 1e-5 on another CPU).
     # A pairing or layout error would be degrees off.
-    gap = np.degrees(np.arccos(np.clip((np.trace(batched[0].T @ rotation) - 1) / 2, -1, 1)))
+    gap = np.degrees(angular_distance(batched[0], rotation))
     assert gap < 0.2, gap
     # Translation and a common scale do not change the estimate (the estimator normalises).
     shifted = small_network_estimator.relative_rotation(
