@@ -222,6 +222,27 @@ def test_preprocess_scan_returns_fixed_count_with_oriented_normals():
         preprocess_scan(dense[:200], num_points=128, voxel_size=0.5)
 
 
+def test_voxel_thin_keeps_one_point_per_cube_so_a_dense_near_patch_no_longer_dominates():
+    """A patch the sensor sees from close by holds most of a raw scan; on a 1 cm grid it keeps about as
+    many points as its area earns, the sparse far surface keeps all of its own, normals stay unit."""
+    from sb3_cher.perception.preprocess import voxel_thin
+
+    rng = np.random.default_rng(0)
+    near = np.column_stack([rng.uniform(0, 0.02, (900, 2)), np.zeros(900)])  # 2 x 2 cm, 900 returns
+    far_grid = np.stack(np.meshgrid(np.arange(10) * 0.03, np.arange(10) * 0.03), -1).reshape(-1, 2)
+    far = np.column_stack([far_grid + 0.5, np.zeros(100)])  # 100 returns 3 cm apart: one per cube
+    cloud = np.vstack([near, far])
+    normals = np.tile([0.0, 0.6, 0.8], (len(cloud), 1)) + rng.normal(0, 0.05, (len(cloud), 3))
+    thinned = voxel_thin(np.hstack([cloud, normals]), 0.01)
+    near_kept = int(np.sum(thinned[:, 0] < 0.1))
+    assert 4 <= near_kept <= 9 and len(thinned) - near_kept == 100
+    np.testing.assert_allclose(np.linalg.norm(thinned[:, 3:], axis=1), 1.0, atol=1e-9)
+    assert voxel_thin(cloud, 0.01).shape[1] == 3
+    for bad in (0.0, -0.01, np.nan):
+        with pytest.raises(ValueError, match="voxel_size"):
+            voxel_thin(cloud, bad)
+
+
 # ---------------------------------------------------------------------------- ICP
 def _reference_farthest_points(points: np.ndarray, count: int) -> np.ndarray:
     """The textbook loop: start at point 0, then always the point farthest from those chosen."""

@@ -22,7 +22,17 @@ def _satellite(rate: float, seed: int = 0) -> SpinningObject:
     return SpinningObject.satellite(CENTER, AXIS, rate, target_axial_offset=0.675, initial_angle=angle)
 
 
-class _Flipping:
+class _AlteredTruth:
+    """Base of the altered ground truths below: scans are known by identity, so the copies the tracker
+    thins (``voxel_size``) are stamped through the inner estimator."""
+
+    inner: GroundTruthEstimator
+
+    def stamp_derived(self, derived: np.ndarray, source: np.ndarray) -> None:
+        self.inner.stamp_derived(derived, source)
+
+
+class _Flipping(_AlteredTruth):
     """The ground truth, flipped by half a turn for the scans of the given steps (1-based), as a nearly
     symmetric object makes an estimator do (every registration of such a scan is flipped, whichever
     reference scan the tracker registers it against)."""
@@ -106,7 +116,7 @@ def test_flipped_estimates_never_corrupt_the_episode(flipped):
     assert np.nanmax(errors[20:]) < 1e-3 and errors[-1] < 1e-4
 
 
-class _SlidingAgainstNewest:
+class _SlidingAgainstNewest(_AlteredTruth):
     """The ground truth, except that registrations against the newest keyframe slide 40 deg off for the
     scans of the given steps (as ICP does on a view dominated by one face)."""
 
@@ -255,7 +265,7 @@ def test_reacquisition_after_dropped_scans_asks_the_network(lidar):
     assert after < max(2 * before, 0.05), (before, after)  # the tracking error recovers
 
 
-class _Shortfall:
+class _Shortfall(_AlteredTruth):
     """The ground truth, every registration falling short of the true rotation by ``share`` of its
     angle (as ICP's bias on partial views does): a keyframe chain built from it drifts along a turn."""
 
@@ -332,7 +342,7 @@ def test_axis_keyframes_take_the_off_axis_drift_out_of_the_chain():
     assert np.mean(keyframe_errors[True]) < 0.7 * np.mean(keyframe_errors[False]), keyframe_errors
 
 
-class _PoorView:
+class _PoorView(_AlteredTruth):
     """The ground truth, except that for the scans of the given steps every registration matches few
     points (fitness 0.35) and is 3 deg off (inside the gate), as on a view the keyframes do not cover."""
 
@@ -468,3 +478,22 @@ def test_the_default_orientation_filter_widens_with_the_rate_uncertainty():
     assert fixed.predictor.orientation_rate_uncertainty
     with pytest.raises(TypeError, match="orientation_rate_uncertainty"):
         TargetTracker(truth, DT, orientation_rate_uncertainty="yes")
+
+
+def test_voxel_thinned_scans_keep_their_time_for_the_ground_truth_and_track_exactly():
+    """With ``voxel_size`` every scan is thinned on a voxel grid before anything else (the first keyframe
+    and the first centroid too); the ground-truth estimator still finds each thinned scan's time."""
+    obj = _satellite(2.0)
+    estimator = GroundTruthEstimator()
+    tracker = TargetTracker(estimator, DT, voxel_size=0.2)
+    errors, statuses = _track_truth(obj, tracker, estimator, 40)
+    assert 16 <= len(tracker._keyframes[0].cloud) < 128  # the 128-point scan was thinned
+    assert statuses[2] == "accepted" and tracker.failed_estimates == 0
+    assert np.max(errors[25:]) < 1e-3
+    # A grid coarse enough to leave fewer than ``min_points`` points makes the scan a dropout.
+    coarse = TargetTracker(estimator, DT, voxel_size=5.0)
+    with pytest.raises(ValueError, match="at least 16 points"):
+        coarse.reset(obj.sample_surface(0.0, 128), obj.target_positions(0.0))
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="voxel_size"):
+            TargetTracker(estimator, DT, voxel_size=bad)

@@ -165,6 +165,26 @@ def farthest_point_sample(cloud: np.ndarray, count: int) -> np.ndarray:
     return from_open3d(to_open3d(cloud).farthest_point_down_sample(count))
 
 
+def voxel_thin(cloud: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One point per occupied cube of side ``voxel_size`` (the mean of its points; open3d's
+    ``voxel_down_sample``; normals, if given, are averaged and renormalised).
+
+    A scanning sensor's returns per unit of surface fall with the square of the range, so a part of the
+    object close to the sensor can hold most of a scan; a registration then weighs that part most and
+    learns little about the rest (LiDAR odometry thins scans on a voxel grid first for this reason). On a
+    grid finer than the far surface's ray spacing only the near, over-sampled parts lose points.
+
+    :raises ValueError: if ``voxel_size`` is not a positive finite number.
+    """
+    if not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size!r}")
+    thinned = from_open3d(to_open3d(np.asarray(cloud)).voxel_down_sample(float(voxel_size)))
+    if thinned.shape[1] == 6:
+        norms = np.linalg.norm(thinned[:, 3:], axis=1, keepdims=True)
+        thinned[:, 3:] /= np.where(norms > 0, norms, 1.0)
+    return thinned
+
+
 def preprocess_scan(
     cloud: np.ndarray,
     num_points: int = 128,
@@ -195,11 +215,9 @@ def preprocess_scan(
     pcd = to_open3d(array)
     if remove_outliers:
         pcd, _ = pcd.remove_statistical_outlier(nb_neighbors=outlier_neighbors, std_ratio=outlier_std_ratio)
-    if voxel_size is not None:
-        if voxel_size <= 0:
-            raise ValueError(f"voxel_size must be positive, got {voxel_size}")
-        pcd = pcd.voxel_down_sample(voxel_size)
     points = np.asarray(pcd.points)
+    if voxel_size is not None:
+        points = voxel_thin(points, voxel_size)
     if len(points) < num_points:
         raise ValueError(
             f"only {len(points)} points remain after outlier removal / down-sampling; {num_points} are needed"
@@ -221,4 +239,5 @@ __all__ = [
     "to_open3d",
     "validate_cloud",
     "validate_pair",
+    "voxel_thin",
 ]

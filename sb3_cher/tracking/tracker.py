@@ -50,6 +50,7 @@ from sb3_cher.common.so3 import (
     validate_rotation,
     validate_vector,
 )
+from sb3_cher.perception.preprocess import voxel_thin
 from sb3_cher.tracking.center import TransformCenterEstimator
 from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
 
@@ -108,6 +109,12 @@ class GroundTruthEstimator:
         if len(self._times) > 4096:  # an episode is 200 scans; keep memory bounded on long runs
             for key in list(self._times)[:2048]:
                 del self._times[key]
+
+    def stamp_derived(self, derived: np.ndarray, source: np.ndarray) -> None:
+        """Give ``derived`` (a thinned copy of ``source``) ``source``'s time, if ``source`` was stamped."""
+        entry = self._times.get(id(source))
+        if entry is not None and entry[0] is source:
+            self.stamp(derived, entry[1])
 
     def _time_of(self, cloud: np.ndarray, name: str) -> float:
         entry = self._times.get(id(cloud))
@@ -198,7 +205,9 @@ class TargetTracker:
     See the module docstring for what each part does.
 
     :param estimator: any object with ``estimate(cloud_a, cloud_b, init=None, viewpoint=None)`` (see
-        the module docstring).
+        the module docstring). One that knows scans by identity (as :class:`GroundTruthEstimator` does)
+        also offers ``stamp_derived(derived, source)``, which the tracker calls for each scan it thins
+        (``voxel_size``).
     :param dt: control cycle (s): one :meth:`update` per step.
     :param horizon_steps: steps ahead the targets are predicted.
     :param method: the predictor's method, ``"spin"`` or ``"ekf"``.
@@ -313,6 +322,20 @@ class TargetTracker:
         unobservable axial part, held at the first scan's centroid, cannot leak into the part that
         matters). Off: worse on the development seeds (300-302, 2026-12-15: 0.5 rad/s worst seed
         0.020 -> 0.026 m, 3.0 rad/s 0.032 -> 0.035 m; ``docs/modules/tracking.md``).
+    :param voxel_size: thin every scan to one point per cube of this side (m) before anything else
+        (:func:`~sb3_cher.perception.preprocess.voxel_thin`), the first scan (keyframe and first
+        centroid) included; ``None``: use the scans as they come. A scanner's returns per unit of
+        surface grow as the range shrinks, so a part a few centimetres from the sensor (an antenna tip
+        at the start of some episodes held 67-89 % of the first scan's returns) outweighs the rest of
+        the object in every registration against that scan, and its rotation about the spin axis is
+        barely constrained. The default, 1 cm, is the tracking LiDAR's ray spacing at 0.3 m
+        (``TRACKING_LIDAR``: 2000 rays over 100 x 70 deg, 1.9 deg apart), so only surface nearer than
+        the object's usual range loses points. Chosen on the development seeds 300-304 (no worse: worst
+        seed per speed within 0.005 m of the unthinned scans, 0.026 against 0.036 m at worst) and the
+        episodes it was meant for (seeds 10001 at 3.0, 13001 at 1.0 and 2.5, 2003 at 0.5 rad/s: 0.99 /
+        0.059 / 0.80 / 0.38 m -> 0.027 / 0.020 / 0.024 / 0.012 m; seed 10002, whose first scan holds 89 %
+        of its returns within 0.1 m, still misses at 1.0 and 2.0-3.0 rad/s); sets 1000, 6000 and 7000 screened
+        with it (0 of 90 episodes over 0.05 m); evaluated on other sets in ``docs/modules/tracking.md``.
     """
 
     def __init__(
@@ -344,6 +367,7 @@ class TargetTracker:
         estimate_std_deg: float = 0.5,
         center_on_axis: bool = False,
         center_information: bool = True,
+        voxel_size: float | None = 0.01,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -405,6 +429,9 @@ class TargetTracker:
         if not isinstance(center_information, (bool, np.bool_)):
             raise TypeError(f"center_information must be a bool, got {center_information!r}")
         self.center_information = bool(center_information)
+        if voxel_size is not None and not (np.isfinite(voxel_size) and voxel_size > 0):
+            raise ValueError(f"voxel_size must be a positive number of metres or None, got {voxel_size!r}")
+        self.voxel_size = None if voxel_size is None else float(voxel_size)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -486,7 +513,20 @@ class TargetTracker:
             return None
         if not np.all(np.isfinite(cloud)):
             raise ValueError(f"{name} contains NaN or inf")
-        return scan
+        if self.voxel_size is not None:
+            thinned = voxel_thin(cloud, self.voxel_size)
+            if len(thinned) == len(cloud):  # no two points in one cube: nothing to thin
+                return cloud
+            if len(thinned) < self.min_points:
+                return None
+            # An estimator that looks scans up by identity (the ground truth) learns the copy's origin.
+            estimators = {id(e): e for e in (self.estimator, self.global_estimator, self.local_estimator)}
+            for estimator in estimators.values():
+                stamp_derived = getattr(estimator, "stamp_derived", None)
+                if callable(stamp_derived):
+                    stamp_derived(thinned, scan)
+            return thinned
+        return cloud
 
     # ----------------------------------------------------------------- queries
     @property
