@@ -10,6 +10,9 @@ Each control step a sensor's scan of a spinning object goes in, the predicted ta
 
 The tracker owns
 
+- the **scans' thinning**: every scan, the first included, is thinned on a ``voxel_size`` grid (1 cm)
+  before anything else, so a part that passes close to the sensor, where the returns per unit of
+  surface are many times those of the rest, does not outweigh the object in the registrations;
 - the **pose estimator** (any object with ``estimate(cloud_a, cloud_b, init=None, viewpoint=None)``
   returning ``rotation``, ``translation``, ``fitness``, ``source`` and ``network_calls``, such as
   :class:`sb3_cher.perception.PoseEstimator`; :class:`GroundTruthEstimator` is the simulator's truth
