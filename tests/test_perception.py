@@ -238,7 +238,7 @@ def test_voxel_thin_keeps_one_point_per_cube_so_a_dense_near_patch_no_longer_dom
     assert 4 <= near_kept <= 9 and len(thinned) - near_kept == 100
     np.testing.assert_allclose(np.linalg.norm(thinned[:, 3:], axis=1), 1.0, atol=1e-9)
     assert voxel_thin(cloud, 0.01).shape[1] == 3
-    for bad in (0.0, -0.01, np.nan):
+    for bad in (0.0, -0.01, np.nan, "0.01", True):
         with pytest.raises(ValueError, match="voxel_size"):
             voxel_thin(cloud, bad)
 

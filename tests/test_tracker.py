@@ -494,6 +494,6 @@ def test_voxel_thinned_scans_keep_their_time_for_the_ground_truth_and_track_exac
     coarse = TargetTracker(estimator, DT, voxel_size=5.0)
     with pytest.raises(ValueError, match="at least 16 points"):
         coarse.reset(obj.sample_surface(0.0, 128), obj.target_positions(0.0))
-    for bad in (0.0, -1.0, np.nan):
+    for bad in (0.0, -1.0, np.nan, "0.01", True):
         with pytest.raises(ValueError, match="voxel_size"):
             TargetTracker(estimator, DT, voxel_size=bad)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_cher.common.so3 import validate_real
 from sb3_cher.perception.kernels import (
     CLOUD_DEGENERATE,
     CLOUD_NOT_FINITE,
@@ -174,9 +175,9 @@ def voxel_thin(cloud: np.ndarray, voxel_size: float) -> np.ndarray:
     learns little about the rest (LiDAR odometry thins scans on a voxel grid first for this reason). On a
     grid finer than the far surface's ray spacing only the near, over-sampled parts lose points.
 
-    :raises ValueError: if ``voxel_size`` is not a positive finite number.
+    :raises ValueError: if ``voxel_size`` is not a positive finite number (a bool or a string neither).
     """
-    if not (np.isfinite(voxel_size) and voxel_size > 0):
+    if not validate_real(voxel_size, "voxel_size", " of m") > 0:
         raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size!r}")
     thinned = from_open3d(to_open3d(np.asarray(cloud)).voxel_down_sample(float(voxel_size)))
     if thinned.shape[1] == 6:

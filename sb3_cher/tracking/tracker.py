@@ -50,6 +50,7 @@ from sb3_cher.common.so3 import (
     log_map,
     nearest_rotation_about,
     validate_points,
+    validate_real,
     validate_rotation,
     validate_vector,
 )
@@ -432,7 +433,7 @@ class TargetTracker:
         if not isinstance(center_information, (bool, np.bool_)):
             raise TypeError(f"center_information must be a bool, got {center_information!r}")
         self.center_information = bool(center_information)
-        if voxel_size is not None and not (np.isfinite(voxel_size) and voxel_size > 0):
+        if voxel_size is not None and not validate_real(voxel_size, "voxel_size (or None)", " of m") > 0:
             raise ValueError(f"voxel_size must be a positive number of metres or None, got {voxel_size!r}")
         self.voxel_size = None if voxel_size is None else float(voxel_size)
         self.dt = float(dt)
