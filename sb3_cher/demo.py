@@ -38,6 +38,7 @@ import numpy as np
 
 from sb3_cher.common.figures import pyplot, save_figure
 from sb3_cher.tracking.runner import TRACKING_ACTION_SCALE, TRACKING_HORIZON
+from sb3_cher.tracking.tracker import DEFAULT_VOXEL_SIZE
 
 #: Sources of the rotation estimate offered by the demo (see ``SpaceRobotDualArmTracking-v0``).
 DEMO_ROTATION_SOURCES = ("icp", "estimator", "true")
@@ -127,7 +128,8 @@ def _chain_text(args: argparse.Namespace) -> str:
         "icp": "symmetric ICP alone (no learned model)",
         "true": "the simulator's true rotation (no perception)",
     }[args.rotation_source]
-    return f"{scan} registered by {estimator} against the tracker's keyframes"
+    thinning = f"thinned on a {DEFAULT_VOXEL_SIZE * 100:g} cm voxel grid and"
+    return f"{scan} {thinning} registered by {estimator} against the tracker's keyframes"
 
 
 def _estimates_line(counters: dict[str, int], steps: int) -> str:

@@ -60,6 +60,9 @@ from sb3_cher.tracking.predictor import PREDICTION_METHODS, TargetPredictor
 
 #: Fewer points than this in a scan count as a dropout (the sensor saw almost nothing).
 MIN_SCAN_POINTS = 16
+#: Side (m) of the voxel grid every scan is thinned on (``TargetTracker(voxel_size=)``; chosen in
+#: ``docs/modules/tracking.md``).
+DEFAULT_VOXEL_SIZE = 0.01
 
 StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
 
@@ -371,7 +374,7 @@ class TargetTracker:
         estimate_std_deg: float = 0.5,
         center_on_axis: bool = False,
         center_information: bool = True,
-        voxel_size: float | None = 0.01,
+        voxel_size: float | None = DEFAULT_VOXEL_SIZE,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
