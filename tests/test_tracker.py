@@ -497,3 +497,37 @@ def test_voxel_thinned_scans_keep_their_time_for_the_ground_truth_and_track_exac
     for bad in (0.0, -1.0, np.nan, "0.01", True):
         with pytest.raises(ValueError, match="voxel_size"):
             TargetTracker(estimator, DT, voxel_size=bad)
+
+
+class _TranslationSlip(_AlteredTruth):
+    """The ground truth, except that the scans of the given steps come back with the right rotation and
+    a translation 0.3 m off (as a registration of a view the keyframe hardly overlaps can)."""
+
+    def __init__(self, inner: GroundTruthEstimator, steps: set[int]) -> None:
+        self.inner, self.steps = inner, steps
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        if round(self.inner._time_of(cloud_b, "cloud_b") / DT) in self.steps:
+            return RegistrationEstimate(result.rotation, result.translation + np.array([0.0, 0.0, 0.3]))
+        return result
+
+
+def test_the_center_gate_keeps_a_slipped_translation_out_of_the_centre():
+    """One transform 0.3 m off after the centre has settled: without the gate the least-squares centre
+    follows it a long way off the axis; with ``center_gate`` it is kept out and the centre stays exact."""
+    obj = _satellite(2.5, seed=3)
+    off_axis = {}
+    for gate in (None, 0.1):
+        truth = GroundTruthEstimator()
+        tracker = TargetTracker(_TranslationSlip(truth, {12}), DT, center_gate=gate)
+        _track_truth(obj, tracker, truth, 13)
+        offset = tracker.center - obj.center
+        off_axis[gate] = np.linalg.norm(offset - (offset @ obj.axis) * obj.axis)
+        assert tracker.center_gated == (0 if gate is None else 1)
+    assert off_axis[None] > 0.02 and off_axis[0.1] < 1e-3, off_axis
+    for bad in (0.0, "0.1", True):
+        with pytest.raises(ValueError, match="center_gate"):
+            TargetTracker(GroundTruthEstimator(), DT, center_gate=bad)
+    with pytest.raises(ValueError, match="center_gate_after"):
+        TargetTracker(GroundTruthEstimator(), DT, center_gate_after=-1)

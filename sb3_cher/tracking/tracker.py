@@ -343,6 +343,16 @@ class TargetTracker:
         0.059 / 0.80 / 0.38 m -> 0.027 / 0.020 / 0.024 / 0.012 m; seed 10002, whose first scan holds 89 %
         of its returns within 0.1 m, still misses at 1.0 and 2.0-3.0 rad/s); sets 1000, 6000 and 7000 screened
         with it (0 of 90 episodes over 0.05 m); evaluated on other sets in ``docs/modules/tracking.md``.
+    :param center_gate: keep a transform out of the centre estimate when its residual against the
+        current centre, ``|t - (I - R) c|``, exceeds this (m), once the estimate holds
+        ``center_gate_after`` transforms (before that the first centroid, up to 0.15 m off the centre,
+        makes large residuals right). ``None`` (default): no gate. One registration whose rotation was
+        right and translation 0.16 m off (fit 0.63, just over ``keyframe_fitness``) moved the centre
+        from 2 to 161 mm off the axis (seed 4002 at 2.5 rad/s with the voxel grid: 0.112 m; with
+        ``center_gate=0.1``: 0.020 m); on the development seeds 300-304 (every speed) 0.1 m kept out
+        one transform in 30 episodes (seed 300 at 0.5 rad/s 0.024 -> 0.026 m, the rest equal).
+        An option until it has been run on the evaluation sets.
+    :param center_gate_after: transforms the centre estimate must hold before ``center_gate`` applies.
     """
 
     def __init__(
@@ -375,6 +385,8 @@ class TargetTracker:
         center_on_axis: bool = False,
         center_information: bool = True,
         voxel_size: float | None = DEFAULT_VOXEL_SIZE,
+        center_gate: float | None = None,
+        center_gate_after: int = 5,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -439,6 +451,16 @@ class TargetTracker:
         if voxel_size is not None and not validate_real(voxel_size, "voxel_size (or None)", " of m") > 0:
             raise ValueError(f"voxel_size must be a positive number of metres or None, got {voxel_size!r}")
         self.voxel_size = None if voxel_size is None else float(voxel_size)
+        if center_gate is not None and not validate_real(center_gate, "center_gate (or None)", " of m") > 0:
+            raise ValueError(f"center_gate must be a positive number of metres or None, got {center_gate!r}")
+        self.center_gate = None if center_gate is None else float(center_gate)
+        if (
+            isinstance(center_gate_after, bool)
+            or int(center_gate_after) != center_gate_after
+            or center_gate_after < 0
+        ):
+            raise ValueError(f"center_gate_after must be an integer >= 0, got {center_gate_after!r}")
+        self.center_gate_after = int(center_gate_after)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -506,6 +528,7 @@ class TargetTracker:
         self.failed_estimates = 0
         self.keyframes_added = 0
         self.loop_closures = 0
+        self.center_gated = 0  # transforms kept out of the centre estimate by ``center_gate``
         self._chain_turn = np.zeros(3)  # the summed steps between the chain's orientations
         self._last_chain_orientation: np.ndarray | None = None
 
@@ -658,7 +681,11 @@ class TargetTracker:
             self._last_keyframe = index
             if self._loop_candidate is not None:
                 self._measure_loop(self._loop_candidate)
-            if self.known_center is None and fitness >= self.keyframe_fitness:
+            if (
+                self.known_center is None
+                and fitness >= self.keyframe_fitness
+                and self._center_plausible(relative, translation, reference)
+            ):
                 # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
                 information = (
                     getattr(result, "translation_information", None) if self.center_information else None
@@ -840,6 +867,19 @@ class TargetTracker:
         axis = self.chain_axis()
         for key in self._keyframes:
             key.orientation = nearest_rotation_about(key.chain_orientation, axis)
+
+    def _center_plausible(self, rotation: np.ndarray, translation: np.ndarray, reference: _Keyframe) -> bool:
+        """Whether a transform may join the centre estimate: with ``center_gate`` set and at least
+        ``center_gate_after`` transforms in it, its residual ``|t - (I - R) c|`` against the current
+        centre ``c`` must be within ``center_gate`` (m)."""
+        if self.center_gate is None or self._center_estimator.num_transforms < self.center_gate_after:
+            return True
+        rotation, translation = self._center_measurement(reference, rotation, translation)
+        residual = translation - (np.eye(3) - rotation) @ self._center_estimator.center
+        if np.linalg.norm(residual) <= self.center_gate:
+            return True
+        self.center_gated += 1
+        return False
 
     def _center_measurement(
         self, reference: _Keyframe, rotation: np.ndarray, translation: np.ndarray
