@@ -529,5 +529,6 @@ def test_the_center_gate_keeps_a_slipped_translation_out_of_the_centre():
     for bad in (0.0, "0.1", True):
         with pytest.raises(ValueError, match="center_gate"):
             TargetTracker(GroundTruthEstimator(), DT, center_gate=bad)
-    with pytest.raises(ValueError, match="center_gate_after"):
-        TargetTracker(GroundTruthEstimator(), DT, center_gate_after=-1)
+    for bad in (-1, 2.5, "5", None):
+        with pytest.raises(ValueError, match="center_gate_after"):
+            TargetTracker(GroundTruthEstimator(), DT, center_gate_after=bad)

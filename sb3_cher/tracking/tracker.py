@@ -353,6 +353,7 @@ class TargetTracker:
         one transform in 30 episodes (seed 300 at 0.5 rad/s 0.024 -> 0.026 m, the rest equal).
         An option until it has been run on the evaluation sets.
     :param center_gate_after: transforms the centre estimate must hold before ``center_gate`` applies.
+        The transforms kept out are counted in :attr:`center_gated`.
     """
 
     def __init__(
@@ -456,7 +457,7 @@ class TargetTracker:
         self.center_gate = None if center_gate is None else float(center_gate)
         if (
             isinstance(center_gate_after, bool)
-            or int(center_gate_after) != center_gate_after
+            or not isinstance(center_gate_after, (int, np.integer))
             or center_gate_after < 0
         ):
             raise ValueError(f"center_gate_after must be an integer >= 0, got {center_gate_after!r}")
