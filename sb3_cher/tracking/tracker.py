@@ -63,6 +63,9 @@ MIN_SCAN_POINTS = 16
 #: Side (m) of the voxel grid every scan is thinned on (``TargetTracker(voxel_size=)``; chosen in
 #: ``docs/modules/tracking.md``).
 DEFAULT_VOXEL_SIZE = 0.01
+#: Largest residual (m) of a transform against the settled centre estimate (``TargetTracker(center_gate=)``;
+#: chosen in ``docs/modules/tracking.md``).
+DEFAULT_CENTER_GATE = 0.1
 
 StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
 
@@ -346,12 +349,13 @@ class TargetTracker:
     :param center_gate: keep a transform out of the centre estimate when its residual against the
         current centre, ``|t - (I - R) c|``, exceeds this (m), once the estimate holds
         ``center_gate_after`` transforms (before that the first centroid, up to 0.15 m off the centre,
-        makes large residuals right). ``None`` (default): no gate. One registration whose rotation was
-        right and translation 0.16 m off (fit 0.63, just over ``keyframe_fitness``) moved the centre
-        from 2 to 161 mm off the axis (seed 4002 at 2.5 rad/s with the voxel grid: 0.112 m; with
-        ``center_gate=0.1``: 0.020 m); on the development seeds 300-304 (every speed) 0.1 m kept out
-        one transform in 30 episodes (seed 300 at 0.5 rad/s 0.024 -> 0.026 m, the rest equal).
-        An option until it has been run on the evaluation sets.
+        makes large residuals right); ``None``: no gate. One registration whose rotation was right and
+        translation 0.16 m off (fit 0.63, just over ``keyframe_fitness``) moved the centre from 2 to
+        161 mm off the axis (seed 4002 at 2.5 rad/s with the voxel grid: 0.112 m; with the gate:
+        0.020 m). The default, 0.1 m, is about twice the largest residual of any transform on four
+        development episodes (57 mm, the first transforms included); on the development seeds 300-304
+        (every speed) it kept out one transform in 30 episodes (seed 300 at 0.5 rad/s 0.024 -> 0.026 m,
+        the other 29 equal to the digit). Evaluated on the seed sets in ``docs/modules/tracking.md``.
     :param center_gate_after: transforms the centre estimate must hold before ``center_gate`` applies.
         The transforms kept out are counted in :attr:`center_gated`.
     """
@@ -386,7 +390,7 @@ class TargetTracker:
         center_on_axis: bool = False,
         center_information: bool = True,
         voxel_size: float | None = DEFAULT_VOXEL_SIZE,
-        center_gate: float | None = None,
+        center_gate: float | None = DEFAULT_CENTER_GATE,
         center_gate_after: int = 5,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
