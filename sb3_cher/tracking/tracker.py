@@ -686,19 +686,15 @@ class TargetTracker:
             self._last_keyframe = index
             if self._loop_candidate is not None:
                 self._measure_loop(self._loop_candidate)
-            if (
-                self.known_center is None
-                and fitness >= self.keyframe_fitness
-                and self._center_plausible(relative, translation, reference)
-            ):
-                # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
-                information = (
-                    getattr(result, "translation_information", None) if self.center_information else None
-                )
-                self._center_estimator.add(
-                    *self._center_measurement(reference, relative, translation), information
-                )
-                self.predictor.update_center(self._center_estimator.center)
+            # Only well-fitting transforms: a poor fit's translation is as doubtful as its rotation.
+            if self.known_center is None and fitness >= self.keyframe_fitness:
+                measurement = self._center_measurement(reference, relative, translation)
+                if self._center_plausible(*measurement):
+                    information = (
+                        getattr(result, "translation_information", None) if self.center_information else None
+                    )
+                    self._center_estimator.add(*measurement, information)
+                    self.predictor.update_center(self._center_estimator.center)
             orientation = self.predictor.orientation
             nearest = min(_angle(k.orientation, orientation) for k in self._keyframes)
             # A keyframe passes its error on to every scan registered against it, turn after turn:
@@ -873,13 +869,12 @@ class TargetTracker:
         for key in self._keyframes:
             key.orientation = nearest_rotation_about(key.chain_orientation, axis)
 
-    def _center_plausible(self, rotation: np.ndarray, translation: np.ndarray, reference: _Keyframe) -> bool:
-        """Whether a transform may join the centre estimate: with ``center_gate`` set and at least
-        ``center_gate_after`` transforms in it, its residual ``|t - (I - R) c|`` against the current
-        centre ``c`` must be within ``center_gate`` (m)."""
+    def _center_plausible(self, rotation: np.ndarray, translation: np.ndarray) -> bool:
+        """Whether a transform (:meth:`_center_measurement`'s) may join the centre estimate: with
+        ``center_gate`` set and at least ``center_gate_after`` transforms in it, its residual
+        ``|t - (I - R) c|`` against the current centre ``c`` must be within ``center_gate`` (m)."""
         if self.center_gate is None or self._center_estimator.num_transforms < self.center_gate_after:
             return True
-        rotation, translation = self._center_measurement(reference, rotation, translation)
         residual = translation - (np.eye(3) - rotation) @ self._center_estimator.center
         if np.linalg.norm(residual) <= self.center_gate:
             return True
