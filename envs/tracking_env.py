@@ -376,7 +376,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
         self.tracker = self._make_tracker(estimator)
         first_scan = self._scan(0.0, allow_drop=False)
         self._stamp(first_scan, 0.0)
-        self.tracker.reset(first_scan, targets, 0.0)
+        self.tracker.reset(first_scan, targets, 0.0, viewpoint=self.sensor_position)
         self._last_step = None
         self._predicted = targets.reshape(6).copy()
         obs["desired_goal"] = self._predicted.astype(np.float32)

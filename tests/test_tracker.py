@@ -532,3 +532,74 @@ def test_the_center_gate_keeps_a_slipped_translation_out_of_the_centre():
     for bad in (-1, 2.5, "5", None):
         with pytest.raises(ValueError, match="center_gate_after"):
             TargetTracker(GroundTruthEstimator(), DT, center_gate_after=bad)
+
+
+def _patch_first_run(lidar, tracker, obj, steps, points=40):
+    """Like :func:`_lidar_run`, but the first scan keeps only its ``points`` returns nearest the sensor
+    (the part of the object just in front of it, as an antenna tip a few cm from the LiDAR is): per step
+    the orientation error (deg, NaN before the spin is accepted)."""
+    rng = np.random.default_rng(0)
+    viewpoint = lidar.world_pose(np.zeros(3), np.eye(3))[0]
+
+    def scan(t):
+        return lidar.cast(np.zeros(3), np.eye(3), obj.center, obj.orientation(t), rng).points
+
+    full = scan(0.0)
+    nearest = full[np.argsort(np.linalg.norm(full[:, :3] - viewpoint, axis=1))[:points]]
+    tracker.reset(nearest, obj.target_positions(0.0), 0.0, viewpoint=viewpoint)
+    errors = []
+    for k in range(1, steps + 1):
+        t = k * DT
+        tracker.update(scan(t), t, viewpoint=viewpoint)
+        error = np.nan
+        if tracker.ready:
+            error = np.degrees(np.linalg.norm(log_map(tracker.orientation @ obj.relative_rotation(0, t).T)))
+        errors.append(error)
+    return np.array(errors)
+
+
+def test_a_first_scan_that_pins_little_rotation_is_replaced_as_the_anchor(lidar):
+    """A first scan of 40 returns just in front of the sensor barely constrains the rotation: the next
+    full view, with many times its rotational information, becomes the anchor; its orientation since the
+    reset is carried back on the consensus rate, and the targets designated on the first scan are
+    tracked. Without it the first estimates never agree on a spin, or agree on a wrong one."""
+    from sb3_cher.perception.estimator import PoseEstimator
+
+    obj = _satellite(2.0, seed=1)
+    tracker = TargetTracker(PoseEstimator(method="symmetric_icp"), DT)
+    errors = _patch_first_run(lidar, tracker, obj, 40)
+    anchor = tracker._keyframes[0]
+    assert tracker.reanchors == 1 and anchor.time == pytest.approx(DT)
+    anchor_error = np.linalg.norm(log_map(anchor.orientation @ obj.relative_rotation(0.0, DT).T))
+    assert np.degrees(anchor_error) < 0.5
+    assert np.nanmax(errors[10:]) < 5.0, errors
+    target_error = np.linalg.norm(tracker.predictor.predict(0) - obj.target_positions(40 * DT), axis=1).sum()
+    assert target_error < 0.03
+
+    kept = TargetTracker(PoseEstimator(method="symmetric_icp"), DT, reanchor_ratio=None)
+    errors = _patch_first_run(lidar, kept, obj, 40)
+    assert kept.reanchors == 0
+    assert not (kept.ready and np.nanmax(errors[10:]) < 10.0), errors
+    with pytest.raises(ValueError, match="reanchor_ratio"):
+        TargetTracker(PoseEstimator(method="symmetric_icp"), DT, reanchor_ratio=1.0)
+
+
+def test_a_degenerate_first_scan_pins_nothing_and_the_next_view_becomes_the_anchor(lidar):
+    """A first scan on a line (the estimator refuses it as degenerate) counts as no rotational
+    information: the next scan becomes the anchor instead of every registration failing."""
+    from sb3_cher.perception.estimator import PoseEstimator
+
+    estimator = PoseEstimator(method="symmetric_icp")
+    line = CENTER + np.linspace(-0.2, 0.2, 30)[:, None] * np.array([1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="degenerate|collinear"):
+        estimator.rotation_information(line)
+    obj = _satellite(1.0, seed=2)
+    viewpoint = lidar.world_pose(np.zeros(3), np.eye(3))[0]
+    scan = lidar.cast(
+        np.zeros(3), np.eye(3), obj.center, obj.orientation(DT), np.random.default_rng(0)
+    ).points
+    assert np.trace(estimator.rotation_information(scan, viewpoint=viewpoint)) > 0
+    tracker = TargetTracker(estimator, DT)
+    tracker.reset(line, obj.target_positions(0.0), 0.0, viewpoint=viewpoint)
+    step = tracker.update(scan, DT, viewpoint=viewpoint)
+    assert tracker.reanchors == 1 and step.status == "coasted" and "re-anchored" in step.reason

@@ -421,6 +421,37 @@ def test_dropped_steps_before_the_consensus_keep_the_time_base():
     np.testing.assert_allclose(predictor.predict(0), obj.target_positions(4 * DT), atol=1e-6)
 
 
+def test_a_moved_reference_is_carried_back_to_the_reset_on_the_consensus_rate():
+    """Estimates relative to an unknown later orientation (``move_reference``): the consensus finds the
+    rate from them alone, the reference's orientation since the reset is carried back on it, and the
+    targets designated at the reset are predicted exactly."""
+    obj = _object(2.0)
+    predictor = TargetPredictor(DT, method="spin")
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    predictor.update(FLIP @ obj.relative_rotation(0.0, DT), relative_to="reset")  # held back
+    predictor.coast()
+    predictor.coast()  # step 3: the new reference
+    predictor.move_reference()
+    assert predictor.num_pending == 0 and predictor.n_rejected == 1  # the held-back estimate dropped
+    statuses = [
+        predictor.update(obj.relative_rotation(3 * DT, k * DT), relative_to="reset").status for k in (4, 5, 6)
+    ]
+    assert statuses == ["pending", "pending", "accepted"]
+    assert predictor.spin_rate == pytest.approx(2.0, rel=1e-6)
+    np.testing.assert_allclose(predictor.reference_orientation, obj.relative_rotation(0.0, 3 * DT), atol=1e-9)
+    np.testing.assert_allclose(predictor.predict(0), obj.target_positions(6 * DT), atol=1e-6)
+    # From the lock on, estimates are from the reset again.
+    outcome = predictor.update(obj.relative_rotation(0.0, 7 * DT), relative_to="reset")
+    assert outcome.status == "accepted" and outcome.deviation_deg < 1e-6
+    with pytest.raises(RuntimeError, match="before the spin is accepted"):
+        predictor.move_reference()
+    step_rotations = TargetPredictor(DT)
+    step_rotations.reset(obj.target_positions(0.0), obj.center)
+    step_rotations.update(obj.relative_rotation(0.0, DT))
+    with pytest.raises(RuntimeError, match="relative_to='reset'"):
+        step_rotations.move_reference()
+
+
 def test_bad_gate_and_consensus_settings_are_refused():
     with pytest.raises(ValueError, match="gate_deg"):
         TargetPredictor(DT, gate_deg=0.0)
@@ -571,6 +602,20 @@ def test_translation_information_is_along_the_normal_of_a_face():
     np.testing.assert_allclose(far, 0.0)  # no matches: no information
     with pytest.raises(ValueError, match="6"):
         translation_information(plate[:, :3], plate, np.eye(3), np.zeros(3))
+
+    # The rotation's counterpart: a plate does not constrain the turn about its normal, the corner's
+    # three faces constrain every axis, and one match gives both (registration_information).
+    from sb3_cher.perception.icp import registration_information, rotation_information
+
+    values, vectors = np.linalg.eigh(rotation_information(plate, plate, np.eye(3), np.zeros(3)))
+    assert abs(vectors[:, 0] @ np.array([0.0, 0.0, 1.0])) > 0.999
+    assert values[0] < 1e-6 * values[-1]
+    rotation_info = rotation_information(corner, moved, rot, np.full(3, 0.1))
+    values = np.linalg.eigvalsh(rotation_info)
+    assert values[0] > 0.05 * values[-1]
+    both = registration_information(corner, moved, rot, np.full(3, 0.1))
+    np.testing.assert_allclose(both[0], rotation_info)
+    np.testing.assert_allclose(both[1], translation_information(corner, moved, rot, np.full(3, 0.1)))
 
 
 def test_transform_center_estimator_weights_directions_by_information():

@@ -38,9 +38,10 @@ from sb3_cher.perception.icp import (
     batched_symmetric_icp,
     fpfh_ransac_register,
     icp_register,
+    registration_information,
+    rotation_information,
     symmetric_icp_pair,
     symmetric_icp_register,
-    translation_information,
 )
 from sb3_cher.perception.pointnet import InferenceRotationNet, PointNetConfig, RelativeRotationNet
 from sb3_cher.perception.preprocess import (
@@ -98,6 +99,10 @@ class PoseEstimate:
     :param translation_information: ``(3, 3)`` the final ICP fit's information about the translation
         (1/m^2 up to the residuals' variance, :func:`~sb3_cher.perception.icp.translation_information`),
         when :meth:`PoseEstimator.estimate` was asked for it; ``None`` otherwise.
+    :param rotation_information: ``(3, 3)`` the same fit's information about the rotation (1/rad^2 up
+        to the residuals' variance, lengths in units of the clouds' scale so that it does not depend on
+        the object's size; :func:`~sb3_cher.perception.icp.rotation_information`), with the translation
+        information; ``None`` otherwise.
     """
 
     rotation: np.ndarray
@@ -106,6 +111,7 @@ class PoseEstimate:
     source: str
     network_calls: int
     translation_information: np.ndarray | None = None
+    rotation_information: np.ndarray | None = None
 
 
 def pretrained_weights_path() -> Path:
@@ -606,9 +612,9 @@ class PoseEstimator:
             init_translation``, the clouds' coordinates). Without it ICP starts by aligning the
             centroids, which is wrong by the shift of the visible part between two partial views of a
             turning object; a tracker that knows the spin centre ``c`` passes ``c - init @ c``.
-        :param information: also return the final fit's information about the translation
-            (``translation_information``; the ICP methods ``"hybrid"`` and ``"symmetric_icp"`` only,
-            one more match of the clouds).
+        :param information: also return the final fit's information about the translation and the
+            rotation (``translation_information``, ``rotation_information``; the ICP methods
+            ``"hybrid"`` and ``"symmetric_icp"`` only, one more match of the clouds).
         :raises ValueError: on empty, too small, non-finite, degenerate or mismatched clouds or a bad
             ``init``.
         """
@@ -653,15 +659,16 @@ class PoseEstimator:
         else:
             result = fpfh_ransac_register(a, b, self.fpfh_config, self.icp_config)
             rotation, translation, fitness = result.rotation, result.translation, result.fitness
-        translation_info = None
+        translation_info = rotation_info = None
         if information and self.method in SYMMETRIC_ICP_METHODS:
             config = self.network_refinement_config if source == "network" else self.refinement_config
+            rotation_info, translation_info = registration_information(a, b, rotation, translation, config)
             # Normalised lengths are metres / scale: information in 1/m^2 is divided by scale^2.
-            translation_info = translation_information(a, b, rotation, translation, config) / scale**2
+            translation_info = translation_info / scale**2
         # Undo the normalisation: b = scale * b' + c_b and b' = R a' + t' with a' = (a - c_a) / scale.
         translation = centroid_b - rotation @ centroid_a + scale * np.asarray(translation, dtype=np.float64)
         return PoseEstimate(
-            np.asarray(rotation), translation, float(fitness), source, calls, translation_info
+            np.asarray(rotation), translation, float(fitness), source, calls, translation_info, rotation_info
         )
 
     def relative_rotation(
@@ -678,6 +685,21 @@ class PoseEstimator:
         if init is not None:
             return self.estimate(cloud_a, cloud_b, init=init).rotation
         return self._estimate([self._prepare(cloud_a, cloud_b)])[0]
+
+    def rotation_information(self, cloud: np.ndarray, viewpoint: np.ndarray | None = None) -> np.ndarray:
+        """How well a registration against this cloud can pin down a rotation: the information
+        ``(3, 3)`` of the cloud matched to itself about the rotation
+        (:func:`~sb3_cher.perception.icp.rotation_information` at the identity, with the refinement's
+        finest match distance and the same preparation as :meth:`estimate`). Its eigenvalues grow with
+        the points matched and their lever arms across the normals: a scan of an antenna tip a few cm
+        from the sensor, or of one plate seen face-on, has small ones.
+
+        :param cloud: ``(N, 3)`` or ``(N, 6)`` float array.
+        :param viewpoint: the sensor's position (3,), to orient estimated normals.
+        :raises ValueError: on an empty, too small, non-finite or degenerate cloud.
+        """
+        a, b, *_ = self._prepare_scaled(cloud, cloud, viewpoint)
+        return rotation_information(a, b, np.eye(3), np.zeros(3), self.refinement_config)
 
     def relative_rotations(
         self, clouds_a: Sequence[np.ndarray], clouds_b: Sequence[np.ndarray]

@@ -353,6 +353,38 @@ def symmetric_icp_pair(
     return RegistrationResult(rotation, translation, float(fitness), float(rmse))
 
 
+def _finest_system(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    config: SymmetricICPConfig | None,
+) -> np.ndarray:
+    """The ``(6, 6)`` Gauss-Newton system (rotation first) of a registration's result, for the matches
+    of the finest stage of ``config``."""
+    a, b = np.asarray(cloud_a), np.asarray(cloud_b)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
+        raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
+    config = config or SymmetricICPConfig()
+    finest = min(config.stages, key=lambda stage: stage[0])
+    return point_to_plane_system(
+        *_split_clouds(a, b),
+        np.ascontiguousarray(rotation, dtype=np.float64),
+        np.ascontiguousarray(translation, dtype=np.float64).reshape(3),
+        float(finest[0]),
+        float(finest[1]),
+    )
+
+
+def _schur_information(system: np.ndarray, keep: slice, marginalise: slice) -> np.ndarray:
+    """The information of ``system`` about the ``keep`` block with the ``marginalise`` block
+    marginalised out (its Schur complement), symmetrised."""
+    block = system[marginalise, marginalise]
+    block = block + 1e-9 * max(np.trace(block), 1e-12) * np.eye(block.shape[0])
+    info = system[keep, keep] - system[keep, marginalise] @ np.linalg.solve(block, system[marginalise, keep])
+    return (info + info.T) / 2.0
+
+
 def translation_information(
     cloud_a: np.ndarray,
     cloud_b: np.ndarray,
@@ -373,18 +405,43 @@ def translation_information(
     :param translation: ``(3,)`` its translation (normalised units).
     :return: symmetric ``(3, 3)``, in the clouds' (normalised) units; zero without matches.
     """
-    a, b = np.asarray(cloud_a), np.asarray(cloud_b)
-    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 6 or b.shape[1] != 6:
-        raise ValueError(f"need (N, 6) and (M, 6) clouds, got {a.shape} and {b.shape}")
-    config = config or SymmetricICPConfig()
-    finest = min(config.stages, key=lambda stage: stage[0])
-    system = point_to_plane_system(
-        *_split_clouds(a, b),
-        np.ascontiguousarray(rotation, dtype=np.float64),
-        np.ascontiguousarray(translation, dtype=np.float64).reshape(3),
-        float(finest[0]),
-        float(finest[1]),
+    system = _finest_system(cloud_a, cloud_b, rotation, translation, config)
+    return _schur_information(system, slice(3, 6), slice(0, 3))
+
+
+def rotation_information(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    config: SymmetricICPConfig | None = None,
+) -> np.ndarray:
+    """Information ``(3, 3)`` of a symmetric ICP registration about its rotation (rad), with the
+    translation marginalised out (the counterpart of :func:`translation_information`). A view that
+    matches few points, or only points on a line or a face seen about its normal (an antenna tip, a
+    plate face-on), barely constrains the rotation about some axis: its smallest eigenvalue is near 0.
+
+    :param cloud_a: ``(N, 6)`` normalised source cloud with unit normals (as registered).
+    :param cloud_b: ``(M, 6)`` normalised target cloud with unit normals.
+    :param rotation: ``(3, 3)`` the registration's rotation.
+    :param translation: ``(3,)`` its translation (normalised units).
+    :return: symmetric ``(3, 3)``, in 1/rad^2 up to the residuals' variance, with lengths in the clouds'
+        normalised units (so it does not depend on the object's size); zero without matches.
+    """
+    system = _finest_system(cloud_a, cloud_b, rotation, translation, config)
+    return _schur_information(system, slice(0, 3), slice(3, 6))
+
+
+def registration_information(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    config: SymmetricICPConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rotation_information` and :func:`translation_information` of one registration, from one
+    match of the clouds: ``(rotation information, translation information)``."""
+    system = _finest_system(cloud_a, cloud_b, rotation, translation, config)
+    return _schur_information(system, slice(0, 3), slice(3, 6)), _schur_information(
+        system, slice(3, 6), slice(0, 3)
     )
-    rotation_block = system[:3, :3] + 1e-9 * max(np.trace(system[:3, :3]), 1e-12) * np.eye(3)
-    info = system[3:, 3:] - system[3:, :3] @ np.linalg.solve(rotation_block, system[:3, 3:])
-    return (info + info.T) / 2.0

@@ -452,6 +452,10 @@ class TargetPredictor:
         self._rejected_run: list[_Measurement] = []  # rejected in a row since the last acceptance
         self._confirmations = 0  # estimates accepted through the gate since the last lock
         self._last_fused_step = 0  # the step of the last fused estimate
+        # With :meth:`move_reference`: the step whose unknown orientation the estimates are relative to
+        # until the first lock carries it back to the reset on the consensus rate (then ``None``).
+        self._reference_step: int | None = None
+        self._reference_orientation = np.eye(3)  # that step's orientation since the reset, once known
         self._clear_filters()
 
     def _clear_filters(self) -> None:
@@ -474,6 +478,36 @@ class TargetPredictor:
     def num_pending(self) -> int:
         """Estimates held back until the first ``consensus`` estimates agree."""
         return len(self._pending)
+
+    @property
+    def reference_orientation(self) -> np.ndarray:
+        """The orientation since :meth:`reset` of the step :meth:`move_reference` was called at (the
+        identity without it), once the spin is accepted."""
+        return self._reference_orientation.copy()
+
+    def move_reference(self) -> None:
+        """From now on, until the spin is accepted, absolute estimates (``relative_to="reset"``) are
+        rotations from the object's orientation *now*, which is not known: e.g. registrations against a
+        scan that pins the rotation better than the one the targets were designated on.
+
+        The estimates held back so far are dropped (counted as rejected). The consensus then finds the
+        spin from the later estimates alone, and carries this step's orientation back to the reset on
+        the consensus rate (``exp(omega * k * dt)`` after ``k`` steps: the object is assumed to spin at
+        a constant rate about a fixed axis, as the filters assume); :attr:`reference_orientation` gives
+        it, and from the lock on estimates are relative to the reset again (multiply a rotation from
+        the reference by it on the right).
+
+        :raises RuntimeError: before :meth:`reset`, once the spin is accepted, or in an episode of step
+            rotations (``relative_to="previous"``).
+        """
+        self._require_reset()
+        if self.ready:
+            raise RuntimeError("move_reference() is only for the estimates before the spin is accepted")
+        if self._mode == "previous":
+            raise RuntimeError("move_reference() needs absolute estimates (relative_to='reset')")
+        self.n_rejected += len(self._pending)
+        self._pending = []
+        self._reference_step = self._step
 
     # ----------------------------------------------------------------- updates
     def update(
@@ -629,7 +663,7 @@ class TargetPredictor:
             return [None]
         anchors: list[tuple[int, np.ndarray] | None] = []
         if self.n_updates == 0:
-            anchors.append((0, np.eye(3)))
+            anchors.append((self._reference_step or 0, np.eye(3)))
         if self.relock_after is not None and len(measurements) >= self.relock_after:
             anchors += [(m.step, m.rotation) for m in measurements]
         return anchors
@@ -694,6 +728,15 @@ class TargetPredictor:
         """Rebuild the filters on the agreeing estimates ``support``: from one step before the first
         of them (on the consensus motion ``omega`` from ``anchor``) to now, fusing ``support`` and
         coasting every other step."""
+        if self._reference_step is not None and anchor is not None:
+            # The estimates are rotations from the reference step: carried back to the reset on the
+            # consensus rate, every one of them (and the anchor) is a rotation from the reset.
+            carried = exp_map(omega * self._reference_step * self.dt)
+            self._reference_orientation = carried
+            self._reference_step = None
+            anchor = (anchor[0], anchor[1] @ carried)
+            for measurement in support:
+                measurement.rotation = measurement.rotation @ carried
         first = min(m.step for m in support)
         if anchor is None:
             # Step rotations: the orientation before the first supporter is the composed one (the

@@ -17,6 +17,10 @@ The tracker owns
   returning ``rotation``, ``translation``, ``fitness``, ``source`` and ``network_calls``, such as
   :class:`sb3_cher.perception.PoseEstimator`; :class:`GroundTruthEstimator` is the simulator's truth
   behind the same interface);
+- the **anchor**: the first keyframe, the first scan unless a scan before the spin is accepted pins
+  the rotation ``reanchor_ratio`` times better (its rotational information; a first view of an
+  antenna tip just in front of the sensor pins almost nothing), whose orientation since the reset is
+  then carried back on the consensus rate;
 - the **keyframes**: scans whose orientation since :meth:`TargetTracker.reset` is known. Each scan is
   registered against the keyframe whose orientation is nearest the predicted one (the same side of the
   object faced the sensor then), with ICP started from the predicted rotation; when the fit degrades
@@ -66,6 +70,9 @@ DEFAULT_VOXEL_SIZE = 0.01
 #: Largest residual (m) of a transform against the settled centre estimate (``TargetTracker(center_gate=)``;
 #: chosen in ``docs/modules/tracking.md``).
 DEFAULT_CENTER_GATE = 0.1
+#: How many times the anchor's rotational information a scan before the spin is accepted must hold
+#: to replace it (``TargetTracker(reanchor_ratio=)``; chosen in ``docs/modules/tracking.md``).
+DEFAULT_REANCHOR_RATIO = 4.0
 
 StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
 
@@ -358,6 +365,17 @@ class TargetTracker:
         the other 29 equal to the digit). Evaluated on the seed sets in ``docs/modules/tracking.md``.
     :param center_gate_after: transforms the centre estimate must hold before ``center_gate`` applies.
         The transforms kept out are counted in :attr:`center_gated`.
+    :param reanchor_ratio: before the spin is accepted, a scan whose rotational information (the trace
+        of the estimator's ``rotation_information(scan)``, the scan matched to itself) is at least this
+        many times the anchor's replaces it as the first keyframe, the *anchor* (the estimates held back
+        so far are dropped, the centre estimate restarts from the new scan's centroid, and the anchor's
+        orientation since the reset is carried back on the consensus rate:
+        :meth:`~sb3_cher.tracking.TargetPredictor.move_reference`). A first scan that is mostly an
+        antenna tip a few centimetres from the sensor pins the rotation about the tip's axis barely at
+        all: every registration against it underestimates the turn, and the first estimates agree on a
+        wrong rate (measured on one episode at 2 rad/s: a consensus at 1.16 rad/s and a 180 deg
+        orientation error). ``None``, or an estimator without ``rotation_information``: the first scan
+        stays the anchor. Replacements are counted in :attr:`reanchors`.
     """
 
     def __init__(
@@ -392,6 +410,7 @@ class TargetTracker:
         voxel_size: float | None = DEFAULT_VOXEL_SIZE,
         center_gate: float | None = DEFAULT_CENTER_GATE,
         center_gate_after: int = 5,
+        reanchor_ratio: float | None = DEFAULT_REANCHOR_RATIO,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -466,6 +485,9 @@ class TargetTracker:
         ):
             raise ValueError(f"center_gate_after must be an integer >= 0, got {center_gate_after!r}")
         self.center_gate_after = int(center_gate_after)
+        if reanchor_ratio is not None and not validate_real(reanchor_ratio, "reanchor_ratio (or None)") > 1:
+            raise ValueError(f"reanchor_ratio must be a number > 1 or None, got {reanchor_ratio!r}")
+        self.reanchor_ratio = None if reanchor_ratio is None else float(reanchor_ratio)
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -502,11 +524,18 @@ class TargetTracker:
         self._targets0: np.ndarray | None = None
 
     # ------------------------------------------------------------------ set-up
-    def reset(self, scan: np.ndarray, target_points: np.ndarray, t: float = 0.0) -> None:
+    def reset(
+        self,
+        scan: np.ndarray,
+        target_points: np.ndarray,
+        t: float = 0.0,
+        viewpoint: np.ndarray | None = None,
+    ) -> None:
         """Start tracking: the first scan (the first keyframe) and the target points designated on it.
 
         :param scan: (N, 3) or (N, 6) cloud of the object at time ``t`` (world frame).
         :param target_points: (k, 3) target points at time ``t`` (world frame).
+        :param viewpoint: (3,) sensor position, passed to the estimator (orients estimated normals).
         :raises ValueError: if the scan has fewer than ``min_points`` points or bad shapes.
         """
         scan = self._check_scan(scan, "scan")
@@ -514,11 +543,11 @@ class TargetTracker:
             raise ValueError(f"the first scan needs at least {self.min_points} points to start tracking")
         self._targets0 = validate_points(target_points, "target_points").copy()
         self._time = float(t)
-        centroid = scan[:, :3].mean(axis=0)
-        self._center_estimator = TransformCenterEstimator(centroid)
+        self._center_estimator = TransformCenterEstimator(scan[:, :3].mean(axis=0))
         self.predictor.reset(self._targets0, self.center)
-        self._keyframes = [_Keyframe(scan, np.eye(3), anchored=True, time=self._time)]
-        self._last_keyframe = 0
+        self.reanchors = 0  # first keyframes replaced by a scan that pins the rotation better
+        self._reference_step = 0  # the predictor's step of the anchor's scan
+        self._set_anchor(scan, self._rotation_information(scan, viewpoint))
         self._keyframe_sequence = 0
         self._loop_candidate: _LoopCandidate | None = None
         self._loop_drifts: list[tuple[_Keyframe, np.ndarray]] = []
@@ -536,6 +565,45 @@ class TargetTracker:
         self.center_gated = 0  # transforms kept out of the centre estimate by ``center_gate``
         self._chain_turn = np.zeros(3)  # the summed steps between the chain's orientations
         self._last_chain_orientation: np.ndarray | None = None
+
+    def _set_anchor(self, scan: np.ndarray, information: float | None) -> None:
+        """Make ``scan`` (taken now) the only keyframe, the anchor of the chain."""
+        self._keyframes = [_Keyframe(scan, np.eye(3), anchored=True, time=self._time)]
+        self._anchor_information = information
+        self._last_keyframe = 0
+        self._provisional = None
+
+    def _rotation_information(self, scan: np.ndarray, viewpoint: np.ndarray | None) -> float | None:
+        """The trace of the estimator's ``rotation_information(scan)``, 0 for a scan it refuses as
+        degenerate (``None`` if it has none, or without ``reanchor_ratio``)."""
+        information = getattr(self.estimator, "rotation_information", None)
+        if self.reanchor_ratio is None or not callable(information):
+            return None
+        try:
+            return float(np.trace(information(scan, viewpoint=viewpoint)))
+        except ValueError:  # a degenerate scan (collinear, coplanar) pins no rotation
+            return 0.0
+
+    def _reanchor(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> TrackerStep | None:
+        """Before the spin is accepted: make ``cloud`` the anchor if it pins the rotation
+        ``reanchor_ratio`` times better than the anchor (the step then coasts), else ``None``."""
+        if self.predictor.ready or self._anchor_information is None:
+            return None
+        information = self._rotation_information(cloud, viewpoint)
+        if information is None or not information > self.reanchor_ratio * self._anchor_information:
+            return None
+        self.predictor.coast()
+        self.predictor.move_reference()
+        self._reference_step = self.predictor.steps
+        # The first centroid is where the centre estimate starts (its axial part stays there): the
+        # better view's is the better guess.
+        self._center_estimator = TransformCenterEstimator(cloud[:, :3].mean(axis=0))
+        self.predictor.update_center(self._center_estimator.center)
+        previous = self._anchor_information
+        self._set_anchor(cloud, information)
+        self.reanchors += 1
+        reason = f"re-anchored: rotational information {information:.0f} against the anchor's {previous:.0f}"
+        return self._step("coasted", reason, "", float("nan"), 0, 0)
 
     def _check_scan(self, scan: np.ndarray | None, name: str) -> np.ndarray | None:
         """The scan as a float array, or ``None`` for a dropout (too few points)."""
@@ -640,6 +708,9 @@ class TargetTracker:
             count = 0 if scan is None else len(scan)
             return self._coast(f"dropout: the scan has {count} points, fewer than {self.min_points}")
 
+        reanchored = self._reanchor(cloud, viewpoint)
+        if reanchored is not None:
+            return reanchored
         calls_before = self.network_calls
         self._loop_candidate = None
         if self.axis_keyframes:
@@ -671,6 +742,13 @@ class TargetTracker:
             rotation_std=self.estimate_std / max(fitness, 0.05) ** 2,
         )
         self._provisional = (self.predictor.steps, orientation) if outcome.status == "pending" else None
+        if self._reference_step and self.predictor.ready:
+            # The anchor's orientation since the reset, now known on the consensus rate: from here on
+            # the chain is relative to the reset, as the predictor is.
+            anchor = self._keyframes[0]
+            anchor.orientation = self.predictor.reference_orientation
+            anchor.chain_orientation = anchor.orientation.copy()
+            self._reference_step = 0
         gated = outcome.status == "rejected" and outcome.resolved == (0, 0)
         self.rejected += outcome.resolved[1] + int(gated)  # the consensus's rejections, or the gate's
         if outcome.status == "accepted":
@@ -904,14 +982,14 @@ class TargetTracker:
         return None if norm == 0 else self._chain_turn / norm
 
     def _provisional_guess(self) -> np.ndarray | None:
-        """The rotation since the reset that the last held-back estimate implies for this step."""
+        """The rotation since the anchor that the last held-back estimate implies for this step."""
         if self._provisional is None:
             return None
-        step, rotation = self._provisional
-        rate = log_map(rotation) / step  # per step
+        step, rotation = self._provisional  # the rotation since the anchor's step
+        rate = log_map(rotation) / (step - self._reference_step)  # per step
         if np.linalg.norm(rate) > self.predictor.max_step:
             return None
-        return exp_map(rate * (self.predictor.steps + 1))
+        return exp_map(rate * (self.predictor.steps + 1 - self._reference_step))
 
     def _register(
         self, estimator: Any, reference: _Keyframe, cloud: np.ndarray, init: np.ndarray | None, viewpoint
