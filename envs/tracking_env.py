@@ -133,7 +133,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     ``scan_points`` (points in the last scan); what the tracker did this step (``estimate_status``,
     ``estimate_source``, ``estimate_fitness``) and its counts since the reset (``network_calls``,
     ``icp_estimates``, ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``,
-    ``loop_closures``).
+    ``loop_closures``, ``reanchors``: first scans replaced as the anchor).
 
     ## Starting State
 
@@ -525,6 +525,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             "dropouts": counters["dropouts"],
             "keyframes": counters["keyframes"],
             "loop_closures": counters["loop_closures"],
+            "reanchors": counters["reanchors"],
             "time": t,
             "true_targets": self.object.target_positions(t).reshape(6),
             "predicted_targets": self._predicted.copy(),

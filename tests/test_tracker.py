@@ -569,7 +569,7 @@ def test_a_first_scan_that_pins_little_rotation_is_replaced_as_the_anchor(lidar)
     tracker = TargetTracker(PoseEstimator(method="symmetric_icp"), DT)
     errors = _patch_first_run(lidar, tracker, obj, 40)
     anchor = tracker._keyframes[0]
-    assert tracker.reanchors == 1 and anchor.time == pytest.approx(DT)
+    assert tracker.reanchors == 1 == tracker.counters()["reanchors"] and anchor.time == pytest.approx(DT)
     anchor_error = np.linalg.norm(log_map(anchor.orientation @ obj.relative_rotation(0.0, DT).T))
     assert np.degrees(anchor_error) < 0.5
     assert np.nanmax(errors[10:]) < 5.0, errors

@@ -61,6 +61,7 @@ TRACKER_COUNTERS = (
     "dropouts",
     "keyframes",
     "loop_closures",
+    "reanchors",
 )
 ENV_ID = "SpaceRobotDualArmTracking-v0"
 
@@ -93,7 +94,8 @@ class EpisodeTrace:
     frames: list[np.ndarray] = field(default_factory=list)
     frame_steps: list[int] = field(default_factory=list)
     #: The tracker's counts at the end of the episode (``network_calls``, ``icp_estimates``,
-    #: ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``, ``loop_closures``).
+    #: ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``, ``loop_closures``,
+    #: ``reanchors``).
     counters: dict[str, int] = field(default_factory=dict)
 
     @property

@@ -660,7 +660,8 @@ class TargetTracker:
         return self.predictor.predict() if self.predictor.ready else self._targets0.copy()
 
     def counters(self) -> dict[str, int]:
-        """The episode's counts: estimates by source, network calls, rejections, dropouts, keyframes."""
+        """The episode's counts: estimates by source, network calls, rejections, dropouts, keyframes, loop
+        closures and moves of the anchor (``reanchor_ratio``)."""
         return {
             "network_calls": self.network_calls,
             "registrations": self.registrations,
@@ -672,6 +673,7 @@ class TargetTracker:
             "failed_estimates": self.failed_estimates,
             "keyframes": len(self._keyframes),
             "loop_closures": self.loop_closures,
+            "reanchors": self.reanchors,
         }
 
     # ----------------------------------------------------------------- updates
