@@ -133,7 +133,8 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
     ``scan_points`` (points in the last scan); what the tracker did this step (``estimate_status``,
     ``estimate_source``, ``estimate_fitness``) and its counts since the reset (``network_calls``,
     ``icp_estimates``, ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``,
-    ``loop_closures``, ``reanchors``: first scans replaced as the anchor).
+    ``loop_closures``, ``reanchors``: first scans replaced as the anchor, ``keyframes_refused``: by the
+    ``keyframe_model_deg`` check).
 
     ## Starting State
 
@@ -526,6 +527,7 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             "keyframes": counters["keyframes"],
             "loop_closures": counters["loop_closures"],
             "reanchors": counters["reanchors"],
+            "keyframes_refused": counters["keyframes_refused"],
             "time": t,
             "true_targets": self.object.target_positions(t).reshape(6),
             "predicted_targets": self._predicted.copy(),

@@ -603,3 +603,44 @@ def test_a_degenerate_first_scan_pins_nothing_and_the_next_view_becomes_the_anch
     tracker.reset(line, obj.target_positions(0.0), 0.0, viewpoint=viewpoint)
     step = tracker.update(scan, DT, viewpoint=viewpoint)
     assert tracker.reanchors == 1 and step.status == "coasted" and "re-anchored" in step.reason
+
+
+class _Slide(_AlteredTruth):
+    """The ground truth, except that for the scans of the given steps every registration slides 1.5 deg
+    further a step about an axis across the spin (fit 0.9, inside the gate), as ICP does on a view
+    that hardly constrains one direction."""
+
+    def __init__(self, inner: GroundTruthEstimator, steps: range) -> None:
+        self.inner, self.steps = inner, steps
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None):
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        step = round(self.inner._time_of(cloud_b, "cloud_b") / DT)
+        if step in self.steps:
+            angle = np.deg2rad(1.5 * (1 + step - self.steps.start))
+            off = Rotation.from_rotvec(angle * np.array([1.0, 0.0, 0.0])).as_matrix()
+            return RegistrationEstimate(off @ result.rotation, result.translation, fitness=0.9)
+        return result
+
+
+def test_a_keyframe_off_the_spin_model_is_refused():
+    """A run of registrations that slide away from the truth: the orientation filter follows them, and
+    without the check the keyframe made meanwhile keeps the slid state after the run; with
+    ``keyframe_model_deg`` it is refused (counted), and the chain is back on the truth after the run."""
+    obj = _satellite(2.0, seed=5)
+    after = {}
+    for name, kwargs in {"off": {}, "on": dict(keyframe_model_deg=2.0)}.items():
+        truth = GroundTruthEstimator()
+        tracker = TargetTracker(_Slide(truth, range(40, 46)), DT, **kwargs)
+        errors = _orientation_errors(obj, tracker, truth, 80)
+        after[name] = errors[55:]
+        if name == "on":
+            assert (
+                tracker.keyframes_refused >= 1
+                and tracker.counters()["keyframes_refused"] == tracker.keyframes_refused
+            )
+    assert np.max(after["off"]) > 2.0, after
+    # Measured: 2.4 deg off after the run without the check, 0.77 deg with it.
+    assert np.max(after["on"]) < 0.5 * np.max(after["off"]), after
+    with pytest.raises(ValueError, match="keyframe_model_deg"):
+        TargetTracker(truth, DT, keyframe_model_deg=0.0)

@@ -62,6 +62,7 @@ TRACKER_COUNTERS = (
     "keyframes",
     "loop_closures",
     "reanchors",
+    "keyframes_refused",
 )
 ENV_ID = "SpaceRobotDualArmTracking-v0"
 
@@ -95,7 +96,7 @@ class EpisodeTrace:
     frame_steps: list[int] = field(default_factory=list)
     #: The tracker's counts at the end of the episode (``network_calls``, ``icp_estimates``,
     #: ``network_estimates``, ``rejected_estimates``, ``dropouts``, ``keyframes``, ``loop_closures``,
-    #: ``reanchors``).
+    #: ``reanchors``, ``keyframes_refused``).
     counters: dict[str, int] = field(default_factory=dict)
 
     @property

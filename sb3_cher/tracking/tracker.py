@@ -376,6 +376,19 @@ class TargetTracker:
         wrong rate (measured on one episode at 2 rad/s: a consensus at 1.16 rad/s and a 180 deg
         orientation error). ``None``, or an estimator without ``rotation_information``: the first scan
         stays the anchor. Replacements are counted in :attr:`reanchors`.
+    :param keyframe_model_deg: an accepted scan may become a keyframe only within this (deg) of the
+        orientation the spin model gives it from the keyframe it was registered against (that
+        keyframe's orientation carried to now on the spin filter's motion); ``None``: no such check.
+        ``keyframe_deviation_deg`` compares the estimate with the filter's prediction, which follows a
+        run of registrations that slide on a view poorly constrained about the spin axis (one degree
+        a step), so the next keyframe can take the slid state and pass it on to every later keyframe
+        (measured on one fresh episode at 1.5 rad/s: 5.5 deg; 0.055 m, 0.026 m with the check at
+        2 deg). Off by default: on the development seeds 300-304 it never refuses a keyframe (every
+        episode equal to the digit), and it is not yet evaluated on the seed sets
+        (``docs/modules/tracking.md``). Refusals are counted in :attr:`keyframes_refused`.
+    :param keyframe_model_span_deg: the check applies only to a reference keyframe less than this (deg)
+        of turn back: over longer spans the spin filter's axis error moves the model by up to twice
+        its own size (measured: with no limit, one 3 rad/s episode 0.061 -> 0.069 m).
     """
 
     def __init__(
@@ -411,6 +424,8 @@ class TargetTracker:
         center_gate: float | None = DEFAULT_CENTER_GATE,
         center_gate_after: int = 5,
         reanchor_ratio: float | None = DEFAULT_REANCHOR_RATIO,
+        keyframe_model_deg: float | None = None,
+        keyframe_model_span_deg: float = 360.0,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -488,6 +503,12 @@ class TargetTracker:
         if reanchor_ratio is not None and not validate_real(reanchor_ratio, "reanchor_ratio (or None)") > 1:
             raise ValueError(f"reanchor_ratio must be a number > 1 or None, got {reanchor_ratio!r}")
         self.reanchor_ratio = None if reanchor_ratio is None else float(reanchor_ratio)
+        if keyframe_model_deg is not None and not validate_real(keyframe_model_deg, "keyframe_model_deg") > 0:
+            raise ValueError(f"keyframe_model_deg must be > 0 or None, got {keyframe_model_deg!r}")
+        self.keyframe_model_deg = None if keyframe_model_deg is None else float(keyframe_model_deg)
+        if not validate_real(keyframe_model_span_deg, "keyframe_model_span_deg") > 0:
+            raise ValueError(f"keyframe_model_span_deg must be > 0, got {keyframe_model_span_deg!r}")
+        self.keyframe_model_span = np.deg2rad(float(keyframe_model_span_deg))
         self.dt = float(dt)
         self.known_center = None if center is None else validate_vector(center, "center").copy()
         self.min_points = int(min_points)
@@ -563,6 +584,7 @@ class TargetTracker:
         self.keyframes_added = 0
         self.loop_closures = 0
         self.center_gated = 0  # transforms kept out of the centre estimate by ``center_gate``
+        self.keyframes_refused = 0  # keyframes refused by ``keyframe_model_deg``
         self._chain_turn = np.zeros(3)  # the summed steps between the chain's orientations
         self._last_chain_orientation: np.ndarray | None = None
 
@@ -674,6 +696,7 @@ class TargetTracker:
             "keyframes": len(self._keyframes),
             "loop_closures": self.loop_closures,
             "reanchors": self.reanchors,
+            "keyframes_refused": self.keyframes_refused,
         }
 
     # ----------------------------------------------------------------- updates
@@ -781,7 +804,8 @@ class TargetTracker:
             # only estimates close to the prediction become keyframes.
             trusted = not outcome.deviation_deg > self.keyframe_deviation_deg
             if trusted and (fitness < self.keyframe_fitness or nearest > self.keyframe_spacing):
-                self._add_keyframe(cloud, orientation, chain_orientation if self.axis_keyframes else None)
+                if self._agrees_with_spin_model(reference, orientation):
+                    self._add_keyframe(cloud, orientation, chain_orientation if self.axis_keyframes else None)
         return self._step(outcome.status, outcome.reason, source, fitness, calls, index)
 
     def _estimate(self, cloud: np.ndarray, viewpoint: np.ndarray | None) -> tuple[_Keyframe, int, Any]:
@@ -1035,6 +1059,21 @@ class TargetTracker:
             drop = 1 + min(range(len(self._keyframes) - 2), key=lambda i: self._keyframes[1 + i].uses)
             del self._keyframes[drop]
         self._last_keyframe = len(self._keyframes) - 1
+
+    def _agrees_with_spin_model(self, reference: _Keyframe, orientation: np.ndarray) -> bool:
+        """Whether ``orientation`` is within ``keyframe_model_deg`` of the reference keyframe's orientation
+        carried to now on the spin filter's motion (checked when the reference is less than
+        ``keyframe_model_span_deg`` of turn back)."""
+        if self.keyframe_model_deg is None:
+            return True
+        elapsed = self._time - reference.time
+        if self.predictor.spin_rate * elapsed > self.keyframe_model_span:
+            return True
+        model = self.predictor.spin_filter.rotation_over(elapsed) @ reference.orientation
+        if np.degrees(_angle(model, orientation)) <= self.keyframe_model_deg:
+            return True
+        self.keyframes_refused += 1
+        return False
 
     def _coast(self, reason: str) -> TrackerStep:
         self.predictor.coast()
