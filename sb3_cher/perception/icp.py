@@ -405,8 +405,7 @@ def translation_information(
     :param translation: ``(3,)`` its translation (normalised units).
     :return: symmetric ``(3, 3)``, in the clouds' (normalised) units; zero without matches.
     """
-    system = _finest_system(cloud_a, cloud_b, rotation, translation, config)
-    return _schur_information(system, slice(3, 6), slice(0, 3))
+    return registration_information(cloud_a, cloud_b, rotation, translation, config)[1]
 
 
 def rotation_information(
@@ -420,16 +419,12 @@ def rotation_information(
     translation marginalised out (the counterpart of :func:`translation_information`). A view that
     matches few points, or only points on a line or a face seen about its normal (an antenna tip, a
     plate face-on), barely constrains the rotation about some axis: its smallest eigenvalue is near 0.
+    The arguments are those of :func:`translation_information`.
 
-    :param cloud_a: ``(N, 6)`` normalised source cloud with unit normals (as registered).
-    :param cloud_b: ``(M, 6)`` normalised target cloud with unit normals.
-    :param rotation: ``(3, 3)`` the registration's rotation.
-    :param translation: ``(3,)`` its translation (normalised units).
     :return: symmetric ``(3, 3)``, in 1/rad^2 up to the residuals' variance, with lengths in the clouds'
         normalised units (so it does not depend on the object's size); zero without matches.
     """
-    system = _finest_system(cloud_a, cloud_b, rotation, translation, config)
-    return _schur_information(system, slice(0, 3), slice(3, 6))
+    return registration_information(cloud_a, cloud_b, rotation, translation, config)[0]
 
 
 def registration_information(
