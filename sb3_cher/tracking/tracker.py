@@ -683,7 +683,7 @@ class TargetTracker:
 
     def counters(self) -> dict[str, int]:
         """The episode's counts: estimates by source, network calls, rejections, dropouts, keyframes, loop
-        closures and moves of the anchor (``reanchor_ratio``)."""
+        closures, moves of the anchor (``reanchor_ratio``) and keyframes refused (``keyframe_model_deg``)."""
         return {
             "network_calls": self.network_calls,
             "registrations": self.registrations,
