@@ -142,7 +142,8 @@ def _estimates_line(counters: dict[str, int], steps: int) -> str:
         f"({counters.get('network_calls', 0)} network calls); {counters.get('rejected_estimates', 0)} "
         f"rejected (gate, consensus or poor fit); {counters.get('dropouts', 0)} scans dropped out; "
         f"{counters.get('keyframes', 0)} keyframes, {counters.get('loop_closures', 0)} loop closure(s) of "
-        f"the keyframe chain; the anchor (first keyframe) moved {counters.get('reanchors', 0)} time(s)."
+        f"the keyframe chain; the anchor (first keyframe) moved {counters.get('reanchors', 0)} time(s); "
+        f"{counters.get('keyframes_refused', 0)} keyframe(s) refused off the spin model."
     )
 
 
