@@ -374,9 +374,6 @@ def test_the_orientation_filter_weights_poor_fits_down():
     }
     for name, kwargs in settings.items():
         truth = GroundTruthEstimator()
-        # The keyframe check (keyframe_model_deg, on by default) refuses the 3 deg keyframes too: off here,
-        # so that the filter's own effect is what is measured (the check has its test below).
-        kwargs = dict(kwargs, keyframe_model_deg=None)
         tracker = TargetTracker(_PoorView(truth, set(range(40, 50))), DT, **kwargs)
         errors = _orientation_errors(obj, tracker, truth, 70)
         during[name], after[name] = errors[39:49], errors[50:]
@@ -629,11 +626,11 @@ class _Slide(_AlteredTruth):
 def test_a_keyframe_off_the_spin_model_is_refused():
     """A run of registrations that slide away from the truth: the orientation filter follows them, and
     without the check the keyframe made meanwhile keeps the slid state after the run; with
-    ``keyframe_model_deg`` (2 deg, the default) it is refused (counted), and the chain is back on the truth
-    after the run."""
+    ``keyframe_model_deg`` (2 deg; off by default) it is refused (counted), and the chain is back on the
+    truth after the run."""
     obj = _satellite(2.0, seed=5)
     after = {}
-    for name, kwargs in {"off": dict(keyframe_model_deg=None), "on": {}}.items():  # on by default
+    for name, kwargs in {"off": {}, "on": dict(keyframe_model_deg=2.0)}.items():
         truth = GroundTruthEstimator()
         tracker = TargetTracker(_Slide(truth, range(40, 46)), DT, **kwargs)
         errors = _orientation_errors(obj, tracker, truth, 80)

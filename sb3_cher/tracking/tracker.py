@@ -73,9 +73,6 @@ DEFAULT_CENTER_GATE = 0.1
 #: How many times the anchor's rotational information a scan before the spin is accepted must hold
 #: to replace it (``TargetTracker(reanchor_ratio=)``; chosen in ``docs/modules/tracking.md``).
 DEFAULT_REANCHOR_RATIO = 4.0
-#: Largest departure (deg) of a keyframe candidate from the spin model carried from its reference keyframe
-#: (``TargetTracker(keyframe_model_deg=)``; chosen in ``docs/modules/tracking.md``).
-DEFAULT_KEYFRAME_MODEL_DEG = 2.0
 
 StepStatus = Literal["accepted", "rejected", "pending", "coasted"]
 
@@ -386,10 +383,11 @@ class TargetTracker:
         run of registrations that slide on a view poorly constrained about the spin axis (one degree
         a step), so the next keyframe can take the slid state and pass it on to every later keyframe
         (measured on one fresh episode at 1.5 rad/s: 5.5 deg; 0.055 m, 0.026 m with the check at
-        2 deg, the default, the keyframe deviation's own limit). On the development seeds 300-304 it never
-        refuses a keyframe (every episode equal to the digit); on the seed sets it refused keyframes only
-        in the two episodes that missed without it (``docs/modules/tracking.md``). Refusals are counted
-        in :attr:`keyframes_refused`.
+        2 deg, the keyframe deviation's own limit). Off by default: on the development seeds 300-304 it
+        never refuses a keyframe, and on 14 seed sets it improved the four episodes where it refused one
+        but broke another: seed 1001 at 2 rad/s, whose early keyframe was itself 5.5 deg off, so the
+        model from it refused good candidates 19 times (0.022 -> 0.130 m; ``docs/modules/tracking.md``).
+        Refusals are counted in :attr:`keyframes_refused`.
     :param keyframe_model_span_deg: the check applies only to a reference keyframe less than this (deg)
         of turn back: over longer spans the spin filter's axis error moves the model by up to twice
         its own size (measured: with no limit, one 3 rad/s episode 0.061 -> 0.069 m).
@@ -428,7 +426,7 @@ class TargetTracker:
         center_gate: float | None = DEFAULT_CENTER_GATE,
         center_gate_after: int = 5,
         reanchor_ratio: float | None = DEFAULT_REANCHOR_RATIO,
-        keyframe_model_deg: float | None = DEFAULT_KEYFRAME_MODEL_DEG,
+        keyframe_model_deg: float | None = None,
         keyframe_model_span_deg: float = 360.0,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
