@@ -410,16 +410,20 @@ class PoseEstimator:
         """Validated, thinned, normalised pair and how to undo the normalisation:
         ``(a, b, centroid_a, centroid_b, scale)`` with ``a = (cloud_a - centroid_a) / scale``."""
         a, b = validate_pair(cloud_a, cloud_b)
-        a, b = self._thin_input(a), self._thin_input(b)
-        if a.shape[1] == 3:
-            a = estimate_normals(a.astype(np.float64), viewpoint=viewpoint)
-            b = estimate_normals(b.astype(np.float64), viewpoint=viewpoint)
-        check_not_degenerate(a, "cloud_a")
-        check_not_degenerate(b, "cloud_b")
+        a, b = self._with_normals(a, "cloud_a", viewpoint), self._with_normals(b, "cloud_b", viewpoint)
         centroid_a = a[:, :3].astype(np.float64).mean(axis=0)
         centroid_b = b[:, :3].astype(np.float64).mean(axis=0)
         a, b, scale = normalize_pair(a, b, unit_normals=True)
         return a, b, centroid_a, centroid_b, scale
+
+    def _with_normals(self, cloud: np.ndarray, name: str, viewpoint: np.ndarray | None) -> np.ndarray:
+        """One validated cloud thinned, with normals (estimated for ``(N, 3)`` clouds), checked not
+        degenerate."""
+        cloud = self._thin_input(cloud)
+        if cloud.shape[1] == 3:
+            cloud = estimate_normals(cloud.astype(np.float64), viewpoint=viewpoint)
+        check_not_degenerate(cloud, name)
+        return cloud
 
     def _prepare(
         self, cloud_a: np.ndarray, cloud_b: np.ndarray, viewpoint: np.ndarray | None = None
@@ -698,8 +702,10 @@ class PoseEstimator:
         :param viewpoint: the sensor's position (3,), to orient estimated normals.
         :raises ValueError: on an empty, too small, non-finite or degenerate cloud.
         """
-        a, b, *_ = self._prepare_scaled(cloud, cloud, viewpoint)
-        return rotation_information(a, b, np.eye(3), np.zeros(3), self.refinement_config)
+        # The cloud matched to itself: prepared (normals estimated) once.
+        prepared = self._with_normals(validate_pair(cloud, cloud)[0], "cloud", viewpoint)
+        a, _, _ = normalize_pair(prepared, prepared, unit_normals=True)
+        return rotation_information(a, a, np.eye(3), np.zeros(3), self.refinement_config)
 
     def relative_rotations(
         self, clouds_a: Sequence[np.ndarray], clouds_b: Sequence[np.ndarray]

@@ -574,7 +574,6 @@ class TargetTracker:
         self._keyframe_sequence = 0
         self._loop_candidate: _LoopCandidate | None = None
         self._loop_drifts: list[tuple[_Keyframe, np.ndarray]] = []
-        self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
         self.network_calls = 0
         self.registrations = 0
         self.icp_estimates = 0
@@ -595,7 +594,7 @@ class TargetTracker:
         self._keyframes = [_Keyframe(scan, np.eye(3), anchored=True, time=self._time)]
         self._anchor_information = information
         self._last_keyframe = 0
-        self._provisional = None
+        self._provisional: tuple[int, np.ndarray] | None = None  # the last held-back estimate
 
     def _rotation_information(self, scan: np.ndarray, viewpoint: np.ndarray | None) -> float | None:
         """The trace of the estimator's ``rotation_information(scan)``, 0 for a scan it refuses as
