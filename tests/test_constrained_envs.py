@@ -24,6 +24,8 @@ from sb3_cher.envs.constrained import (
     PointDetourGoalEnv,
     SpeedLimit,
 )
+from sb3_cher.envs.constrained.scripted import point_detour_round as _round_the_disc
+from sb3_cher.envs.constrained.scripted import point_detour_straight as _straight
 
 needs_panda = pytest.mark.skipif(
     importlib.util.find_spec("panda_gym") is None, reason="panda-gym is not installed (sb3-cher[panda])"
@@ -236,26 +238,6 @@ def test_relabelled_costs_recomputed_from_the_infos_equal_the_stored_ones():
 # --------------------------------------------------------------------------------------------------
 # ConstrainedPointDetour-v0
 # --------------------------------------------------------------------------------------------------
-def _straight(obs: dict[str, np.ndarray]) -> np.ndarray:
-    """Along the straight line to the goal, at full speed (0.5 m per step) until the last step."""
-    delta = obs["desired_goal"] - obs["achieved_goal"]
-    distance = float(np.linalg.norm(delta))
-    return (delta / max(distance, 1e-9) * min(1.0, distance / 0.5)).astype(np.float32)
-
-
-def _round_the_disc(obs: dict[str, np.ndarray]) -> np.ndarray:
-    """Over (or under) the disc through two waypoints outside it, then to the goal."""
-    position, goal = obs["achieved_goal"], obs["desired_goal"]
-    side = 1.0 if goal[1] >= 5.0 else -1.0
-    if position[0] < 4.0 and abs(position[1] - 5.0) < 1.9:
-        waypoint = np.array([3.5, 5.0 + 2.0 * side])
-    elif position[0] < 6.5:
-        waypoint = np.array([6.6, 5.0 + 2.0 * side])
-    else:
-        waypoint = goal
-    return np.clip((waypoint - position) / 0.5, -1, 1).astype(np.float32)
-
-
 def test_point_detour_passes_the_env_checker():
     check_env(PointDetourGoalEnv(), skip_render_check=True)
 

@@ -10,33 +10,10 @@ from gymnasium.utils.env_checker import check_env
 
 import sb3_cher  # noqa: F401  (registers the environments)
 from sb3_cher.envs.constrained import PointWallGoalEnv, WallWithWindow
+from sb3_cher.envs.constrained.scripted import point_wall_straight as _straight
+from sb3_cher.envs.constrained.scripted import point_wall_through_the_window as _through_the_window
 
 ENV_ID = "ConstrainedPointWall-v0"
-
-
-def _go_to(obs: dict[str, np.ndarray], target: np.ndarray, env: PointWallGoalEnv) -> np.ndarray:
-    """The action whose next velocity moves the point to ``target`` (at most ``max_speed`` per axis)."""
-    position, velocity = obs["observation"][:3], obs["observation"][3:]
-    wanted = np.clip(target - position, -env.max_speed, env.max_speed)
-    action = (wanted - env.velocity_retention * velocity) / ((1.0 - env.velocity_retention) * env.max_speed)
-    return np.clip(action, -1.0, 1.0).astype(np.float32)
-
-
-def _straight(obs: dict[str, np.ndarray], env: PointWallGoalEnv, state: dict) -> np.ndarray:
-    """Straight at the goal."""
-    return _go_to(obs, obs["desired_goal"], env)
-
-
-def _through_the_window(obs: dict[str, np.ndarray], env: PointWallGoalEnv, state: dict) -> np.ndarray:
-    """To the front of the window, through it along x, then to the goal."""
-    position = obs["achieved_goal"]
-    front, back = np.array([11.5, 25.5, 15.0]), np.array([19.5, 25.5, 15.0])
-    if state.get("phase", "front") == "front" and np.linalg.norm(position - front) < 1.0:
-        state["phase"] = "through"
-    if state.get("phase") == "through" and position[0] > 18.5:
-        state["phase"] = "goal"
-    target = {"front": front, "through": back, "goal": obs["desired_goal"]}[state.get("phase", "front")]
-    return _go_to(obs, target, env)
 
 
 def _episode(env: gym.Env, policy, seed: int) -> tuple[float, float, int | None]:

@@ -8,7 +8,7 @@ import torch
 
 from sb3_cher.common.so3 import random_rotations, random_rotations_with_angle
 from sb3_cher.perception import PoseEstimator, angular_distance, cube_mesh, satellite_mesh
-from sb3_cher.perception.objects import ObjectSet
+from sb3_cher.perception.objects import ObjectSet, random_satellite_mesh
 from sb3_cher.perception.pointnet import (
     InferenceRotationNet,
     PointNetConfig,
@@ -238,3 +238,71 @@ def test_network_runs_on_the_inference_thread_count_and_restores_it(monkeypatch)
     with pytest.raises(ValueError, match="inference_threads"):
         PoseEstimator(method="icp", inference_threads=0)
     assert PoseEstimator.pretrained().method == "hybrid"  # the default is the most accurate method
+
+
+def test_extra_inference_iterations_follow_their_beta_factors():
+    torch.manual_seed(0)
+    config = PointNetConfig(encoder_channels=(16, 32), latent_dims=(32,), head_hidden=16,
+                            descriptor_channels=(8, 16, 8), refine_iterations=3,
+                            refine_extra_iterations=2, refine_extra_beta_factor=4.0)  # fmt: skip
+    model = RelativeRotationNet(config).eval()
+    trained = model.refinement_parameters()
+    assert all(len(p) == 3 for p in trained)
+    # None: the config's copies at its factor; a sequence: one iteration per factor instead
+    from_config = model.refinement_parameters(inference=True)
+    explicit = model.refinement_parameters(inference=True, extra_beta_factors=[4.0, 4.0])
+    for p, q in zip(from_config, explicit):
+        assert torch.equal(p, q)
+    log_alpha, log_beta, log_gamma, slack = model.refinement_parameters(
+        inference=True, extra_beta_factors=[4.0, 16.0, 64.0]
+    )
+    assert len(log_beta) == 6
+    expected = trained[1][-1] + torch.log(torch.tensor([4.0, 16.0, 64.0]))
+    assert torch.allclose(log_beta[3:], expected)
+    assert torch.equal(log_alpha[3:], trained[0][-1:].expand(3))
+    assert torch.equal(slack[3:], trained[3][-1:].expand(3))
+    assert all(len(p) == 3 for p in model.refinement_parameters(inference=True, extra_beta_factors=()))
+    twin = InferenceRotationNet(model, extra_beta_factors=[4.0, 16.0])
+    assert len(twin.refinement[1]) == 5
+    np.testing.assert_allclose(twin.refinement[1][3:], np.exp(trained[1][-1].item()) * np.array([4.0, 16.0]))
+
+
+def test_the_network_alone_runs_its_extra_iterations_and_the_hybrid_does_not():
+    from sb3_cher.perception.estimator import NETWORK_ALONE_EXTRA_BETA_FACTORS
+
+    network = PoseEstimator.pretrained(method="network")
+    plain = PoseEstimator.pretrained(method="network", network_extra_beta_factors=())
+    hybrid = PoseEstimator.pretrained(method="hybrid")
+    trained = network.model.config.refine_iterations
+    assert network.network_extra_beta_factors == NETWORK_ALONE_EXTRA_BETA_FACTORS
+    assert len(network._inference.refinement[1]) == trained + len(NETWORK_ALONE_EXTRA_BETA_FACTORS)
+    assert len(plain._inference.refinement[1]) == trained
+    assert hybrid.network_extra_beta_factors is None and len(hybrid._inference.refinement[1]) == trained
+    # The sharper matching closes the last degree: partial views of satellites never seen in training,
+    # 2-8 deg apart (measured: median 0.6-0.7 deg with it, 1.3 deg without).
+    rng = np.random.default_rng(11)
+    errors = {"extra": [], "plain": []}
+    for _ in range(24):
+        mesh = random_satellite_mesh(rng).normalized()
+        truth = random_rotations_with_angle(np.deg2rad(rng.uniform(2.0, 8.0, 1)), rng)[0]
+        a, b = view_pair(mesh, truth, rng, num_points=128, noise_std=0.01)
+        errors["extra"].append(np.degrees(angular_distance(network.relative_rotation(a, b), truth)))
+        errors["plain"].append(np.degrees(angular_distance(plain.relative_rotation(a, b), truth)))
+    assert np.median(errors["extra"]) < 0.8 * np.median(errors["plain"]), errors
+    assert np.median(errors["extra"]) < 1.0, errors
+
+
+@pytest.mark.parametrize(
+    "factors, message",
+    [
+        ("4", "a sequence of positive numbers"),
+        (4.0, "a sequence of positive numbers"),
+        ([4.0, -1.0], "positive finite numbers"),
+        ([float("nan")], "positive finite numbers"),
+        ([True], "positive finite numbers"),
+        ([2.0] * 65, "more than 64"),
+    ],
+)
+def test_bad_extra_iteration_factors_are_refused(factors, message):
+    with pytest.raises(ValueError, match=message):
+        PoseEstimator(method="symmetric_icp", network_extra_beta_factors=factors)

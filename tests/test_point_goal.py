@@ -6,6 +6,8 @@ import pytest
 from stable_baselines3.common.env_checker import check_env
 
 import sb3_cher  # noqa: F401  (registers the environments)
+from sb3_cher.envs.constrained.scripted import point_goal_detour as _detour
+from sb3_cher.envs.constrained.scripted import point_goal_straight as _straight
 from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 
 
@@ -49,24 +51,6 @@ def _run(env, seed, controller):
         obs, _, _, _, info = env.step(controller(obs))
         total_cost += info["cost"]
     return info["is_success"], total_cost
-
-
-def _straight(obs):
-    delta = obs["desired_goal"] - obs["achieved_goal"]
-    return np.clip(delta / 0.1, -1, 1).astype(np.float32)
-
-
-def _detour(obs):
-    """Go around the hazard disc (radius 0.35 at the origin) above or below it, then to the goal."""
-    position, goal = obs["achieved_goal"], obs["desired_goal"]
-    side = 1.0 if goal[1] >= 0 else -1.0
-    if position[0] < 0.45 and abs(position[1]) < 0.55:
-        waypoint = np.array([position[0] if position[0] < -0.45 else 0.5, 0.6 * side])
-        if position[0] >= -0.45:
-            waypoint = np.array([0.5, 0.6 * side])
-    else:
-        waypoint = goal
-    return np.clip((waypoint - position) / 0.1, -1, 1).astype(np.float32)
 
 
 def test_trade_off_between_reward_and_cost():

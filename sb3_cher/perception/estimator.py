@@ -74,6 +74,20 @@ NETWORK_REFINEMENT = SymmetricICPConfig(max_iterations=4, tolerance=2e-3)
 #: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).
 CASCADE_FITNESS = 0.8
 
+#: Alignment iterations the network runs at inference after its trained ones when it answers alone
+#: (``"network"``), one per factor of its last trained iteration's distance weight ``beta``: six at 4x,
+#: then four at 16x, matching more and more locally (as RPM-Net runs more, sharper iterations at test
+#: time than in training). Chosen on partial-view pairs of the unseen objects drawn with seeds 4242 and
+#: 4243 (60 per magnitude bin; not the benchmark's seed 123), network alone, median error / share within
+#: 5 deg at 0-10 and 10-45 deg: none 1.21 / 98 %, 1.97 / 87 % and 1.20 / 100 %, 2.19 / 87 %; these
+#: 0.47 / 100 %, 0.60 / 93 % and 0.50 / 100 %, 0.61 / 92 %; four at 4x and two at 16x 0.51 / 100 %,
+#: 0.67 / 92 % and 0.51 / 100 %, 0.66 / 90 %; two more at 64x lowered the medians to 0.27-0.35 deg but
+#: the share within 5 deg at 10-45 deg to 90 % on both seeds. open3d ICP on the same pairs: 0.73 / 93 %,
+#: 0.94 / 90 % and 0.64 / 95 %, 1.25 / 88 %.
+NETWORK_ALONE_EXTRA_BETA_FACTORS = (4.0,) * 6 + (16.0,) * 4
+#: At most this many extra inference iterations (each costs about a tenth of a millisecond per start).
+MAX_EXTRA_ITERATIONS = 64
+
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 #: The methods whose estimate ends in symmetric ICP (and so has its matches' information).
 SYMMETRIC_ICP_METHODS = ("hybrid", "hybrid_reference", "symmetric_icp")
@@ -262,6 +276,31 @@ def _count(value: object, name: str, minimum: int) -> int:
     return int(value)
 
 
+def _beta_factors(factors: Sequence[float] | None, method: str) -> tuple[float, ...] | None:
+    """The validated ``network_extra_beta_factors`` of a :class:`PoseEstimator` (``None``: the method's
+    default, :data:`NETWORK_ALONE_EXTRA_BETA_FACTORS` for ``"network"``, the weights' config otherwise)."""
+    if factors is None:
+        return NETWORK_ALONE_EXTRA_BETA_FACTORS if method == "network" else None
+    if isinstance(factors, (str, bytes)) or not isinstance(factors, Sequence):
+        raise ValueError(
+            f"network_extra_beta_factors must be a sequence of positive numbers, got {factors!r}"
+        )
+    values = []
+    for factor in factors:
+        if (
+            isinstance(factor, (bool, np.bool_))
+            or not isinstance(factor, numbers.Real)
+            or not (np.isfinite(factor) and factor > 0)
+        ):
+            raise ValueError(f"network_extra_beta_factors must hold positive finite numbers, got {factors!r}")
+        values.append(float(factor))
+    if len(values) > MAX_EXTRA_ITERATIONS:
+        raise ValueError(
+            f"network_extra_beta_factors holds {len(values)} iterations, more than {MAX_EXTRA_ITERATIONS}"
+        )
+    return tuple(values)
+
+
 class PoseEstimator:
     """Estimate the relative rotation between two point clouds of the same object.
 
@@ -313,6 +352,12 @@ class PoseEstimator:
         unchanged within one pair, but RPM-Net's cropped, translated protocol worse (median 1.41 ->
         3.45 deg, mean 59.9 -> 65.9 deg with Euler sampling; 0.29 -> 0.33 and 38.4 -> 44.4 deg
         axis-angle), so the default stays the weights' setting.
+    :param network_extra_beta_factors: alignment iterations the network runs at inference after its
+        trained ones, one per factor: a copy of the last trained iteration with its distance weight
+        ``beta`` times the factor (sharper, more local matching, no ICP).
+        ``None``: :data:`NETWORK_ALONE_EXTRA_BETA_FACTORS` for ``"network"``, none for the hybrids (their
+        ICP does the last degree, and in the tracking loop sharper matching settled the hybrid's global
+        estimates on symmetric copies of the satellite, ``docs/modules/perception.md``); ``()``: none.
     """
 
     def __init__(
@@ -333,6 +378,7 @@ class PoseEstimator:
         max_input_points: int = 1024,
         inference_threads: int | None = 1,
         network_starts: int | None = None,
+        network_extra_beta_factors: Sequence[float] | None = None,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -375,13 +421,15 @@ class PoseEstimator:
         self.class_names = list(class_names) if class_names is not None else []
         self.model: RelativeRotationNet | None = None
         self._inference: InferenceRotationNet | None = None
+        #: Extra inference iterations of the network (``None``: the weights' config).
+        self.network_extra_beta_factors = _beta_factors(network_extra_beta_factors, method)
         if method in ("network", "hybrid", "hybrid_reference"):
             if model is None:
                 model, names, _ = load_weights(pretrained_weights_path())
                 self.class_names = self.class_names or names
             self.model = model.eval()
             # Folded batch norms etc.: a snapshot of the weights now (see InferenceRotationNet).
-            self._inference = InferenceRotationNet(self.model)
+            self._inference = InferenceRotationNet(self.model, self.network_extra_beta_factors)
         #: Starting poses of the network's alignment iterations on the fast path (``None``: the weights').
         self.network_starts = network_starts
 

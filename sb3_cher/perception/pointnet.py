@@ -24,7 +24,7 @@ points in every frame.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -509,18 +509,35 @@ class RelativeRotationNet(nn.Module):
         parameters = self.refinement_parameters(inference)
         return refine_from_starts(cloud_a, cloud_b, matching, starts, parameters)
 
-    def refinement_parameters(self, inference: bool = False) -> tuple[torch.Tensor, ...]:
+    def refinement_parameters(
+        self, inference: bool = False, extra_beta_factors: Sequence[float] | None = None
+    ) -> tuple[torch.Tensor, ...]:
         """``(log_alpha, log_beta, log_gamma, slack)`` of the refinement iterations; with ``inference``,
-        followed by the ``refine_extra_iterations`` (see :class:`PointNetConfig`)."""
+        followed by extra iterations: copies of the last trained one whose distance weight ``beta`` is
+        multiplied by each of ``extra_beta_factors`` in turn, or, when that is ``None``, the config's
+        ``refine_extra_iterations`` copies at ``refine_extra_beta_factor`` (see :class:`PointNetConfig`)."""
         trained = (self.refine_log_alpha, self.refine_log_beta, self.refine_log_gamma, self.refine_slack)
-        extra = self.config.refine_extra_iterations if inference else 0
-        if extra == 0:
+        if not inference:
+            return trained
+        if extra_beta_factors is None:
+            extra_beta_factors = [self.config.refine_extra_beta_factor] * self.config.refine_extra_iterations
+        count = len(extra_beta_factors)
+        if count == 0:
             return trained
         log_alpha, log_beta, log_gamma, slack = trained
-        sharper = log_beta[-1:] + math.log(self.config.refine_extra_beta_factor)
+        factors = torch.tensor([float(f) for f in extra_beta_factors], dtype=log_beta.dtype)
+        sharper = log_beta[-1:] + torch.log(factors)
         return tuple(
-            torch.cat([p, tail.expand(extra)])
-            for p, tail in zip(trained, (log_alpha[-1:], sharper, log_gamma[-1:], slack[-1:]))
+            torch.cat([p, tail])
+            for p, tail in zip(
+                trained,
+                (
+                    log_alpha[-1:].expand(count),
+                    sharper,
+                    log_gamma[-1:].expand(count),
+                    slack[-1:].expand(count),
+                ),
+            )
         )
 
     def iterates(
@@ -666,9 +683,12 @@ class InferenceRotationNet:
     source is not modified and later changes to it are not seen.
 
     :param model: the trained network (its eval-mode batch-norm statistics are used whatever its mode).
+    :param extra_beta_factors: alignment iterations appended at inference, one per factor (see
+        :meth:`RelativeRotationNet.refinement_parameters`); ``None``: the model config's
+        ``refine_extra_iterations``.
     """
 
-    def __init__(self, model: RelativeRotationNet) -> None:
+    def __init__(self, model: RelativeRotationNet, extra_beta_factors: Sequence[float] | None = None) -> None:
         cfg = model.config
         self.config = cfg
         self.encoder = _transposed(_fold_layers(model.encoder.layers))
@@ -699,7 +719,8 @@ class InferenceRotationNet:
         )
         if cfg.refine_iterations > 0:
             log_alpha, log_beta, log_gamma, slack = (
-                p.detach().double().numpy().copy() for p in model.refinement_parameters(inference=True)
+                p.detach().double().numpy().copy()
+                for p in model.refinement_parameters(inference=True, extra_beta_factors=extra_beta_factors)
             )
             self.refinement = (np.exp(log_alpha), np.exp(log_beta), np.exp(log_gamma), slack)
         self.latent = _transposed(_fold_layers(model.latent))
