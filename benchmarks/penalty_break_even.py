@@ -325,7 +325,7 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
         "# Penalty weight above which the cost-free way pays",
         "",
         f"Command: `{command}`  ",
-        f"Date: {now}; machine: {platform.machine()}, deterministic (scripted controllers, no learning).",
+        f"Date: {now}; machine: {platform.machine()}, deterministic (scripted controllers and a seeded planner, no learning).",
         "",
         "Per env, on the fixed test episodes (seeds 10000+i) of `benchmarks/constrained_goal_envs.py`,",
         "the scripted straight and cost-free controllers of `sb3_cher.envs.constrained.scripted`; returns",
