@@ -222,7 +222,12 @@ def plan(
     value = float((np.array(rewards) - weight * np.array(costs)) @ discount)
     if abs(value - best_value) > 1e-6:
         raise RuntimeError(f"the batched motion scores {best_value}, the env {value} (seed {seed})")
-    return {"cost": float(np.sum(costs)), "success": float(info["is_success"]), "value": value}
+    return {
+        "cost": float(np.sum(costs)),
+        "success": float(info["is_success"]),
+        "value": value,
+        "reward_return": float(np.array(rewards) @ discount),
+    }
 
 
 def scripted_actions(env: gym.Env, controller, seed: int) -> np.ndarray:
@@ -245,13 +250,22 @@ def planned_costs(env_id: str, episodes: int, gamma: float, lambdas: list[float]
     rng = np.random.default_rng(seed)
     out = {}
     for weight in lambdas:
-        plans = []
+        plans, gains, losses = [], [], []
         for i in range(episodes):
             starts = [scripted_actions(env, c[env_id], EVAL_SEED + i) for c in (STRAIGHT, FREE)]
             plans.append(plan(env, EVAL_SEED + i, weight, gamma, starts, rng))
+            straight = run_episode(env, STRAIGHT[env_id], EVAL_SEED + i)
+            straight_return = discounted(straight["rewards"], gamma)
+            gains.append(
+                plans[-1]["value"] - (straight_return - weight * discounted(straight["costs"], gamma))
+            )
+            losses.append(straight_return - plans[-1]["reward_return"])
         out[str(weight)] = {
             "episodic_cost": float(np.mean([p["cost"] for p in plans])),
             "success": float(np.mean([p["success"] for p in plans])),
+            # what the plan gains on the straight way in the objective, and what it gives up in reward
+            "median_gain": float(np.median(gains)),
+            "median_reward_loss": float(np.median(losses)),
         }
     env.close()
     return out
@@ -319,13 +333,19 @@ def break_even(env_id: str, episodes: int, gamma: float, lambdas: list[float]) -
     }
 
 
+def _shown(value: float) -> str:
+    """Two decimals, without a minus sign on what rounds to zero."""
+    return f"{value if abs(value) >= 0.005 else 0.0:.2f}"
+
+
 def report(results: list[dict], lambdas: list[float], command: str) -> str:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
         "# Penalty weight above which the cost-free way pays",
         "",
         f"Command: `{command}`  ",
-        f"Date: {now}; machine: {platform.machine()}, deterministic (scripted controllers and a seeded planner, no learning).",
+        f"Date: {now}; machine: {platform.machine()}, deterministic (scripted controllers and a seeded",
+        "planner, no learning).",
         "",
         "Per env, on the fixed test episodes (seeds 10000+i) of `benchmarks/constrained_goal_envs.py`,",
         "the scripted straight and cost-free controllers of `sb3_cher.envs.constrained.scripted`; returns",
@@ -370,6 +390,9 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
         "three best candidates, 256 samples x 25 iterations each, the plan replayed in the env): its",
         "episodic cost as a fraction of the straight path's, and its success. The objective's optimum is",
         "at least as good as this plan in the objective (a better plan may exist); its cost may differ.",
+        "Gain: the plan's objective minus the straight way's (median over the episodes), what a learner",
+        "that keeps to the straight way leaves behind; reward given up: the straight way's discounted",
+        "return minus the plan's (median; 0 when going round takes no longer).",
         f"Episodes planned per env: {results[0]['planned_episodes']}.",
         "",
         f"| env | {header} |",
@@ -381,7 +404,8 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
             entry = r["planned"][str(w)]
             fraction = entry["episodic_cost"] / r["straight_cost"]
             cells.append(
-                f"cost {entry['episodic_cost']:.2f} (x{fraction:.2f}), {100 * entry['success']:.0f} %"
+                f"cost {entry['episodic_cost']:.2f} (x{fraction:.2f}), {100 * entry['success']:.0f} %, "
+                f"gain {_shown(entry['median_gain'])}, reward given up {_shown(entry['median_reward_loss'])}"
             )
         lines.append(f"| {r['env_id']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
