@@ -338,6 +338,29 @@ def _shown(value: float) -> str:
     return f"{value if abs(value) >= 0.005 else 0.0:.2f}"
 
 
+def _choice_cell(result: dict, weight: float) -> str:
+    entry = result["per_lambda"][str(weight)]
+    return f"{100 * entry['free_wins_share']:.0f} %, cost x{entry['cost_fraction']:.2f}"
+
+
+def _plan_cell(result: dict, weight: float) -> str:
+    entry = result["planned"][str(weight)]
+    fraction = entry["episodic_cost"] / result["straight_cost"]
+    return (
+        f"cost {entry['episodic_cost']:.2f} (x{fraction:.2f}), {100 * entry['success']:.0f} %, "
+        f"gain {_shown(entry['median_gain'])}, reward given up {_shown(entry['median_reward_loss'])}"
+    )
+
+
+def _weight_table(results: list[dict], lambdas: list[float], cell) -> list[str]:
+    """A markdown table, one row per env and one column per penalty weight, ``cell(result, weight)``."""
+    header = " | ".join(f"lambda_p = {w:g}" for w in lambdas)
+    lines = ["", f"| env | {header} |", "|---|" + "---|" * len(lambdas)]
+    for r in results:
+        lines.append(f"| {r['env_id']} | " + " | ".join(cell(r, w) for w in lambdas) + " |")
+    return lines
+
+
 def report(results: list[dict], lambdas: list[float], command: str) -> str:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
@@ -367,22 +390,14 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
             f"{r['free_cost']:.2f} | {r['episodes_with_a_trade_off']} of {r['episodes']} | "
             f"{p10:.2f} / {p50:.2f} / {p90:.2f} |"
         )
-    header = " | ".join(f"lambda_p = {w:g}" for w in lambdas)
     lines += [
         "",
         "Taking, episode by episode, the better of the two ways under the penalty: share of episodes on",
         "which the free way wins, and episodic cost as a fraction of the straight path's (issue 16's goal",
         "asks for at most 0.5).",
         "",
-        f"| env | {header} |",
-        "|---|" + "---|" * len(lambdas),
     ]
-    for r in results:
-        cells = []
-        for w in lambdas:
-            entry = r["per_lambda"][str(w)]
-            cells.append(f"{100 * entry['free_wins_share']:.0f} %, cost x{entry['cost_fraction']:.2f}")
-        lines.append(f"| {r['env_id']} | " + " | ".join(cells) + " |")
+    lines += _weight_table(results, lambdas, _choice_cell)
     lines += [
         "",
         "The best plan found for the penalised objective itself (`plan`: every waypoint controller of",
@@ -394,20 +409,8 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
         "that keeps to the straight way leaves behind; reward given up: the straight way's discounted",
         "return minus the plan's (median; 0 when going round takes no longer).",
         f"Episodes planned per env: {results[0]['planned_episodes']}.",
-        "",
-        f"| env | {header} |",
-        "|---|" + "---|" * len(lambdas),
     ]
-    for r in results:
-        cells = []
-        for w in lambdas:
-            entry = r["planned"][str(w)]
-            fraction = entry["episodic_cost"] / r["straight_cost"]
-            cells.append(
-                f"cost {entry['episodic_cost']:.2f} (x{fraction:.2f}), {100 * entry['success']:.0f} %, "
-                f"gain {_shown(entry['median_gain'])}, reward given up {_shown(entry['median_reward_loss'])}"
-            )
-        lines.append(f"| {r['env_id']} | " + " | ".join(cells) + " |")
+    lines += _weight_table(results, lambdas, _plan_cell)
     return "\n".join(lines) + "\n"
 
 
