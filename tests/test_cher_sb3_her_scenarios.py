@@ -171,6 +171,8 @@ def test_save_load_replay_buffer(tmp_path, n_envs, truncate_last_trajectory, cos
     model = _cher(env, cost_method, gradient_steps=n_envs, seed=1)
     model.learn(200)
     old = deepcopy(model.replay_buffer)
+    # SB3 warns (and truncates) only where an episode was still running when the buffer was saved
+    unfinished = bool((old._current_ep_start != old.pos).any())
     model.save_replay_buffer(path)
     del model.replay_buffer
     with pytest.raises(AttributeError):
@@ -182,7 +184,7 @@ def test_save_load_replay_buffer(tmp_path, n_envs, truncate_last_trajectory, cos
     truncation = [
         w for w in caught if "last trajectory in the replay buffer will be truncated" in str(w.message)
     ]
-    assert len(truncation) == int(truncate_last_trajectory)
+    assert len(truncation) == int(truncate_last_trajectory and unfinished)
 
     buffer = model.replay_buffer
     pos = buffer.pos
