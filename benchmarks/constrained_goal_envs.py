@@ -365,16 +365,21 @@ def write_report(
 def goal_lines(runs: dict[str, list[dict[str, Any]]], target: float) -> list[str]:
     """The goals, checked per seed against plain HER with the same action-L2 setting."""
     out = [
-        "Goals (every seed of each CHER run against the mean of plain HER with CHER's default `action_l2`):",
+        "Goals (every seed of each CHER run against the mean of plain HER with the same `action_l2`):",
         "",
     ]
-    references = [rows for rows in runs.values() if rows[0]["spec"]["method"] == "HER"]
-    her = next((rows for rows in references if "action_l2" not in rows[0]["spec"]["cher_kwargs"]), None)
-    if her is None:
-        return [*out, "- no plain HER run with the default action_l2 to compare with"]
+    references = {
+        rows[0]["spec"]["cher_kwargs"].get("action_l2"): rows
+        for rows in runs.values()
+        if rows[0]["spec"]["method"] == "HER"
+    }
     for label, rows in sorted(runs.items()):
         method = rows[0]["spec"]["method"]
         if method not in ("CHER-P", "CHER-L"):
+            continue
+        her = references.get(rows[0]["spec"]["cher_kwargs"].get("action_l2"))
+        if her is None:
+            out.append(f"- {label}: no plain HER run with the same action_l2 to compare with")
             continue
         her_success = np.mean([r["final"]["success"] for r in her])
         her_cost = np.mean([r["final"]["cost_mean"] for r in her])

@@ -27,6 +27,9 @@ SpaceRobotDualArm-v0:
   policy_kwargs: "dict(net_arch=[256, 256, 256], share_cost_trunk=False)"
   # pinned with the other Table 1 configs (the Lagrangian and cost_method 'none' ignore it)
   penalty_ramp_success: null
+  # OpenAI HER's action L2 penalty, with which these results were trained; CHER's default is 0 since
+  # 2026-12-24 (measured on the constrained goal envs, docs/algorithms/cher.md)
+  action_l2: 1.0
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05

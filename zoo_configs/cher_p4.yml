@@ -23,6 +23,9 @@ SpaceRobotDualArm-v0:
   # the full lambda_p from the first update, as the paper and as these results (Table 1, the
   # shipped cher-p) were trained; CHER's default 0.5 ramps it in with the training success rate
   penalty_ramp_success: null
+  # OpenAI HER's action L2 penalty, with which these results were trained; CHER's default is 0 since
+  # 2026-12-24 (measured on the constrained goal envs, docs/algorithms/cher.md)
+  action_l2: 1.0
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05

@@ -74,8 +74,9 @@ class CHER(CostTD3):
     strategy, 4 relabelled goals per real transition; relabelled transitions keep their cost),
     observation normalisation on by default (OpenAI HER's running statistics, for the float vector
     entries; binary and discrete entries are flattened, images go through a NatureCNN), and OpenAI
-    HER's defaults: ``learning_starts=1000``, ``tau=0.05``, ``gamma=0.98``, ``action_l2=1.0``,
-    ``random_exploration=0.3`` and Gaussian exploration noise of std ``noise_std=0.2``.
+    HER's defaults: ``learning_starts=1000``, ``tau=0.05``, ``gamma=0.98``,
+    ``random_exploration=0.3`` and Gaussian exploration noise of std ``noise_std=0.2``; OpenAI HER's
+    action L2 penalty (1.0) is off by default (``action_l2=0``, see below).
 
     The environment reports the per-step cost in ``info["cost"]``. The other arguments are
     :class:`~sb3_cher.cher.cost_td3.CostTD3`'s; the ones CHER adds or sets differently:
@@ -104,7 +105,9 @@ class CHER(CostTD3):
         stay away (``docs/algorithms/cher.md``). ``None``: the full weight from the first update
         (the paper's, and the Table 1 configs')
     :param action_l2: weight of the action L2 penalty :math:`\\mathbb{E}[\\|\\mu(s)\\|^2]` in the
-        actor loss (OpenAI HER: 1.0)
+        actor loss; default 0 (OpenAI HER: 1.0, which the Table 1 configs and the shipped ``cher-p``
+        pin): on the constrained goal envs it pulled the actor toward the straight, costly way
+        (``docs/algorithms/cher.md``, "Defaults on constrained goal envs")
     :param random_exploration: probability of a uniformly random action after ``learning_starts``
         (OpenAI HER: 0.3)
     :param noise_std: std of the default Gaussian exploration noise (OpenAI HER: 0.2)
@@ -148,7 +151,7 @@ class CHER(CostTD3):
         lagrangian_kwargs: dict[str, Any] | None = None,
         normalize_actor_loss: bool = False,
         penalty_ramp_success: float | None = 0.5,
-        action_l2: float = 1.0,
+        action_l2: float = 0.0,
         clip_reward_q: bool | tuple[float, float] | list[float] = False,
         random_exploration: float = 0.3,
         noise_std: float = 0.2,
