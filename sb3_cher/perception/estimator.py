@@ -85,7 +85,8 @@ CASCADE_FITNESS = 0.8
 #: the share within 5 deg at 10-45 deg to 90 % on both seeds. open3d ICP on the same pairs: 0.73 / 93 %,
 #: 0.94 / 90 % and 0.64 / 95 %, 1.25 / 88 %.
 NETWORK_ALONE_EXTRA_BETA_FACTORS = (4.0,) * 6 + (16.0,) * 4
-#: At most this many extra inference iterations (each costs about a tenth of a millisecond per start).
+#: At most this many extra inference iterations (the default ten add about 1.1 ms per pair at batch 1:
+#: the network alone 2.4-2.9 against 1.4 ms CPU on single pairs, 2026-12-24, one thread).
 MAX_EXTRA_ITERATIONS = 64
 
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
