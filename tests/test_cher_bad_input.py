@@ -238,8 +238,11 @@ def test_optimize_runs_a_two_trial_study_with_chers_sampler(tmp_path, monkeypatc
         assert np.isfinite(trial.value)
 
 
-def _success_after_training(normalisation: str, seed: int, steps: int = 20_000) -> float:
-    """Plain HER with cher.yml's ConstrainedPointGoal-v0 settings; test success on 100 fixed episodes."""
+def _success_after_training(
+    normalisation: str, seed: int, steps: int = 20_000, action_l2: float = 1.0
+) -> float:
+    """Plain HER with cher.yml's ConstrainedPointGoal-v0 settings and OpenAI HER's action penalty (the
+    measurement the VecNormalize warning quotes); test success on 100 fixed episodes."""
     venv = make_vec_env(POINT, 1, seed=seed)
     if normalisation in ("stacked", "vecnormalize"):
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
@@ -253,6 +256,7 @@ def _success_after_training(normalisation: str, seed: int, steps: int = 20_000) 
             train_freq=(1, "episode"),
             gradient_steps=10,
             cost_method="none",
+            action_l2=action_l2,
             seed=seed,
             policy_kwargs=dict(net_arch=[64, 64], normalize_observations=normalisation != "vecnormalize"),
         )
@@ -272,8 +276,9 @@ def _success_after_training(normalisation: str, seed: int, steps: int = 20_000) 
 @pytest.mark.expensive
 @pytest.mark.parametrize("seed", [0, 1])
 def test_vec_normalize_goals_break_hindsight_relabelling(seed):
-    """The measurement the VecNormalize warning quotes: 100 % / 0 % / 0 % test success for both seeds
-    (CHER's normaliser / both / VecNormalize alone); the six runs took 36 min on the shared 2-core CPU."""
+    """The measurement docs/algorithms/cher.md quotes at OpenAI HER's action_l2=1.0: 100 % / 0 % / 0 % test
+    success for both seeds (CHER's normaliser / both / VecNormalize alone); the six runs took 36 min on the
+    shared 2-core CPU on 2026-12-15 (2 min on 2026-12-24)."""
     assert _success_after_training("own", seed) >= 0.9
     assert _success_after_training("stacked", seed) <= 0.1
     assert _success_after_training("vecnormalize", seed) <= 0.1

@@ -265,9 +265,10 @@ class CHER(CostTD3):
             warnings.warn(
                 "VecNormalize normalises achieved_goal and desired_goal with separate running statistics, "
                 "so the achieved goals hindsight relabelling puts in place of desired goals reach the "
-                "networks on another scale. Measured on ConstrainedPointGoal-v0 (plain HER, 2 seeds x 20k "
-                "steps): 0 % success with VecNormalize (with or without CHER's normaliser) against 100 % "
-                "with CHER's normaliser alone, which shares one set of goal statistics. Use "
+                "networks on another scale. Measured on ConstrainedPointGoal-v0 (plain HER, 20k steps, "
+                "seeds 0-4): 0-100 % test success with VecNormalize (0 % in 3 of 5 seeds, with or without "
+                "CHER's normaliser) against 100 % in every seed with CHER's normaliser alone, which shares "
+                "one set of goal statistics. Use "
                 "VecNormalize(norm_obs=False) (zoo: normalize: False) and CHER's normaliser",
                 UserWarning,
                 stacklevel=3,
