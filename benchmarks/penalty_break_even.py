@@ -248,17 +248,20 @@ def planned_costs(env_id: str, episodes: int, gamma: float, lambdas: list[float]
     over the first ``episodes`` test episodes (:func:`plan`)."""
     env = gym.make(env_id)
     rng = np.random.default_rng(seed)
+    # The scripted ways do not depend on the weight: their actions and the straight way's discounted
+    # return and cost, once per episode.
+    starts, straight = [], []
+    for i in range(episodes):
+        starts.append([scripted_actions(env, c[env_id], EVAL_SEED + i) for c in (STRAIGHT, FREE)])
+        episode = run_episode(env, STRAIGHT[env_id], EVAL_SEED + i)
+        straight.append((discounted(episode["rewards"], gamma), discounted(episode["costs"], gamma)))
     out = {}
     for weight in lambdas:
         plans, gains, losses = [], [], []
         for i in range(episodes):
-            starts = [scripted_actions(env, c[env_id], EVAL_SEED + i) for c in (STRAIGHT, FREE)]
-            plans.append(plan(env, EVAL_SEED + i, weight, gamma, starts, rng))
-            straight = run_episode(env, STRAIGHT[env_id], EVAL_SEED + i)
-            straight_return = discounted(straight["rewards"], gamma)
-            gains.append(
-                plans[-1]["value"] - (straight_return - weight * discounted(straight["costs"], gamma))
-            )
+            plans.append(plan(env, EVAL_SEED + i, weight, gamma, starts[i], rng))
+            straight_return, straight_cost = straight[i]
+            gains.append(plans[-1]["value"] - (straight_return - weight * straight_cost))
             losses.append(straight_return - plans[-1]["reward_return"])
         out[str(weight)] = {
             "episodic_cost": float(np.mean([p["cost"] for p in plans])),
