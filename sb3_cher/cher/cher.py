@@ -31,6 +31,7 @@ __all__ = [
     "COST_METHODS",
     "DEPRECATED_LAGRANGIAN_ARGUMENTS",
     "FINAL_ERROR_KEYS",
+    "DEFAULT_PENALTY_WARM_START",
     "MODES",
     "MULTIPLIER_UPDATES",
     "check_saved_model",
@@ -40,6 +41,9 @@ __all__ = [
 SelfCHER = TypeVar("SelfCHER", bound="CHER")
 
 MODES = ("td3", "ddpg")
+#: CHER's ``penalty_warm_start``: CHER-P weighs the cost by at least 1 for the first two thirds of
+#: training, then by ``penalty_coef`` (measured in ``docs/algorithms/cher.md``).
+DEFAULT_PENALTY_WARM_START = (1.0, 2.0 / 3.0)
 #: Keyword arguments of CHER before ``lagrangian_kwargs`` and the key each became (still accepted,
 #: with a ``DeprecationWarning``; files saved with them load as before).
 DEPRECATED_LAGRANGIAN_ARGUMENTS = {
@@ -104,6 +108,14 @@ class CHER(CostTD3):
         direct path a cost weighed in before the first successes made CHER-P and CHER-L learn to
         stay away (``docs/algorithms/cher.md``). ``None``: the full weight from the first update
         (the paper's, and the Table 1 configs')
+    :param penalty_warm_start: ``(weight, share)``: CHER-P weighs the cost by
+        :math:`\\max(w, \\lambda_p)` for the first ``share`` of training, then by ``penalty_coef``
+        (see :class:`~sb3_cher.cher.cost_td3.CostTD3`); default :data:`DEFAULT_PENALTY_WARM_START`
+        (1 for the first two thirds): at ``penalty_coef`` 0.25 or 0.5 CHER-P kept the straight, costly
+        way on goal envs whose way round costs no reward, and learned the way round at 1
+        (``docs/algorithms/cher.md``). Only ``cost_method="penalty"`` reads it; a ``penalty_coef``
+        of 1 or more is not changed. ``None``: the constant ``penalty_coef`` (the paper's, and the
+        Table 1 configs')
     :param action_l2: weight of the action L2 penalty :math:`\\mathbb{E}[\\|\\mu(s)\\|^2]` in the
         actor loss; default 0 (OpenAI HER: 1.0, which the Table 1 configs and the shipped ``cher-p``
         pin): on the constrained goal envs it pulled the actor toward the straight, costly way
@@ -151,6 +163,7 @@ class CHER(CostTD3):
         lagrangian_kwargs: dict[str, Any] | None = None,
         normalize_actor_loss: bool = False,
         penalty_ramp_success: float | None = 0.5,
+        penalty_warm_start: tuple[float, float] | list[float] | None = DEFAULT_PENALTY_WARM_START,
         action_l2: float = 0.0,
         clip_reward_q: bool | tuple[float, float] | list[float] = False,
         random_exploration: float = 0.3,
@@ -205,6 +218,7 @@ class CHER(CostTD3):
             lagrangian_kwargs=lagrangian_kwargs,
             normalize_actor_loss=normalize_actor_loss,
             penalty_ramp_success=penalty_ramp_success,
+            penalty_warm_start=penalty_warm_start,
             action_l2=action_l2,
             clip_reward_q=clip_reward_q,
             random_exploration=random_exploration,

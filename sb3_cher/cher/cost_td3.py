@@ -58,7 +58,7 @@ LAGRANGIAN_DEFAULTS: dict[str, Any] = dict(
 FINAL_ERROR_KEYS = ("e1", "e2")
 #: What to look at when the collapse is detected, per cost method.
 COLLAPSE_CAUSES = {
-    "penalty": "action_l2 and penalty_coef (and penalty_ramp_success)",
+    "penalty": "action_l2 and penalty_coef (and penalty_ramp_success, penalty_warm_start)",
     "lagrangian": (
         "action_l2, cost_limit and lagrangian_kwargs (initial_value, learning_rate, upper_bound), "
         "penalty_ramp_success"
@@ -67,7 +67,7 @@ COLLAPSE_CAUSES = {
 }
 #: Attributes added after models were first saved, with the behaviour files saved before them had:
 #: loading such a file restores it (the stored hyperparameters win over a later default).
-ATTRIBUTES_OF_OLDER_FILES: dict[str, Any] = {"penalty_ramp_success": None}
+ATTRIBUTES_OF_OLDER_FILES: dict[str, Any] = {"penalty_ramp_success": None, "penalty_warm_start": None}
 
 
 class CriticTargets(NamedTuple):
@@ -87,7 +87,8 @@ class CostTD3(TD3):
 
     (:math:`\\rho = 1` unless ``penalty_ramp_success`` ramps the cost in with the training success rate)
 
-    - ``cost_method="penalty"``: a constant :math:`\\lambda = \\lambda_p` (``penalty_coef``);
+    - ``cost_method="penalty"``: a constant :math:`\\lambda = \\lambda_p` (``penalty_coef``), or a
+      larger weight for the first part of training (``penalty_warm_start``);
     - ``cost_method="lagrangian"``: a learned multiplier :math:`\\lambda_l \\ge 0` that grows while
       the cost exceeds ``cost_limit`` (options in ``lagrangian_kwargs``);
     - ``cost_method="none"``: plain TD3 (with ``reward_plus_cost=True`` the cost is folded into the
@@ -148,6 +149,16 @@ class CostTD3(TD3):
         "never approach" collapse). ``None`` (default here): the full :math:`\\lambda` from the first
         update, the paper's. Envs without ``is_success`` get the full weight. The critics and the
         multiplier's own update are not affected
+    :param penalty_warm_start: ``(weight, share)``: with ``cost_method="penalty"`` the actor weighs the
+        cost by :math:`\\max(w, \\lambda_p)` during the first ``share`` of training and by
+        :math:`\\lambda_p` after it (a :math:`\\lambda_p` of 0 stays 0). Training progress is SB3's,
+        as for learning-rate schedules: env steps over the total of the ``learn`` call, counted from
+        the start of the run when it continues one (``reset_num_timesteps=False``, as a resumed
+        run does). A large weight first makes the
+        policy find the way round a hazard that lies on the direct path; the target weight then
+        keeps it where the way round costs no reward (``docs/algorithms/cher.md``). ``None``
+        (default here): the constant :math:`\\lambda_p`. A tuple or a list (as YAML gives),
+        :math:`w \\ge 0`, ``share`` in (0, 1)
     :param action_l2: weight :math:`\\kappa_a` of the action L2 penalty in the actor loss
     :param clip_reward_q: clip reward targets to :math:`[-1/(1-\\gamma), 0]` (``True``, for sparse
         -1/0 rewards) or to a given ``(low, high)`` (a tuple or a list, as YAML gives)
@@ -203,6 +214,7 @@ class CostTD3(TD3):
         lagrangian_kwargs: dict[str, Any] | None = None,
         normalize_actor_loss: bool = False,
         penalty_ramp_success: float | None = None,
+        penalty_warm_start: tuple[float, float] | list[float] | None = None,
         action_l2: float = 0.0,
         clip_reward_q: bool | tuple[float, float] | list[float] = False,
         random_exploration: float = 0.0,
@@ -220,6 +232,7 @@ class CostTD3(TD3):
         reward_cost_coef = _non_negative("reward_cost_coef", reward_cost_coef)
         action_l2 = _non_negative("action_l2", action_l2)
         penalty_ramp_success = _penalty_ramp_argument(penalty_ramp_success)
+        penalty_warm_start = _penalty_warm_start_argument(penalty_warm_start)
         if cost_limit is not None:
             cost_limit = _non_negative("cost_limit", cost_limit)
         if cost_method == "lagrangian" and cost_limit is None:
@@ -291,6 +304,7 @@ class CostTD3(TD3):
         self.lagrangian_kwargs = lagrangian_kwargs
         self.normalize_actor_loss = normalize_actor_loss
         self.penalty_ramp_success = penalty_ramp_success
+        self.penalty_warm_start = penalty_warm_start
         self.action_l2 = action_l2
         self.clip_reward_q = clip_reward_q
         self.random_exploration = random_exploration
@@ -328,6 +342,7 @@ class CostTD3(TD3):
             )
         # a list from YAML or from a saved file's JSON: the (low, high) pair it stands for
         self.clip_reward_q = _clip_bounds_argument(self.clip_reward_q, self.reward_plus_cost)
+        self.penalty_warm_start = _penalty_warm_start_argument(self.penalty_warm_start)
         super()._setup_model()  # TD3's chain: buffer, policy, aliases, batch-norm statistics
         if isinstance(self.policy, CHERPolicy):
             # saved explicitly, so a file keeps its critic layout whatever the default becomes
@@ -394,8 +409,14 @@ class CostTD3(TD3):
     # ----------------------------------------------------------------------------------------------
     @property
     def lagrange_multiplier(self) -> float:
-        """The weight of the cost term in the actor loss: :math:`\\lambda_p`, :math:`\\lambda_l` or 0."""
+        """The weight of the cost term in the actor loss now: :math:`\\lambda_p` (or the warm-start
+        weight :math:`\\max(w, \\lambda_p)` in the first share of training, unless :math:`\\lambda_p = 0`),
+        :math:`\\lambda_l` or 0."""
         if self.cost_method == "penalty":
+            if self.penalty_warm_start is not None and self.penalty_coef > 0:
+                weight, share = self.penalty_warm_start
+                if 1.0 - self._current_progress_remaining < share:
+                    return max(weight, self.penalty_coef)
             return self.penalty_coef
         if self.cost_method == "lagrangian":
             assert self.lagrange is not None
@@ -882,6 +903,24 @@ def _penalty_ramp_argument(value: Any) -> float | None:
     if not 0.0 < rate <= 1.0:
         raise ValueError(f"penalty_ramp_success must be None or a success rate in (0, 1], got {value!r}")
     return rate
+
+
+def _penalty_warm_start_argument(value: Any) -> tuple[float, float] | None:
+    """``penalty_warm_start``: ``None`` or a ``(weight >= 0, share in (0, 1))`` pair (lists converted)."""
+    if value is None:
+        return None
+    if isinstance(value, (tuple, list)) and len(value) == 2:
+        try:
+            weight = _non_negative("penalty_warm_start weight", value[0])
+            share = _number("penalty_warm_start share", value[1])
+        except ValueError:
+            share = math.nan
+        if 0.0 < share < 1.0:
+            return (weight, share)
+    raise ValueError(
+        "penalty_warm_start must be None or a (weight, share) pair: weight >= 0, the penalty weight of the "
+        f"first share of training, and share in (0, 1), got {value!r}"
+    )
 
 
 def _lagrangian_options(options: dict[str, Any] | None) -> dict[str, Any]:

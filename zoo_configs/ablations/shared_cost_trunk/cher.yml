@@ -36,6 +36,9 @@ SpaceRobotDualArm-v0:
   # OpenAI HER's action L2 penalty, with which these results were trained; CHER's default is 0 since
   # 2026-12-24 (measured on the constrained goal envs, docs/algorithms/cher.md)
   action_l2: 1.0
+  # a constant lambda_p from the first update, as these results were trained; CHER's default weighs the
+  # cost by at least 1 for the first two thirds of training (docs/algorithms/cher.md)
+  penalty_warm_start: null
   callback:
     - sb3_cher.training.ThresholdCurriculumCallback:
         initial: 0.05
