@@ -1,10 +1,16 @@
-"""``penalty_ramp_success``: CHER weighs the cost in with the training success rate.
+"""``penalty_ramp_success`` and ``penalty_warm_start``: how CHER schedules the cost weight of the actor.
+
+``penalty_ramp_success``: CHER weighs the cost in with the training success rate.
 
 The default that keeps CHER-P from learning "never approach" on goal envs whose hazard lies on the
 direct path (benchmarks/results/constrained_goal_envs_defaults.md): before the first successes the
 actor is trained as plain HER's, and the full ``penalty_coef`` (or CHER-L's multiplier) applies once
 half of the training episodes succeed. Files saved before the option existed load with the
 behaviour they were trained with (no ramp).
+
+``penalty_warm_start``: CHER-P weighs the cost by at least 1 for the first two thirds of training,
+then by ``penalty_coef``, so it finds the way round a hazard on the direct path before the target
+weight applies (docs/algorithms/cher.md). Files saved before the option load without it.
 """
 
 from __future__ import annotations
@@ -21,7 +27,8 @@ import pytest
 import torch as th
 
 import sb3_cher  # noqa: F401  (registers the environments)
-from sb3_cher import CHER, CostTD3
+from sb3_cher import CHER, CostDDPG, CostTD3
+from sb3_cher.cher.cher import DEFAULT_PENALTY_WARM_START
 from sb3_cher.pretrained import pretrained_path
 
 POINT = "ConstrainedPointGoal-v0"
@@ -151,3 +158,92 @@ def test_the_shipped_cher_p_keeps_its_constant_penalty():
         assert "penalty_ramp_success" not in json.loads(archive.read("data"))
     model = sb3_cher.load_pretrained("cher-p")
     assert model.penalty_ramp_success is None and model.penalty_ramp == 1.0
+
+
+# --------------------------------------------------------------------------------------------------
+# penalty_warm_start: a larger cost weight for the first share of training
+# --------------------------------------------------------------------------------------------------
+def _weights_during(model: CHER, steps: int, reset_num_timesteps: bool = True) -> dict[int, float]:
+    """The cost weight of every actor update during ``learn(steps)``, keyed by the env step count."""
+    weights: dict[int, float] = {}
+    update_actor = model._update_actor
+
+    def recording_update(obs):
+        weights[model.num_timesteps] = model.lagrange_multiplier
+        return update_actor(obs)
+
+    model._update_actor = recording_update
+    model.learn(steps, reset_num_timesteps=reset_num_timesteps)
+    del model._update_actor
+    return weights
+
+
+def test_cher_warms_the_penalty_up_by_default_and_cost_td3_does_not():
+    assert _model().penalty_warm_start == DEFAULT_PENALTY_WARM_START == (1.0, 2.0 / 3.0)
+    assert CostTD3("MultiInputPolicy", POINT, buffer_size=100).penalty_warm_start is None
+    assert CostDDPG("MultiInputPolicy", POINT, buffer_size=100).penalty_warm_start is None
+
+
+@pytest.mark.parametrize(
+    ("penalty_coef", "warm_start", "during", "after"),
+    [
+        (0.25, (1.0, 0.5), 1.0, 0.25),
+        (0.5, (2.0, 0.5), 2.0, 0.5),
+        (2.0, (1.0, 0.5), 2.0, 2.0),  # never below penalty_coef
+        (0.0, (1.0, 0.5), 0.0, 0.0),  # a zero penalty stays zero (the lambda_p = 0 rows)
+        (0.25, None, 0.25, 0.25),
+    ],
+)
+def test_the_warm_start_weight_holds_for_its_share_of_training(penalty_coef, warm_start, during, after):
+    model = _model(penalty_coef=penalty_coef, penalty_warm_start=warm_start, penalty_ramp_success=None)
+    weights = _weights_during(model, 400)  # actor updates from step 101 (learning_starts=100)
+    assert {w for step, w in weights.items() if step < 200} == {during}
+    assert {w for step, w in weights.items() if step > 200} == {after}
+
+
+def test_a_continued_run_keeps_the_schedule_of_the_whole_run(tmp_path):
+    """``learn(..., reset_num_timesteps=False)`` after a save and load counts progress from the start of
+    the run, as SB3's learning-rate schedules do: the weight drops at two thirds of all steps."""
+    env = gym.make(POINT)
+    model = _model(penalty_coef=0.25, penalty_ramp_success=None)
+    first = _weights_during(model, 300)
+    assert {w for step, w in first.items() if step < 200} == {1.0}
+    assert {w for step, w in first.items() if step > 200} == {0.25}
+    model.save(tmp_path / "half")
+    model.save_replay_buffer(tmp_path / "half_buffer")
+    loaded = CHER.load(tmp_path / "half", env=env)
+    loaded.load_replay_buffer(tmp_path / "half_buffer")
+    second = _weights_during(loaded, 300, reset_num_timesteps=False)
+    assert min(second) > 300 and max(second) == 600
+    assert {w for step, w in second.items() if step < 400} == {1.0}
+    assert {w for step, w in second.items() if step > 400} == {0.25}
+
+
+def test_the_lagrangian_ignores_the_warm_start():
+    model = _model(cost_method="lagrangian", cost_limit=1.0, lagrangian_kwargs=dict(initial_value=0.3))
+    assert model.lagrange_multiplier == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize(
+    "value",
+    [(1.0, 0.0), (1.0, 1.0), (-1.0, 0.5), (math.nan, 0.5), (1.0, math.inf), (1.0,), (1.0, 0.5, 2), "1,0.5", 1.0],
+)
+def test_bad_warm_starts_are_refused(value):
+    with pytest.raises(ValueError, match=r"penalty_warm_start must be None or a \(weight, share\) pair"):
+        _model(penalty_warm_start=value)
+
+
+def test_a_warm_start_from_yaml_or_a_saved_file_loads_back_as_a_tuple(tmp_path):
+    env = gym.make(POINT)
+    model = _model(penalty_warm_start=[2.0, 0.25])  # what YAML gives
+    assert model.penalty_warm_start == (2.0, 0.25)
+    model.save(tmp_path / "warm")
+    assert CHER.load(tmp_path / "warm", env=env).penalty_warm_start == (2.0, 0.25)
+    assert CHER.load(tmp_path / "warm", env=env, penalty_warm_start=None).penalty_warm_start is None
+    # saved before the option: trained with a constant lambda_p, and loads so
+    older = _without_attribute(tmp_path / "warm.zip", "penalty_warm_start")
+    assert CHER.load(older, env=env).penalty_warm_start is None
+
+
+def test_the_shipped_cher_p_keeps_no_warm_start():
+    assert sb3_cher.load_pretrained("cher-p").penalty_warm_start is None
