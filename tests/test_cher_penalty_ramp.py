@@ -226,7 +226,17 @@ def test_the_lagrangian_ignores_the_warm_start():
 
 @pytest.mark.parametrize(
     "value",
-    [(1.0, 0.0), (1.0, 1.0), (-1.0, 0.5), (math.nan, 0.5), (1.0, math.inf), (1.0,), (1.0, 0.5, 2), "1,0.5", 1.0],
+    [
+        (1.0, 0.0),
+        (1.0, 1.0),
+        (-1.0, 0.5),
+        (math.nan, 0.5),
+        (1.0, math.inf),
+        (1.0,),
+        (1.0, 0.5, 2),
+        "1,0.5",
+        1.0,
+    ],
 )
 def test_bad_warm_starts_are_refused(value):
     with pytest.raises(ValueError, match=r"penalty_warm_start must be None or a \(weight, share\) pair"):
