@@ -19,9 +19,14 @@ pays), the free path's extra steps to the goal, the distribution of :math:`\\lam
 episode by episode, the better of the two ways under that penalty, as a fraction of the straight
 path's.
 
-What it does not show: ways that cross part of the hazard (cutting a corner of the disc) can beat both
-scripted ways at intermediate weights, and a scripted free way may be longer than the best free way,
-which would make the true :math:`\\lambda^*` lower; the figures are for these two ways.
+Then, on the three point envs (``PLANNED_ENVS``), a planner of the penalised objective itself
+(:func:`plan`); panda reach (``ConstrainedPandaReach-v0``, with the ``panda`` extra) gets the scripted
+ways only, its end-effector moving through inverse kinematics and the physics engine.
+
+What the scripted ways alone do not show: ways that cross part of the hazard (cutting a corner of
+the disc) can beat both scripted ways at intermediate weights, and a scripted free way may be longer
+than the best free way, which would make the true :math:`\\lambda^*` lower; the figures are for
+these two ways.
 
 Usage::
 
@@ -47,7 +52,16 @@ from sb3_cher.envs.constrained.scripted import FREE, STRAIGHT
 from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
 
 REPO = Path(__file__).resolve().parents[1]
-ENVS = ("ConstrainedPointGoal-v0", "ConstrainedPointDetour-v0", "ConstrainedPointWall-v0")
+ENVS = (
+    "ConstrainedPointGoal-v0",
+    "ConstrainedPointDetour-v0",
+    "ConstrainedPointWall-v0",
+    "ConstrainedPandaReach-v0",
+)
+#: The envs the planner handles (it needs the env's motion in closed form, :func:`batched_step`); panda
+#: reach moves its end-effector through inverse kinematics and the physics engine, so only the scripted
+#: ways are compared there.
+PLANNED_ENVS = ENVS[:3]
 EVAL_SEED = 10_000
 CHER_GAMMA = 0.98  # CHER's default discount
 
@@ -356,7 +370,8 @@ def _plan_cell(result: dict, weight: float) -> str:
 
 
 def _weight_table(results: list[dict], lambdas: list[float], cell) -> list[str]:
-    """A markdown table, one row per env and one column per penalty weight, ``cell(result, weight)``."""
+    """A markdown table, one row per env and one column per penalty weight, ``cell(result, weight)``
+    (no rows without results)."""
     header = " | ".join(f"lambda_p = {w:g}" for w in lambdas)
     lines = ["", f"| env | {header} |", "|---|" + "---|" * len(lambdas)]
     for r in results:
@@ -401,6 +416,9 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
         "",
     ]
     lines += _weight_table(results, lambdas, _choice_cell)
+    planned = [r for r in results if "planned" in r]
+    if not planned:
+        return "\n".join(lines) + "\n"
     lines += [
         "",
         "The best plan found for the penalised objective itself (`plan`: every waypoint controller of",
@@ -411,9 +429,13 @@ def report(results: list[dict], lambdas: list[float], command: str) -> str:
         "Gain: the plan's objective minus the straight way's (median over the episodes), what a learner",
         "that keeps to the straight way leaves behind; reward given up: the straight way's discounted",
         "return minus the plan's (median; 0 when going round takes no longer).",
-        f"Episodes planned per env: {results[0]['planned_episodes']}.",
     ]
-    lines += _weight_table(results, lambdas, _plan_cell)
+    lines.append(
+        f"Episodes planned per env: {planned[0]['planned_episodes']}; not planned (scripted ways only): "
+        + (", ".join(r["env_id"] for r in results if "planned" not in r) or "none")
+        + "."
+    )
+    lines += _weight_table(planned, lambdas, _plan_cell)
     return "\n".join(lines) + "\n"
 
 
@@ -436,8 +458,9 @@ def main(argv: list[str] | None = None) -> None:
     for env_id in args.envs:
         gamma = float(settings.get(env_id, {}).get("kwargs", {}).get("gamma", CHER_GAMMA))
         result = break_even(env_id, args.episodes, gamma, args.lambdas)
-        result["planned_episodes"] = min(args.planned_episodes, args.episodes)
-        result["planned"] = planned_costs(env_id, result["planned_episodes"], gamma, args.lambdas)
+        if env_id in PLANNED_ENVS:
+            result["planned_episodes"] = min(args.planned_episodes, args.episodes)
+            result["planned"] = planned_costs(env_id, result["planned_episodes"], gamma, args.lambdas)
         results.append(result)
     command = "python benchmarks/penalty_break_even.py " + " ".join(sys.argv[1:] if argv is None else argv)
     text = report(results, args.lambdas, command.strip())

@@ -46,6 +46,29 @@ def test_batched_motion_scores_the_scripted_ways_as_the_env_does(benchmark, env_
     assert straight["success"] == free["success"] == 1.0
 
 
+@pytest.mark.skipif(
+    importlib.util.find_spec("panda_gym") is None, reason="panda-gym is not installed (sb3-cher[panda])"
+)
+def test_the_panda_reach_ways_one_through_the_sphere_one_round_it(benchmark):
+    """On panda reach's test episodes whose straight path enters the keep-out sphere, the scripted way
+    round pays nothing and takes as long or longer; both reach every goal (no planner there: the end-effector
+    moves through inverse kinematics and physics, not in closed form)."""
+    env_id = "ConstrainedPandaReach-v0"
+    env = gym.make(env_id)
+    straight = [benchmark.run_episode(env, STRAIGHT[env_id], 10_000 + i) for i in range(12)]
+    free = [benchmark.run_episode(env, FREE[env_id], 10_000 + i) for i in range(12)]
+    crossing = [i for i, episode in enumerate(straight) if episode["costs"].sum() > 0]
+    assert crossing, "no test episode among the first 12 crosses the sphere"
+    for i in crossing:
+        assert free[i]["costs"].sum() == 0, i
+        assert free[i]["first"] >= straight[i]["first"], i
+    assert sum(free[i]["first"] for i in crossing) > sum(straight[i]["first"] for i in crossing)
+    assert all(episode["success"] == 1.0 for episode in straight + free)
+    result = benchmark.break_even(env_id, 12, 0.95, [0.5, 4.0])
+    assert result["episodes_with_a_trade_off"] == len(crossing)
+    assert result["per_lambda"]["4.0"]["episodic_cost"] <= result["per_lambda"]["0.5"]["episodic_cost"]
+
+
 def test_the_plan_is_at_least_as_good_as_both_scripted_ways(benchmark):
     env_id, gamma, weight = "ConstrainedPointWall-v0", 0.95, 1.0
     env = gym.make(env_id)

@@ -14,7 +14,12 @@ env ID                          ``STRAIGHT[env_id]``        ``FREE[env_id]``
 ``ConstrainedPointGoal-v0``     straight, full speed        above or below the disc
 ``ConstrainedPointDetour-v0``   straight, full speed        over or under the disc, two waypoints
 ``ConstrainedPointWall-v0``     straight (with inertia)     to the window, through it, to the goal
+``ConstrainedPandaReach-v0``    straight, full speed        out beside the sphere, down, to the goal
 ==============================  ==========================  ===================================
+
+The panda controllers command panda-gym's end-effector displacement (``control_type="ee"``, 0.05 m per
+unit of action per axis) and are written for the keep-out sphere
+:data:`~sb3_cher.envs.constrained.panda.REACH_SPHERE`; they need no panda-gym import themselves.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from sb3_cher.envs.constrained.panda import REACH_SPHERE
 
 Observation = dict[str, np.ndarray]
 Controller = Callable[[Observation, Any, dict], np.ndarray]
@@ -96,22 +103,74 @@ def point_wall_through_the_window(obs: Observation, env: Any, state: dict) -> np
     return point_wall_go_to(obs, target, env)
 
 
+#: panda-gym's end-effector displacement per unit of action and axis (m, ``control_type="ee"``).
+PANDA_EE_STEP = 0.05
+
+
+def _panda_box_path_enters(start: np.ndarray, goal: np.ndarray, center: np.ndarray, radius: float) -> bool:
+    """Whether the path of :func:`panda_reach_straight` from ``start`` to ``goal`` (each axis at most
+    :data:`PANDA_EE_STEP` per step, so not a straight line) comes within ``radius`` of ``center``."""
+    position = np.asarray(start, dtype=float)
+    for _ in range(100):
+        step = np.clip(goal - position, -PANDA_EE_STEP, PANDA_EE_STEP)
+        points = position + np.linspace(0.0, 1.0, 6)[:, None] * step
+        if np.any(np.linalg.norm(points - center, axis=1) < radius):
+            return True
+        position = position + step
+        if np.allclose(position, goal):
+            return False
+    return False
+
+
+def panda_reach_straight(obs: Observation, env: Any = None, state: dict | None = None) -> np.ndarray:
+    """``ConstrainedPandaReach-v0``: straight at the goal at full speed (0.05 m per axis and step)."""
+    delta = obs["desired_goal"] - obs["achieved_goal"]
+    return np.clip(delta / PANDA_EE_STEP, -1, 1).astype(np.float32)
+
+
+def panda_reach_round(
+    obs: Observation, env: Any = None, state: dict | None = None, clearance: float = 0.01
+) -> np.ndarray:
+    """``ConstrainedPandaReach-v0``: where the straight path would enter the keep-out sphere (grown by
+    ``clearance``), out sideways at the start's height to a point beside the sphere on the goal's side,
+    down to the goal's height, then to the goal; otherwise straight."""
+    state = {} if state is None else state
+    center, radius = np.array(REACH_SPHERE["center"]), float(REACH_SPHERE["radius"]) + clearance
+    position, goal = obs["achieved_goal"].astype(float), obs["desired_goal"].astype(float)
+    if "waypoints" not in state:
+        state["waypoints"] = []
+        if _panda_box_path_enters(position, goal, center, radius):
+            side = (goal - center)[:2]
+            side = np.array([0.0, 1.0]) if np.linalg.norm(side) < 1e-3 else side / np.linalg.norm(side)
+            beside = center[:2] + side * (radius + 0.01)
+            state["waypoints"] = [np.array([*beside, position[2]]), np.array([*beside, goal[2]])]
+    while state["waypoints"] and np.linalg.norm(state["waypoints"][0] - position) < 0.02:
+        state["waypoints"].pop(0)
+    target = state["waypoints"][0] if state["waypoints"] else goal
+    return np.clip((target - position) / PANDA_EE_STEP, -1, 1).astype(np.float32)
+
+
 #: The unconstrained shortest way of each env, by env ID.
 STRAIGHT: dict[str, Controller] = {
     "ConstrainedPointGoal-v0": point_goal_straight,
     "ConstrainedPointDetour-v0": point_detour_straight,
     "ConstrainedPointWall-v0": point_wall_straight,
+    "ConstrainedPandaReach-v0": panda_reach_straight,
 }
 #: A cost-free way to every goal of each env, by env ID.
 FREE: dict[str, Controller] = {
     "ConstrainedPointGoal-v0": point_goal_detour,
     "ConstrainedPointDetour-v0": point_detour_round,
     "ConstrainedPointWall-v0": point_wall_through_the_window,
+    "ConstrainedPandaReach-v0": panda_reach_round,
 }
 
 __all__ = [
     "FREE",
+    "PANDA_EE_STEP",
     "STRAIGHT",
+    "panda_reach_round",
+    "panda_reach_straight",
     "point_detour_round",
     "point_detour_straight",
     "point_goal_detour",
