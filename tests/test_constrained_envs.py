@@ -391,10 +391,11 @@ def _fast_detour() -> gym.Env:
 
 def test_cher_p_with_default_arguments_reaches_goals_behind_the_hazard(one_torch_thread):
     """CI version (about 25 CPU-seconds): CHER-P with its default arguments (only lambda_p set) on a
-    fast detour task. Measured at seed 0 with CHER's default ``action_l2=0`` (2026-12-24): 100 % success
-    (cost 1.7 per episode, plain HER 2.1; with ``penalty_ramp_success=None`` 100 %, cost 0.13); with the
-    former default ``action_l2=1.0``: 100 % (cost 2.7, plain HER 3.1), and with ``penalty_ramp_success=None``
-    7 % success, the collapse."""
+    fast detour task. Measured at seed 0 with CHER's defaults ``action_l2=0`` and
+    ``penalty_warm_start=(1, 2/3)`` (2026-12-25): 100 % success (cost 1.97 per episode); without the warm
+    start (2026-12-24): 100 % (cost 1.7, plain HER 2.1; with ``penalty_ramp_success=None`` 100 %, cost
+    0.13); with the former default ``action_l2=1.0``: 100 % (cost 2.7, plain HER 3.1), and with
+    ``penalty_ramp_success=None`` 7 % success, the collapse."""
     from sb3_cher.cher import CHER
 
     model = CHER(

@@ -46,9 +46,11 @@ SpaceRobotDualArm-v0:
         success_rate: 0.8
         window: 50
 
-# The fast constrained goal env shipped for tests and quick experiments.
+# The fast constrained goal env shipped for tests and quick experiments. 30 000 steps: CHER's default
+# penalty_warm_start trains at weight 1 for the first 20 000 of them, which the way round the disc
+# needs (at 20 000 steps in all the warm start did not close CHER-P's cost gap, docs/algorithms/cher.md).
 ConstrainedPointGoal-v0:
-  n_timesteps: !!float 2e4
+  n_timesteps: !!float 3e4
   policy: 'MultiInputPolicy'
   monitor_kwargs: "dict(info_keywords=('is_success', 'cost'))"
   learning_starts: 500

@@ -80,7 +80,9 @@ class CHER(CostTD3):
     entries; binary and discrete entries are flattened, images go through a NatureCNN), and OpenAI
     HER's defaults: ``learning_starts=1000``, ``tau=0.05``, ``gamma=0.98``,
     ``random_exploration=0.3`` and Gaussian exploration noise of std ``noise_std=0.2``; OpenAI HER's
-    action L2 penalty (1.0) is off by default (``action_l2=0``, see below).
+    action L2 penalty (1.0) is off by default (``action_l2=0``, see below). The cost enters the actor's
+    loss with the training success rate (``penalty_ramp_success``) and, for CHER-P, at a weight of at
+    least 1 for the first two thirds of training (``penalty_warm_start``).
 
     The environment reports the per-step cost in ``info["cost"]``. The other arguments are
     :class:`~sb3_cher.cher.cost_td3.CostTD3`'s; the ones CHER adds or sets differently:
