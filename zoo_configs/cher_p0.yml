@@ -39,7 +39,7 @@ SpaceRobotDualArm-v0:
 
 # The fast constrained goal env shipped for tests and quick experiments.
 ConstrainedPointGoal-v0:
-  n_timesteps: !!float 2e4
+  n_timesteps: !!float 3e4
   policy: 'MultiInputPolicy'
   monitor_kwargs: "dict(info_keywords=('is_success', 'cost'))"
   learning_starts: 500
