@@ -3,6 +3,8 @@ the PointNet estimator, bad input and a tiny training run."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -566,7 +568,8 @@ def test_fast_hybrid_matches_the_reference_hybrid():
     network = PoseEstimator.pretrained(method="network")
     # The network-first order of the fast path makes the reference's decisions; the default cascade is
     # tested below.
-    hybrid = PoseEstimator(method="hybrid", model=network.model, cascade_fitness=None)
+    # ... and without the polish, which the reference does not run (tested below).
+    hybrid = PoseEstimator(method="hybrid", model=network.model, cascade_fitness=None, polish_config=None)
     reference = PoseEstimator(method="hybrid_reference", model=network.model)
     rng = np.random.default_rng(13)
     rotations = random_rotations_with_angle(np.deg2rad(rng.uniform(1.4, 7.2, size=6)), rng)
@@ -668,11 +671,11 @@ def test_network_starts_choose_the_first_starting_poses_and_default_to_the_weigh
 
 def test_hybrid_refines_the_network_estimate_with_its_own_settings(monkeypatch):
     """The identity (or ``init``) is refined with ``refinement_config``, the network's estimate with
-    ``network_refinement_config`` (at most 4 steps per stage by default), on the batch-1, batched and
-    ``estimate`` paths."""
+    ``network_refinement_config`` (at most 4 steps per stage by default), then polished with
+    ``polish_config``, on the batch-1, batched and ``estimate`` paths."""
     from sb3_cher.perception import estimator as estimator_module
     from sb3_cher.perception import random_urdf_mesh
-    from sb3_cher.perception.estimator import FAST_REFINEMENT, NETWORK_REFINEMENT
+    from sb3_cher.perception.estimator import FAST_REFINEMENT, NETWORK_REFINEMENT, POLISH_REFINEMENT
 
     assert NETWORK_REFINEMENT.max_iterations == 4 and NETWORK_REFINEMENT.stages == FAST_REFINEMENT.stages
     network = PoseEstimator.pretrained(method="network")
@@ -696,10 +699,11 @@ def test_hybrid_refines_the_network_estimate_with_its_own_settings(monkeypatch):
     large = random_rotations_with_angle(np.deg2rad(np.array([150.0])), rng)[0]
     hard = sample_pair(random_urdf_mesh(999).normalized(), large, rng, 128, 0.01)  # goes to the network
     hybrid.relative_rotation(*hard)
-    assert used == [FAST_REFINEMENT, own]
+    assert used == [FAST_REFINEMENT, own, POLISH_REFINEMENT]
     used.clear()
     hybrid.relative_rotations([hard[0], hard[0]], [hard[1], hard[1]])
-    assert used == [FAST_REFINEMENT, own]
+    assert used == [FAST_REFINEMENT, own, POLISH_REFINEMENT]
     used.clear()
     assert hybrid.estimate(*hard).source in ("network", "icp")
-    assert used == [FAST_REFINEMENT, own]
+    # ... and estimate() scores the polished pose as the refinement would (no iteration).
+    assert used == [FAST_REFINEMENT, own, POLISH_REFINEMENT, replace(FAST_REFINEMENT, max_iterations=0)]

@@ -22,7 +22,7 @@ import json
 import numbers
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
@@ -69,6 +69,20 @@ FAST_REFINEMENT = SymmetricICPConfig(max_iterations=6, tolerance=2e-3)
 #: 7, partial views, not the benchmark's seed): the same medians at 0-10 and 10-45 deg and the same
 #: share within 5 deg at 45-180 deg (16.7 %) as 6 steps.
 NETWORK_REFINEMENT = SymmetricICPConfig(max_iterations=4, tolerance=2e-3)
+
+#: The hybrid's last stage for a global estimate (no ``init``): symmetric ICP with one tight stage (match
+#: distance 0.1, matched normals within a cosine of 0.7), started from the refined estimate *and its
+#: translation*. The refinement's coarse 0.3 stage is what finds the basin from the identity or the
+#: network, but its optimum is not the truth's: started at the true rotation and translation it left
+#: 6.5 % of the 10-45 deg pairs more than 5 deg off (the mug's turn about its axis: 90 % of its pairs),
+#: the tight stage 2.5-3.0 % (partial views of the unseen objects, 200 pairs per seed, seeds 4242 and
+#: 4243, not the benchmark's 123). As the hybrid's last stage, on the same pairs, share within 5 deg /
+#: median: 10-45 deg 91.5 / 0.79 -> 94.0 / 0.71 % / deg (seed 4242) and 91.5 / 0.91 -> 92.5 / 0.82
+#: (4243); 0-10 deg 98.0 / 0.58 -> 98.0 / 0.50 and 98.5 / 0.58 -> 98.0 / 0.51; 45-180 deg 13.5 -> 15.0 %
+#: (4242). A looser tight stage (0.15) or two (0.15 then 0.08) gained less; started from the centroids'
+#: translation instead of the refined one, every polish lost 2-8 points. Estimates from an ``init`` (the
+#: tracker's prediction) are not polished: that path was tuned on its own.
+POLISH_REFINEMENT = SymmetricICPConfig(stages=((0.1, 0.7),))
 
 #: Identity-first cascade of ``"hybrid"``: accept the refined identity when at least this share of the
 #: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).
@@ -353,6 +367,11 @@ class PoseEstimator:
         unchanged within one pair, but RPM-Net's cropped, translated protocol worse (median 1.41 ->
         3.45 deg, mean 59.9 -> 65.9 deg with Euler sampling; 0.29 -> 0.33 and 38.4 -> 44.4 deg
         axis-angle), so the default stays the weights' setting.
+    :param polish_config: the hybrid's last stage for a global estimate (no ``init``): symmetric ICP from
+        the refined rotation and translation with these settings (:data:`POLISH_REFINEMENT`); its fit is
+        scored as the refinement's (:attr:`refinement_config`'s coarsest stage), so ``fitness`` means the
+        same with or without it. ``None``: no polish. ``"hybrid_reference"`` never polishes (it is the
+        reference of the refinement before it).
     :param network_extra_beta_factors: alignment iterations the network runs at inference after its
         trained ones, one per factor: a copy of the last trained iteration with its distance weight
         ``beta`` times the factor (sharper, more local matching, no ICP).
@@ -380,6 +399,7 @@ class PoseEstimator:
         inference_threads: int | None = 1,
         network_starts: int | None = None,
         network_extra_beta_factors: Sequence[float] | None = None,
+        polish_config: SymmetricICPConfig | None = POLISH_REFINEMENT,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -414,6 +434,11 @@ class PoseEstimator:
         self.symmetric_icp_config = symmetric_icp_config or SymmetricICPConfig()
         self.refinement_config = refinement_config or FAST_REFINEMENT
         self.network_refinement_config = network_refinement_config or NETWORK_REFINEMENT
+        if polish_config is not None and not isinstance(polish_config, SymmetricICPConfig):
+            raise ValueError(
+                f"polish_config must be a SymmetricICPConfig or None, got {type(polish_config).__name__}"
+            )
+        self.polish_config = polish_config
         self.accept_fitness = float(accept_fitness)
         self.switch_margin = float(switch_margin)
         self.cascade_fitness = None if cascade_fitness is None else float(cascade_fitness)
@@ -538,16 +563,25 @@ class PoseEstimator:
         pairs: list[tuple[np.ndarray, np.ndarray]],
         init: np.ndarray | None,
         config: SymmetricICPConfig | None = None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Compiled symmetric ICP of every pair from ``init`` ``(B, 3, 3)`` (identity if ``None``) with
-        ``config`` (the hybrid's fast :attr:`refinement_config` if ``None``): ``(rotations (B, 3, 3),
+        init_translation: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Compiled symmetric ICP of every pair from ``init`` ``(B, 3, 3)`` (identity if ``None``) and
+        ``init_translation`` ``(B, 3)`` (the centroids aligned if ``None``) with ``config`` (the hybrid's
+        fast :attr:`refinement_config` if ``None``): ``(rotations (B, 3, 3), translations (B, 3),
         fitness (B,), inlier RMSE (B,))``, each group of equally sized pairs in one
         :func:`batched_symmetric_icp` call."""
+        config = config or self.refinement_config
         if len(pairs) == 1:  # one pair (batch 1): straight to the kernel, no grouping and stacking
             (a, b), start = pairs[0], None if init is None else init[0]
-            result = symmetric_icp_pair(a, b, start, config or self.refinement_config)
-            return result.rotation[None], np.array([result.fitness]), np.array([result.inlier_rmse])
-        rotation = np.empty((len(pairs), 3, 3))
+            shift = None if init_translation is None else init_translation[0]
+            result = symmetric_icp_pair(a, b, start, config, shift)
+            return (
+                result.rotation[None],
+                np.asarray(result.translation, dtype=np.float64)[None],
+                np.array([result.fitness]),
+                np.array([result.inlier_rmse]),
+            )
+        rotation, translation = np.empty((len(pairs), 3, 3)), np.empty((len(pairs), 3))
         fitness, rmse = np.empty(len(pairs)), np.empty(len(pairs))
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (a, b) in enumerate(pairs):
@@ -556,34 +590,49 @@ class PoseEstimator:
             a = np.stack([pairs[i][0] for i in indices])
             b = np.stack([pairs[i][1] for i in indices])
             start = None if init is None else init[indices]
-            r, _, f, e = batched_symmetric_icp(a, b, start, config or self.refinement_config)
-            rotation[indices], fitness[indices], rmse[indices] = r, f, e
-        return rotation, fitness, rmse
+            shift = None if init_translation is None else init_translation[indices]
+            r, t, f, e = batched_symmetric_icp(a, b, start, config, shift)
+            rotation[indices], translation[indices], fitness[indices], rmse[indices] = r, t, f, e
+        return rotation, translation, fitness, rmse
+
+    def _polish(
+        self, pairs: list[tuple[np.ndarray, np.ndarray]], rotation: np.ndarray, translation: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The hybrid's last stage (:attr:`polish_config`) from refined rotations ``(B, 3, 3)`` and their
+        translations ``(B, 3)``: ``(rotations, translations)``, unchanged without a polish."""
+        if self.polish_config is None:
+            return rotation, translation
+        rotation, translation, _, _ = self._symmetric_icp(pairs, rotation, self.polish_config, translation)
+        return rotation, translation
 
     def _refine(
         self,
         pairs: list[tuple[np.ndarray, np.ndarray]],
         network: np.ndarray,
-        identity: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> np.ndarray:
-        """Batched twin of :meth:`_refine_reference` with candidates ``(network, identity)``.
+        identity: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Batched twin of :meth:`_refine_reference` with candidates ``(network, identity)``: ``(rotations
+        (B, 3, 3), translations (B, 3))``.
 
         Symmetric ICP refines every pair's network estimate at once; the pairs whose fit stays below
         ``accept_fitness`` then refine the identity, again at once (or take it from ``identity``,
         ``(rotations, fitness)`` already refined by the cascade), and keep it if it fits
-        ``switch_margin`` better: the same decision as the reference loop."""
-        rotation, fitness, _ = self._symmetric_icp(pairs, network, self.network_refinement_config)
+        ``switch_margin`` better: the same decision as the reference loop. ``identity`` is ``(rotations,
+        translations, fitness)``."""
+        config = self.network_refinement_config
+        rotation, translation, fitness, _ = self._symmetric_icp(pairs, network, config)
         retry = np.flatnonzero(fitness < self.accept_fitness)
         if len(retry):
             if identity is None:
-                alt, alt_fitness, _ = self._symmetric_icp([pairs[i] for i in retry], None)
+                alt, alt_translation, alt_fitness, _ = self._symmetric_icp([pairs[i] for i in retry], None)
             else:
-                alt, alt_fitness = identity[0][retry], identity[1][retry]
+                alt, alt_translation, alt_fitness = (part[retry] for part in identity)
             better = alt_fitness > fitness[retry] + self.switch_margin
             rotation[retry[better]] = alt[better]
-        return rotation
+            translation[retry[better]] = alt_translation[better]
+        return rotation, translation
 
-    def _cascade(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    def _cascade(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
         """The hybrid, identity first: refine the identity for every pair (fast, batched); accept the
         pairs whose fit matches at least ``cascade_fitness`` of the points (and, if set, has an inlier
         RMSE at or below ``cascade_rmse``); run the network and :meth:`_refine` only for the rest, which
@@ -591,25 +640,28 @@ class PoseEstimator:
         object (1-7 deg per frame) nearly every pair is accepted, so the network is skipped there; a
         large rotation leaves ICP from the identity in a poor local minimum whose fit stays below the
         threshold, and goes on to the network."""
-        rotation, fitness, rmse = self._symmetric_icp(pairs, None)
+        rotation, translation, fitness, rmse = self._symmetric_icp(pairs, None)
         accept = fitness >= self.cascade_fitness
         if self.cascade_rmse is not None:
             accept &= rmse <= self.cascade_rmse
         rest = np.flatnonzero(~accept)
         if len(rest):
             subset = [pairs[i] for i in rest]
-            rotation[rest] = self._refine(subset, self._network(subset), (rotation[rest], fitness[rest]))
-        return rotation
+            identity = (rotation[rest], translation[rest], fitness[rest])
+            rotation[rest], translation[rest] = self._refine(subset, self._network(subset), identity)
+        return rotation, translation
 
     def _estimate(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         if self.method == "network":
             return self._network(pairs)
         if self.method == "hybrid":
             if self.cascade_fitness is not None:
-                return self._cascade(pairs)
-            # Candidates: the network's estimate, then the identity (right for the small rotations
-            # between consecutive scans, where a wrong network basin would otherwise stick).
-            return self._refine(pairs, self._network(pairs))
+                rotation, translation = self._cascade(pairs)
+            else:
+                # Candidates: the network's estimate, then the identity (right for the small rotations
+                # between consecutive scans, where a wrong network basin would otherwise stick).
+                rotation, translation = self._refine(pairs, self._network(pairs))
+            return self._polish(pairs, rotation, translation)[0]
         if self.method == "hybrid_reference":
             network = self._network(pairs, reference=True)
             identity = np.eye(3)
@@ -703,6 +755,12 @@ class PoseEstimator:
                 )
                 if f_net >= self.accept_fitness or not fitness > f_net + self.switch_margin:
                     rotation, translation, fitness, source = r_net, t_net, f_net, "network"
+            if self.method == "hybrid" and start is None and self.polish_config is not None:
+                rotation, translation, _ = self._refine_one(a, b, rotation, translation, self.polish_config)
+                # Scored as every other hybrid fit (the refinement's coarsest stage, no iteration), so
+                # that a caller's fitness thresholds mean the same with the polish.
+                scoring = replace(self.refinement_config, max_iterations=0)
+                _, _, fitness = self._refine_one(a, b, rotation, translation, scoring)
         elif self.method == "network":
             calls, source = 1, "network"
             rotation, translation, fitness = self._network([(a, b)])[0], np.zeros(3), float("nan")
