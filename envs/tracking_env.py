@@ -452,11 +452,15 @@ class SpaceRobotDualArmTrackingEnv(SpaceRobotDualArmEnv):
             from sb3_cher.perception.estimator import PoseEstimator
 
             if self.rotation_source == "estimator":
-                self.pose_estimator = PoseEstimator.pretrained(method="hybrid")
+                # Without the hybrid's polish (POLISH_REFINEMENT): the loop's settings were chosen and
+                # its 900 episodes measured without it, and on the development seeds 300-304 it left
+                # the means as they were (0.016-0.028 m; 2.0 rad/s 0.020 -> 0.022) and moved the worst
+                # seeds by -0.003 to +0.006 m (docs/modules/perception.md, "The polish").
+                self.pose_estimator = PoseEstimator.pretrained(method="hybrid", polish_config=None)
                 # Re-acquisition asks the network first (the cascade would accept ICP from the
                 # identity, which fits a quarter-turn symmetric copy of the satellite as well).
                 self._global_estimator = PoseEstimator(
-                    method="hybrid", model=self.pose_estimator.model, cascade_fitness=None
+                    method="hybrid", model=self.pose_estimator.model, cascade_fitness=None, polish_config=None
                 )
                 # Once the spin is accepted, ICP from the prediction (see TargetTracker's local_estimator).
                 self._local_estimator = PoseEstimator(method="symmetric_icp")

@@ -202,6 +202,16 @@ def test_perception_estimator_and_icp_sources_follow_the_spin():
     assert results["estimator"][1] == pytest.approx(2.0, rel=0.05)
 
 
+def test_the_tracking_env_builds_its_estimators_without_the_polish():
+    """The loop's settings and its measured episodes are the unpolished hybrid's (envs/tracking_env.py)."""
+    environment = SpaceRobotDualArmTrackingEnv(rotation_source="estimator", max_episode_steps=5)
+    estimator = environment._pose_estimator()
+    assert estimator.method == "hybrid" and estimator.polish_config is None
+    assert environment._global_estimator.cascade_fitness is None
+    assert environment._global_estimator.polish_config is None
+    environment.close()
+
+
 def test_reset_options_and_bad_arguments():
     environment = SpaceRobotDualArmTrackingEnv(max_episode_steps=5)
     _, info = environment.reset(seed=0, options={"spin_rate": 0.7, "axis": [0.0, 1.0, 0.0]})
