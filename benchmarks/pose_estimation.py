@@ -963,10 +963,10 @@ def write_report(results: dict, output: Path) -> None:
         "Angular error = geodesic angle between estimate and truth, degrees. Every method sees the same "
         'clouds. Methods: `network` = the network alone (`PoseEstimator(method="network")`, with its '
         "learned alignment iterations if the weights have them; no ICP); `hybrid` = network + symmetric ICP "
-        "with the identity-first cascade (the full estimator); `hybrid (network first)` = cascade off; "
-        "`icp` = open3d point-to-plane ICP from the identity; `symmetric_icp` = this package's symmetric ICP "
-        "from the identity; `fpfh_ransac` = open3d FPFH + RANSAC, then ICP; `hybrid_reference` = the hybrid "
-        "on its original, slow path.",
+        "with the identity-first cascade, then the polish (the full estimator); `hybrid (network first)` = "
+        "cascade off; `icp` = open3d point-to-plane ICP from the identity; `symmetric_icp` = this package's "
+        "symmetric ICP from the identity; `fpfh_ransac` = open3d FPFH + RANSAC, then ICP; `hybrid_reference` "
+        "= the hybrid on its original, slow path (no polish).",
     ]
     if partial and results.get("goals"):
         lines += goal_lines(results["goals"])
