@@ -127,6 +127,9 @@ class PairMaker:
         self.noise = float(noise)
         self.view_config = view_config or ViewConfig()
         self.redrawn = 0  # partial views redrawn because 8 sensor directions gave too few returns
+        #: The last partial pair's ground truth (:class:`~sb3_cher.perception.benchmark_pairs.ViewPairTruth`:
+        #: its true translation too), for diagnostics such as ``benchmarks/pose_refinement_ceiling.py``.
+        self.last_truth = None
 
     def pair(self, mesh: Mesh, rotation: np.ndarray, rng: np.random.Generator) -> tuple:
         """``((cloud_a, cloud_b), overlap)``; the overlap is ``nan`` for full-surface pairs (whose
@@ -143,6 +146,7 @@ class PairMaker:
                 self.redrawn += 1
                 if attempt == 2:
                     raise
+        self.last_truth = truth
         overlap = view_overlap(
             truth.cloud_a,
             truth.returns_b,
