@@ -213,3 +213,22 @@ def test_latency_only_refuses_other_weights_and_old_reports(benchmark, tmp_path)
     assert benchmark.load_report_for_latency(report, weights)["meta"]["views"] == "partial"
     with pytest.raises(ValueError, match="same --weights"):
         benchmark.load_report_for_latency(report, other)
+
+
+def test_the_refinement_ceiling_script_prints_a_row_per_seed(tmp_path, capsys):
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "pose_refinement_ceiling.py"
+    spec = importlib.util.spec_from_file_location("pose_refinement_ceiling", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    output = tmp_path / "ceiling.md"
+    module.main(["--seeds", "5", "6", "--pairs", "3", "--output", str(output)])
+    rows = [line for line in output.read_text().splitlines() if line.startswith(("| 5 |", "| 6 |"))]
+    assert len(rows) == 2 and all(row.count("%") == 4 for row in rows)
+    for row in rows:  # share / median (mug's pairs within 5 deg of 1: bunny, mug, stone are the first three)
+        for cell in row.strip("| ").split(" | ")[1:]:
+            share, rest = cell.split("% / ")
+            median, mug = rest.split(" (")
+            assert 0.0 <= float(share) <= 100.0 and 0.0 <= float(median) <= 180.0
+            assert mug in ("0 of 1)", "1 of 1)")
+    with pytest.raises(ValueError, match="--pairs"):
+        module.main(["--pairs", "0"])
