@@ -116,9 +116,17 @@ class PairMaker:
     :param views: ``"partial"`` or ``"full_surface"``.
     :param noise: range noise (partial) or point noise (full surface), RMS radii.
     :param view_config: the sensor of the partial views.
+    :param points_per_frame: points per view (the benchmark's :data:`POINTS_PER_FRAME`; other values are for
+        diagnostics such as ``benchmarks/pose_refinement_ceiling.py --points``).
     """
 
-    def __init__(self, views: str, noise: float, view_config: ViewConfig | None = None) -> None:
+    def __init__(
+        self,
+        views: str,
+        noise: float,
+        view_config: ViewConfig | None = None,
+        points_per_frame: int = POINTS_PER_FRAME,
+    ) -> None:
         if views not in VIEWS:
             raise ValueError(f"views must be one of {VIEWS}, got {views!r}")
         if not noise >= 0:
@@ -126,6 +134,7 @@ class PairMaker:
         self.views = views
         self.noise = float(noise)
         self.view_config = view_config or ViewConfig()
+        self.points_per_frame = int(points_per_frame)
         self.redrawn = 0  # partial views redrawn because 8 sensor directions gave too few returns
         #: The last partial pair's ground truth (:class:`~sb3_cher.perception.benchmark_pairs.ViewPairTruth`:
         #: its true translation too), for diagnostics such as ``benchmarks/pose_refinement_ceiling.py``.
@@ -135,11 +144,11 @@ class PairMaker:
         """``((cloud_a, cloud_b), overlap)``; the overlap is ``nan`` for full-surface pairs (whose
         frames sample the same whole surface)."""
         if self.views == "full_surface":
-            return sample_pair(mesh, rotation, rng, POINTS_PER_FRAME, self.noise), float("nan")
+            return sample_pair(mesh, rotation, rng, self.points_per_frame, self.noise), float("nan")
         for attempt in range(3):
             try:
                 truth = view_pair_with_truth(
-                    mesh, rotation, rng, POINTS_PER_FRAME, self.noise, self.view_config
+                    mesh, rotation, rng, self.points_per_frame, self.noise, self.view_config
                 )
                 break
             except ValueError:

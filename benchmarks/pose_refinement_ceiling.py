@@ -19,7 +19,8 @@ Run::
 
     OMP_NUM_THREADS=1 python benchmarks/pose_refinement_ceiling.py --seeds 4242 4243 777 778 --pairs 200
 
-(2-3 min per seed on a 2-core CPU). Prints a Markdown table; ``--output FILE`` also writes it.
+(under a minute per seed on a 2-core CPU). ``--points`` and ``--grid`` change the views (the benchmark's:
+128 points from a 28 x 28 ray grid). Prints a Markdown table; ``--output FILE`` also writes it.
 """
 
 from __future__ import annotations
@@ -32,30 +33,42 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pose_estimation import PairMaker  # noqa: E402  (the benchmark's own pairs)
+from pose_estimation import POINTS_PER_FRAME, PairMaker  # noqa: E402  (the benchmark's own pairs)
 
 from sb3_cher.perception import PoseEstimator, angular_distance  # noqa: E402
 from sb3_cher.perception.benchmark_pairs import rotations_in_bin  # noqa: E402
 from sb3_cher.perception.estimator import FAST_REFINEMENT, POLISH_REFINEMENT  # noqa: E402
 from sb3_cher.perception.objects import default_object_split  # noqa: E402
+from sb3_cher.perception.views import ViewConfig  # noqa: E402
 
 COLUMNS = ("hybrid, no polish", "hybrid", "from truth: refinement", "from truth: refinement + polish")
 
 
-def errors_for_seed(seed: int, count: int, low: float, high: float, noise: float) -> tuple[dict, np.ndarray]:
-    """Per-pair errors (deg) of every column for one seed, and which pairs show the mug."""
+def errors_for_seed(
+    seed: int, count: int, low: float, high: float, noise: float, points: int, grid: int
+) -> tuple[dict, np.ndarray, int]:
+    """Per-pair errors (deg) of every column for one seed (``points`` per view from a ``grid`` x ``grid`` ray
+    grid), which pairs show the mug, and how many pairs the estimator refused as degenerate (a view of one
+    flat, round face; left out of every column)."""
     rng = np.random.default_rng(seed)
     polished = PoseEstimator.pretrained()
     plain = PoseEstimator(method="hybrid", model=polished.model, polish_config=None)
     meshes = default_object_split()[1].meshes
-    maker = PairMaker("partial", noise)
+    maker = PairMaker("partial", noise, ViewConfig(grid=grid), points_per_frame=points)
     rotations = rotations_in_bin(low, high, count, rng)
     errors: dict[str, list[float]] = {c: [] for c in COLUMNS}
-    mug = np.array([meshes[i % len(meshes)].name == "mug" for i in range(count)])
+    mug, refused = [], 0
     for i, truth in enumerate(rotations):
         (a, b), _ = maker.pair(meshes[i % len(meshes)], truth, rng)
         view = maker.last_truth
-        na, nb, centroid_a, centroid_b, scale = polished._prepare_scaled(a, b)
+        try:
+            na, nb, centroid_a, centroid_b, scale = polished._prepare_scaled(a, b)
+        except ValueError as error:
+            if "degenerate" not in str(error):
+                raise
+            refused += 1
+            continue
+        mug.append(meshes[i % len(meshes)].name == "mug")
         # The pair's true translation (in the units of the clouds handed over) in the estimator's own
         # normalised frame: b' = R a' + (R c_a + t - c_b) / scale.
         shift = ((truth @ centroid_a + view.translation - centroid_b) / scale)[None]
@@ -65,7 +78,7 @@ def errors_for_seed(seed: int, count: int, low: float, high: float, noise: float
         answers = (plain.relative_rotation(a, b), polished.relative_rotation(a, b), refined[0], final[0])
         for column, answer in zip(COLUMNS, answers):
             errors[column].append(float(np.rad2deg(angular_distance(answer[None], truth[None]))[0]))
-    return {c: np.array(e) for c, e in errors.items()}, mug
+    return {c: np.array(e) for c, e in errors.items()}, np.array(mug), refused
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -74,22 +87,28 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", type=int, default=200, help="pairs per seed")
     parser.add_argument("--bin", type=float, nargs=2, default=[10.0, 45.0], metavar=("LOW", "HIGH"))
     parser.add_argument("--noise", type=float, default=0.01, help="range noise, RMS radii")
+    parser.add_argument("--points", type=int, default=POINTS_PER_FRAME, help="points per view (128)")
+    parser.add_argument("--grid", type=int, default=ViewConfig().grid, help="rays per side of the grid (28)")
     parser.add_argument("--output", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.pairs < 1 or not 0 <= args.bin[0] < args.bin[1] <= 180:
         raise ValueError(f"need --pairs >= 1 and 0 <= LOW < HIGH <= 180, got {args.pairs} and {args.bin}")
+    if args.points < 16 or args.grid < 4:
+        raise ValueError(f"need --points >= 16 and --grid >= 4, got {args.points} and {args.grid}")
     torch.set_num_threads(1)
     low, high = args.bin
     lines = [
-        f"Pairs of {low:.0f}-{high:.0f} deg, {args.pairs} per seed, partial views, noise {args.noise}: share "
-        "within 5 deg / median (deg); in brackets, the mug's pairs within 5 deg.",
+        f"Pairs of {low:.0f}-{high:.0f} deg, {args.pairs} per seed, partial views ({args.points} points per "
+        f"view, a {args.grid} x {args.grid} ray grid), noise {args.noise}: share within 5 deg / median "
+        "(deg); in brackets, the mug's pairs within 5 deg.",
         "",
-        "| seed | " + " | ".join(COLUMNS) + " |",
-        "|---|" + "---|" * len(COLUMNS),
+        "| seed | refused as degenerate | " + " | ".join(COLUMNS) + " |",
+        "|---|---|" + "---|" * len(COLUMNS),
     ]
     for seed in args.seeds:
-        errors, mug = errors_for_seed(seed, args.pairs, low, high, args.noise)
-        cells = [
+        views = (args.noise, args.points, args.grid)
+        errors, mug, refused = errors_for_seed(seed, args.pairs, low, high, *views)
+        cells = [f"{refused}"] + [
             f"{(e <= 5).mean():.1%} / {np.median(e):.2f} ({(e[mug] <= 5).sum()} of {mug.sum()})"
             for e in errors.values()
         ]

@@ -225,7 +225,8 @@ def test_the_refinement_ceiling_script_prints_a_row_per_seed(tmp_path, capsys):
     rows = [line for line in output.read_text().splitlines() if line.startswith(("| 5 |", "| 6 |"))]
     assert len(rows) == 2 and all(row.count("%") == 4 for row in rows)
     for row in rows:  # share / median (mug's pairs within 5 deg of 1: bunny, mug, stone are the first three)
-        for cell in row.strip("| ").split(" | ")[1:]:
+        assert row.strip("| ").split(" | ")[1] == "0"  # none refused as degenerate
+        for cell in row.strip("| ").split(" | ")[2:]:
             share, rest = cell.split("% / ")
             median, mug = rest.split(" (")
             assert 0.0 <= float(share) <= 100.0 and 0.0 <= float(median) <= 180.0
