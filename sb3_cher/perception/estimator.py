@@ -74,10 +74,10 @@ NETWORK_REFINEMENT = SymmetricICPConfig(max_iterations=4, tolerance=2e-3)
 #: distance 0.1, matched normals within a cosine of 0.7), started from the refined estimate *and its
 #: translation*. The refinement's coarse 0.3 stage is what finds the basin from the identity or the
 #: network, but its optimum is not the truth's: started at the true rotation and translation it left
-#: 6.5 % of the 10-45 deg pairs more than 5 deg off (the mug's turn about its axis: 90 % of its pairs),
-#: the tight stage 2.5-3.0 % (partial views of the unseen objects, 200 pairs per seed, seeds 4242 and
-#: 4243, not the benchmark's 123). As the hybrid's last stage, on the same pairs, share within 5 deg /
-#: median: 10-45 deg 91.5 / 0.79 -> 94.0 / 0.71 % / deg (seed 4242) and 91.5 / 0.91 -> 92.5 / 0.82
+#: 6.5 % of the 10-45 deg pairs more than 5 deg off (the mug's turn about its axis: 9 of its 10 pairs),
+#: the tight stage alone 2.5 and 4.0 % (partial views of the unseen objects, 200 pairs per seed, seeds
+#: 4242 and 4243, not the benchmark's 123). As the hybrid's last stage, on the same pairs, share within
+#: 5 deg / median: 10-45 deg 91.5 / 0.79 -> 94.0 / 0.71 % / deg (seed 4242) and 91.5 / 0.91 -> 92.5 / 0.82
 #: (4243); 0-10 deg 98.0 / 0.58 -> 98.0 / 0.50 and 98.5 / 0.58 -> 98.0 / 0.51; 45-180 deg 13.5 -> 15.0 %
 #: (4242). A looser tight stage (0.15) or two (0.15 then 0.08) gained less; started from the centroids'
 #: translation instead of the refined one, every polish lost 2-8 points. Estimates from an ``init`` (the
