@@ -107,12 +107,18 @@ def point_wall_through_the_window(obs: Observation, env: Any, state: dict) -> np
 PANDA_EE_STEP = 0.05
 
 
+def panda_go_to(position: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``ConstrainedPandaReach-v0``: the end-effector action toward ``target`` at full speed (at most
+    :data:`PANDA_EE_STEP` per axis and step), float64 like ``position``."""
+    return np.clip((target - position) / PANDA_EE_STEP, -1.0, 1.0)
+
+
 def _panda_box_path_enters(start: np.ndarray, goal: np.ndarray, center: np.ndarray, radius: float) -> bool:
     """Whether the path of :func:`panda_reach_straight` from ``start`` to ``goal`` (each axis at most
     :data:`PANDA_EE_STEP` per step, so not a straight line) comes within ``radius`` of ``center``."""
     position = np.asarray(start, dtype=float)
     for _ in range(100):
-        step = np.clip(goal - position, -PANDA_EE_STEP, PANDA_EE_STEP)
+        step = PANDA_EE_STEP * panda_go_to(position, goal)
         points = position + np.linspace(0.0, 1.0, 6)[:, None] * step
         if np.any(np.linalg.norm(points - center, axis=1) < radius):
             return True
@@ -124,8 +130,7 @@ def _panda_box_path_enters(start: np.ndarray, goal: np.ndarray, center: np.ndarr
 
 def panda_reach_straight(obs: Observation, env: Any = None, state: dict | None = None) -> np.ndarray:
     """``ConstrainedPandaReach-v0``: straight at the goal at full speed (0.05 m per axis and step)."""
-    delta = obs["desired_goal"] - obs["achieved_goal"]
-    return np.clip(delta / PANDA_EE_STEP, -1, 1).astype(np.float32)
+    return panda_go_to(obs["achieved_goal"], obs["desired_goal"]).astype(np.float32)
 
 
 def panda_reach_round(
@@ -146,8 +151,7 @@ def panda_reach_round(
             state["waypoints"] = [np.array([*beside, position[2]]), np.array([*beside, goal[2]])]
     while state["waypoints"] and np.linalg.norm(state["waypoints"][0] - position) < 0.02:
         state["waypoints"].pop(0)
-    target = state["waypoints"][0] if state["waypoints"] else goal
-    return np.clip((target - position) / PANDA_EE_STEP, -1, 1).astype(np.float32)
+    return panda_go_to(position, state["waypoints"][0] if state["waypoints"] else goal).astype(np.float32)
 
 
 #: The unconstrained shortest way of each env, by env ID.
@@ -168,6 +172,7 @@ FREE: dict[str, Controller] = {
 __all__ = [
     "FREE",
     "PANDA_EE_STEP",
+    "panda_go_to",
     "STRAIGHT",
     "panda_reach_round",
     "panda_reach_straight",
