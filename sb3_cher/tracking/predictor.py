@@ -43,7 +43,7 @@ itself twice (see :class:`TargetPredictor` for the parameters):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -125,7 +125,8 @@ class _Measurement:
     rotation: np.ndarray
     observed: np.ndarray | None
     center: np.ndarray | None
-    rotation_std: float = 0.02  #: standard deviation of the estimate (rad), for the orientation filter
+    #: covariance (rad^2, world frame, left perturbation) of the estimate, for the orientation filter
+    rotation_covariance: np.ndarray = field(default_factory=lambda: 0.02**2 * np.eye(3))
 
 
 def _is_anchor(measurement: _Measurement, anchor: tuple[int, np.ndarray] | None) -> bool:
@@ -438,7 +439,7 @@ class TargetPredictor:
         self._points0 = validate_points(points, "points").copy()
         self._orientation = np.eye(3)  # the accepted estimates as they are (coasted between them)
         self._fused = np.eye(3)  # the filtered orientation (``orientation_noise``), else the same
-        self._fused_var = 0.0  # its variance (rad^2, per axis)
+        self._fused_cov = np.zeros((3, 3))  # its covariance (rad^2, world frame, left perturbation)
         self._observed = self._points0 - self._center  # latest observed offsets from the centre
         self.n_updates = 0
         self.n_coasts = 0
@@ -520,6 +521,7 @@ class TargetPredictor:
         center: np.ndarray | None = None,
         relative_to: Literal["previous", "reset"] = "previous",
         rotation_std: float | None = None,
+        rotation_covariance: np.ndarray | None = None,
     ) -> UpdateOutcome:
         """Fuse the rotation of the object over the last control step (one call per step).
 
@@ -538,6 +540,10 @@ class TargetPredictor:
         :param rotation_std: standard deviation (rad) of this estimate, for the orientation filter
             (``orientation_noise``); default ``rotation_noise``. E.g. larger for a registration that
             matched a small share of the points.
+        :param rotation_covariance: ``(3, 3)`` covariance (rad^2) of this estimate instead of
+            ``rotation_std``, for the orientation filter: the error as a left perturbation in the world
+            frame (``R_true = exp(e) R``), e.g. the inverse of a registration's rotation information,
+            large along a direction the view barely pins down.
         :return: whether the estimate was accepted, rejected or held back, and why.
         :raises RuntimeError: before :meth:`reset`.
         :raises ValueError: for a matrix that is not a rotation, NaN/inf, wrong shapes, or a
@@ -565,13 +571,21 @@ class TargetPredictor:
             )
         if center is not None:
             center = validate_vector(center, "center").copy()
-        if rotation_std is None:
-            rotation_std = self.rotation_noise
-        elif not validate_real(rotation_std, "rotation_std (or None)", " of rad") > 0:
-            raise ValueError(f"rotation_std must be a positive std in rad, got {rotation_std!r}")
+        if rotation_covariance is not None:
+            if rotation_std is not None:
+                raise ValueError("give rotation_std or rotation_covariance, not both")
+            covariance = _as_covariance(rotation_covariance, 3, np.eye(3), "rotation_covariance")
+            if np.min(np.linalg.eigvalsh(covariance)) <= 0:
+                raise ValueError("rotation_covariance must be positive definite")
+        else:
+            if rotation_std is None:
+                rotation_std = self.rotation_noise
+            elif not validate_real(rotation_std, "rotation_std (or None)", " of rad") > 0:
+                raise ValueError(f"rotation_std must be a positive std in rad, got {rotation_std!r}")
+            covariance = float(rotation_std) ** 2 * np.eye(3)
         self._mode = relative_to
         self._step += 1
-        measurement = _Measurement(self._step, rot, observed_points, center, float(rotation_std))
+        measurement = _Measurement(self._step, rot, observed_points, center, covariance)
         if not self.ready:
             return self._hold_back(measurement)
         deviation = _angle_deg(self._expected_rotation(), rot)
@@ -751,7 +765,7 @@ class TargetPredictor:
         self._clear_filters()
         self._orientation = orientation
         self._fused = orientation.copy()
-        self._fused_var = np.inf  # the first supporter is taken as it is
+        self._fused_cov = np.full((3, 3), np.inf)  # the first supporter is taken as it is
         for step in range(first, self._step + 1):
             if step in by_step:
                 self._fuse(by_step[step])
@@ -767,7 +781,7 @@ class TargetPredictor:
             self._move_center(measurement.center)
         if self._mode == "reset":
             previous = self._fused
-            self._fuse_orientation(rot, measurement.rotation_std)
+            self._fuse_orientation(rot, measurement.rotation_covariance)
             # The step rotation between two absolute estimates: consecutive errors cancel when summed,
             # so the spin filter's running mean does not drift either. Filtered, the step between the
             # filtered orientations: a poor estimate's jump would otherwise pull the spin rate.
@@ -803,17 +817,31 @@ class TargetPredictor:
             noise += float(np.sqrt(np.trace(self.spin_filter.covariance) / 3.0)) * self.dt
         return noise
 
-    def _fuse_orientation(self, rotation: np.ndarray, std: float) -> None:
+    def _fuse_orientation(self, rotation: np.ndarray, covariance: np.ndarray) -> None:
         """One step of the orientation filter (``orientation_noise``): predict on the spin filter's rate
-        (before it takes this estimate), then fuse ``rotation`` with standard deviation ``std``."""
+        (before it takes this estimate), then fuse ``rotation`` with covariance ``covariance`` (rad^2,
+        world frame, left perturbation). With an isotropic covariance ``std^2 I`` this is the scalar
+        filter; an anisotropic one (a registration that barely pins one direction) moves the orientation
+        little along its weak direction."""
         if not self.filters_orientation:
             self._fused = rotation
             return
-        predicted = self.spin_filter.rotation_over(self.dt) @ self._fused
-        variance = self._fused_var + self._orientation_step_noise() ** 2
-        gain = 1.0 if not np.isfinite(variance) else variance / (variance + std**2)
-        self._fused = exp_map(gain * log_map(rotation @ predicted.T)) @ predicted
-        self._fused_var = std**2 if not np.isfinite(variance) else (1.0 - gain) * variance
+        step = self.spin_filter.rotation_over(self.dt)
+        predicted = step @ self._fused
+        if not np.all(np.isfinite(self._fused_cov)):
+            self._fused = rotation
+            self._fused_cov = covariance.copy()
+            return
+        prior = self._predicted_covariance(step)
+        gain = np.linalg.solve((prior + covariance).T, prior.T).T  # prior @ inv(prior + covariance)
+        self._fused = exp_map(gain @ log_map(rotation @ predicted.T)) @ predicted
+        posterior = (np.eye(3) - gain) @ prior
+        self._fused_cov = (posterior + posterior.T) / 2.0
+
+    def _predicted_covariance(self, step: np.ndarray) -> np.ndarray:
+        """The fused orientation's covariance carried over one ``step`` of the spin (a left error turns
+        with the motion: ``exp(e) R -> exp(S e) S R``) plus the step's departure from it."""
+        return step @ self._fused_cov @ step.T + self._orientation_step_noise() ** 2 * np.eye(3)
 
     def _coast_filters(self) -> None:
         """Advance the spin filter, the orientation and every point filter one step on the prediction."""
@@ -822,8 +850,8 @@ class TargetPredictor:
         self._orientation = step @ self._orientation
         if self._mode == "reset":
             self._fused = step @ self._fused
-            if self.filters_orientation:
-                self._fused_var += self._orientation_step_noise() ** 2
+            if self.filters_orientation and np.all(np.isfinite(self._fused_cov)):
+                self._fused_cov = self._predicted_covariance(step)
         else:
             self._fused = self._orientation
         self._observed = self._observed @ step.T

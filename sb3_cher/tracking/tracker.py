@@ -428,6 +428,8 @@ class TargetTracker:
         reanchor_ratio: float | None = DEFAULT_REANCHOR_RATIO,
         keyframe_model_deg: float | None = None,
         keyframe_model_span_deg: float = 360.0,
+        rotation_information_weighting: bool = False,
+        min_information_share: float = 1e-4,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(
@@ -489,6 +491,14 @@ class TargetTracker:
         if not isinstance(center_information, (bool, np.bool_)):
             raise TypeError(f"center_information must be a bool, got {center_information!r}")
         self.center_information = bool(center_information)
+        if not isinstance(rotation_information_weighting, (bool, np.bool_)):
+            raise TypeError(
+                f"rotation_information_weighting must be a bool, got {rotation_information_weighting!r}"
+            )
+        self.rotation_information_weighting = bool(rotation_information_weighting)
+        if not (np.isfinite(min_information_share) and 0 < min_information_share <= 1):
+            raise ValueError(f"min_information_share must be in (0, 1], got {min_information_share!r}")
+        self.min_information_share = float(min_information_share)
         if voxel_size is not None and not validate_real(voxel_size, "voxel_size (or None)", " of m") > 0:
             raise ValueError(f"voxel_size must be a positive number of metres or None, got {voxel_size!r}")
         self.voxel_size = None if voxel_size is None else float(voxel_size)
@@ -765,7 +775,7 @@ class TargetTracker:
             observed_points=observed_points,
             center=center,
             relative_to="reset",
-            rotation_std=self.estimate_std / max(fitness, 0.05) ** 2,
+            **self._estimate_uncertainty(result, self.estimate_std / max(fitness, 0.05) ** 2),
         )
         self._provisional = (self.predictor.steps, orientation) if outcome.status == "pending" else None
         if self._reference_step and self.predictor.ready:
@@ -1030,12 +1040,34 @@ class TargetTracker:
                 # With partial views the clouds' centroids are no guess of the translation; the
                 # predicted rotation about the centre estimate is.
                 extra["init_translation"] = (np.eye(3) - init) @ self.center
-        if self.center_information and self.known_center is None and "information" in accepts:
+        wants_information = self.rotation_information_weighting or (
+            self.center_information and self.known_center is None
+        )
+        if wants_information and "information" in accepts:
             extra["information"] = True  # only the centre estimate uses it
         result = estimator.estimate(reference.cloud, cloud, init=init, viewpoint=viewpoint, **extra)
         self.network_calls += int(getattr(result, "network_calls", 0))
         self.registrations += 1
         return result
+
+    def _estimate_uncertainty(self, result: Any, std: float) -> dict[str, Any]:
+        """The orientation filter's uncertainty of an estimate of standard deviation ``std`` (rad):
+        ``{"rotation_std": std}``, or with ``rotation_information_weighting`` and a result that carries
+        ``rotation_information``, ``{"rotation_covariance": C}`` with the same mean variance spread by
+        the information's shape: ``C = std^2 V diag(mean(l) / l) V^T`` for the information's
+        eigenvalues ``l`` (floored at ``min_information_share`` of their mean) and eigenvectors ``V``."""
+        information = getattr(result, "rotation_information", None)
+        if not self.rotation_information_weighting or information is None:
+            return {"rotation_std": std}
+        information = np.asarray(information, dtype=np.float64)
+        if information.shape != (3, 3) or not np.all(np.isfinite(information)):
+            return {"rotation_std": std}
+        values, vectors = np.linalg.eigh((information + information.T) / 2.0)
+        mean = float(np.mean(values))
+        if not mean > 0:
+            return {"rotation_std": std}
+        shares = np.maximum(values / mean, self.min_information_share)
+        return {"rotation_covariance": std**2 * (vectors / shares) @ vectors.T}
 
     def _count_source(self, source: str) -> None:
         """Count the estimate the tracker used by where it came from."""
