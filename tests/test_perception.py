@@ -586,6 +586,27 @@ def test_fast_hybrid_matches_the_reference_hybrid():
     assert _is_rotation(hybrid.relative_rotation(pairs[0][0][:, :3], pairs[0][1][:, :3]))
 
 
+def test_the_robust_kernel_agrees_with_the_reference_and_changes_the_answer():
+    """``SymmetricICPConfig(robust_scale=)``: the compiled kernel and the numpy reference weight the
+    residuals alike (same answer), and the weighting changes it (it is not ignored)."""
+    a, b, rotations, init = _satellite_and_cube_pairs(12, 3, 8.0)
+    robust = SymmetricICPConfig(robust_scale=0.01)
+    rotation, translation, fitness, rmse = batched_symmetric_icp(a, b, init, robust)
+    reference = [symmetric_icp_register(a[i], b[i], init[i], robust) for i in range(6)]
+    angles = np.rad2deg(angular_distance(rotation, np.stack([r.rotation for r in reference])))
+    assert angles.max() < 1e-6
+    assert np.allclose(translation, np.stack([r.translation for r in reference]), atol=1e-9)
+    assert np.allclose(fitness, [r.fitness for r in reference])
+    plain = batched_symmetric_icp(a, b, init)[0]
+    assert np.rad2deg(angular_distance(rotation, plain)).max() > 1e-4
+    assert np.median(np.rad2deg(angular_distance(rotation, rotations))) < 1.5
+    single = symmetric_icp_pair(a[0], b[0], init[0], robust)
+    assert np.array_equal(single.rotation, rotation[0])
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="robust_scale"):
+            SymmetricICPConfig(robust_scale=bad)
+
+
 def test_symmetric_icp_pair_equals_the_batched_refinement():
     a, b, _, init = _satellite_and_cube_pairs(14, 2, 40.0)
     for start in (None, init):

@@ -645,3 +645,76 @@ def test_a_keyframe_off_the_spin_model_is_refused():
     assert np.max(after["on"]) < 0.5 * np.max(after["off"]), after
     with pytest.raises(ValueError, match="keyframe_model_deg"):
         TargetTracker(truth, DT, keyframe_model_deg=0.0)
+
+
+class _WeakDirectionSlide(_AlteredTruth):
+    """The ground truth, except that for the scans of the given steps every registration slides about
+    an axis across the spin (up to ``slide_deg``, fit 0.8, inside the gate), and says so: its rotation
+    information is ``weak`` along that axis and ``strong`` across it, as a registration on a view that
+    barely pins one direction (measured on a fresh 0.5 rad/s episode: eigenvalues 1 / 189 / 406, the
+    registrations 2-14 deg off). Every other registration is exact, with isotropic information."""
+
+    def __init__(self, inner: GroundTruthEstimator, steps: range, slide_deg: float = 12.0) -> None:
+        self.inner, self.steps, self.slide = inner, steps, np.deg2rad(slide_deg)
+        self.weak_axis = np.array([1.0, 0.0, 0.0])
+
+    def estimate(self, cloud_a, cloud_b, init=None, viewpoint=None, information=False):
+        result = self.inner.estimate(cloud_a, cloud_b, init, viewpoint)
+        step = round(self.inner._time_of(cloud_b, "cloud_b") / DT)
+        strong = 200.0
+        if step not in self.steps:
+            return RegistrationEstimate(
+                result.rotation, result.translation, rotation_information=strong * np.eye(3)
+            )
+        angle = self.slide * (1 + step - self.steps.start) / len(self.steps)
+        off = Rotation.from_rotvec(angle * self.weak_axis).as_matrix()
+        information = strong * (np.eye(3) - np.outer(self.weak_axis, self.weak_axis))
+        information += 1.0 * np.outer(self.weak_axis, self.weak_axis)
+        return RegistrationEstimate(
+            off @ result.rotation, result.translation, fitness=0.8, rotation_information=information
+        )
+
+
+def test_rotation_information_weighting_keeps_the_orientation_through_a_slide_along_a_weak_direction():
+    """Registrations that slide along the one direction their view barely pins: weighted by their
+    information (``rotation_information_weighting``), the orientation filter takes almost nothing of
+    them along it and the chain stays on the truth; unweighted it follows them."""
+    obj = _satellite(0.5, seed=5)
+    during, after = {}, {}
+    for name, kwargs in {"off": {}, "on": dict(rotation_information_weighting=True)}.items():
+        truth = GroundTruthEstimator()
+        tracker = TargetTracker(_WeakDirectionSlide(truth, range(20, 27)), DT, **kwargs)
+        errors = _orientation_errors(obj, tracker, truth, 60)
+        during[name], after[name] = errors[19:26], errors[27:]
+    # Measured: 9.4 deg at the end of the slide unweighted; weighted 0.44 deg, and 0.04 deg after it.
+    assert np.max(during["off"]) > 5.0, during
+    assert np.max(during["on"]) < 0.1 * np.max(during["off"]), during
+    assert np.max(after["on"]) < 0.2, after
+
+
+def test_rotation_information_weighting_spreads_the_variance_by_the_information():
+    tracker = TargetTracker(GroundTruthEstimator(), DT, rotation_information_weighting=True)
+    std = 0.01
+    isotropic = RegistrationEstimate(np.eye(3), np.zeros(3), rotation_information=50.0 * np.eye(3))
+    np.testing.assert_allclose(
+        tracker._estimate_uncertainty(isotropic, std)["rotation_covariance"], std**2 * np.eye(3)
+    )
+    weak = RegistrationEstimate(np.eye(3), np.zeros(3), rotation_information=np.diag([1.0, 100.0, 199.0]))
+    covariance = tracker._estimate_uncertainty(weak, std)["rotation_covariance"]
+    # The same mean information (100), spread: the weak direction 100x the variance, the others less.
+    np.testing.assert_allclose(np.diag(covariance), std**2 * np.array([100.0, 1.0, 100.0 / 199.0]))
+    # No information (an estimator that does not give it, or no matches): the scalar std.
+    assert tracker._estimate_uncertainty(RegistrationEstimate(np.eye(3), np.zeros(3)), std) == {
+        "rotation_std": std
+    }
+    empty = RegistrationEstimate(np.eye(3), np.zeros(3), rotation_information=np.zeros((3, 3)))
+    assert tracker._estimate_uncertainty(empty, std) == {"rotation_std": std}
+    # A direction with no information at all is floored, not infinite.
+    flat = RegistrationEstimate(np.eye(3), np.zeros(3), rotation_information=np.diag([0.0, 3.0, 3.0]))
+    assert np.all(np.isfinite(tracker._estimate_uncertainty(flat, std)["rotation_covariance"]))
+    off = TargetTracker(GroundTruthEstimator(), DT)
+    assert off._estimate_uncertainty(weak, std) == {"rotation_std": std}
+    with pytest.raises(TypeError, match="rotation_information_weighting"):
+        TargetTracker(GroundTruthEstimator(), DT, rotation_information_weighting="yes")
+    with pytest.raises(ValueError, match="min_information_share"):
+        TargetTracker(GroundTruthEstimator(), DT, min_information_share=0.0)

@@ -540,6 +540,45 @@ def test_a_poor_estimate_inside_the_gate_barely_moves_the_filtered_orientation()
         assert (moved < 0.1) if expect_small else (0.3 < moved < 5.0)
 
 
+def _settled(obj, steps=40):
+    predictor = TargetPredictor(DT, method="spin", orientation_noise=np.deg2rad(0.1))
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    for k in range(1, steps + 1):
+        predictor.update(obj.relative_rotation(0.0, k * DT), relative_to="reset")
+    return predictor
+
+
+def test_an_estimate_covariance_weights_each_direction_of_the_filtered_orientation():
+    """``rotation_covariance``: isotropic, the same as ``rotation_std``; large along one direction, an
+    estimate off along it barely moves the orientation, and off across it moves it as the scalar does."""
+    obj = _object(spin_rate=2.0)
+    truth = obj.relative_rotation(0.0, 41 * DT)
+    std = 0.02
+    weak = np.array([1.0, 0.0, 0.0])
+    covariance = std**2 * (np.eye(3) + 1e4 * np.outer(weak, weak))
+    moved = {}
+    for name, direction, kwargs in (
+        ("scalar", weak, dict(rotation_std=std)),
+        ("isotropic", weak, dict(rotation_covariance=std**2 * np.eye(3))),
+        ("along the weak direction", weak, dict(rotation_covariance=covariance)),
+        ("across it", np.array([0.0, 0.0, 1.0]), dict(rotation_covariance=covariance)),
+        ("scalar across", np.array([0.0, 0.0, 1.0]), dict(rotation_std=std)),
+    ):
+        predictor = _settled(obj)
+        off = exp_map(direction * np.deg2rad(5.0)) @ truth
+        assert predictor.update(off, relative_to="reset", **kwargs).status == "accepted"
+        moved[name] = np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T)))
+    assert moved["isotropic"] == pytest.approx(moved["scalar"], rel=1e-9)
+    assert moved["across it"] == pytest.approx(moved["scalar across"], rel=1e-6)
+    assert 0.3 < moved["scalar"] < 5.0 and moved["along the weak direction"] < 0.01 * moved["scalar"], moved
+    predictor = _settled(obj)
+    with pytest.raises(ValueError, match="not both"):
+        predictor.update(truth, relative_to="reset", rotation_std=std, rotation_covariance=covariance)
+    for bad in (np.zeros((3, 3)), np.full((3, 3), np.nan), np.eye(2), -np.eye(3)):
+        with pytest.raises(ValueError, match="rotation_covariance"):
+            predictor.update(truth, relative_to="reset", rotation_covariance=bad)
+
+
 def test_orientation_filter_settings_are_checked():
     with pytest.raises(ValueError, match="orientation_noise"):
         TargetPredictor(DT, orientation_noise=0.0)

@@ -82,7 +82,15 @@ NETWORK_REFINEMENT = SymmetricICPConfig(max_iterations=4, tolerance=2e-3)
 #: (4242). A looser tight stage (0.15) or two (0.15 then 0.08) gained less; started from the centroids'
 #: translation instead of the refined one, every polish lost 2-8 points. Estimates from an ``init`` (the
 #: tracker's prediction) are not polished: that path was tuned on its own.
-POLISH_REFINEMENT = SymmetricICPConfig(stages=((0.1, 0.7),))
+#:
+#: Since 2026-12-25 (session 16) the stage weights its residuals by a Cauchy kernel of scale 0.02
+#: (``robust_scale``, twice the views' 1 % range noise): a point of one partial view with no counterpart
+#: in the other, matched to the nearest edge, pulls the optimum less. Chosen on the same seeds 4242 and
+#: 4243 (200 pairs per bin): from the truth, median 0.71 -> 0.55 and 0.81 -> 0.64 deg at 10-45 deg (within
+#: 5 deg 96.0 -> 96.5 and 93.5 -> 96.0 %); as the hybrid's last stage, 10-45 deg 94.0 / 0.71 -> 93.5 / 0.55
+#: and 92.5 / 0.82 -> 95.0 / 0.68 % / deg, 0-10 deg 98.0 / 0.50 -> 99.0 / 0.44 and 98.0 / 0.51 -> 98.5 /
+#: 0.46. Scale 0.01 gave 93.5 / 0.58 and 94.0 / 0.65 at 10-45 deg.
+POLISH_REFINEMENT = SymmetricICPConfig(stages=((0.1, 0.7),), robust_scale=0.02)
 
 #: Identity-first cascade of ``"hybrid"``: accept the refined identity when at least this share of the
 #: points finds a normal-compatible match (see :meth:`PoseEstimator._cascade` for the measurement).

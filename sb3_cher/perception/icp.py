@@ -169,11 +169,21 @@ class SymmetricICPConfig:
     :param stages: ``((distance, normal_cos), ...)``.
     :param max_iterations: Gauss-Newton iterations per stage.
     :param tolerance: stop a stage when the update is below this (radians / normalised length).
+    :param robust_scale: scale (normalised length) of a Cauchy kernel on the residuals, each iteration
+        weighting a match by ``1 / (1 + (r / robust_scale)^2)``; ``None``: plain least squares. On partial
+        views a point of one view with no counterpart in the other is matched to the nearest edge and
+        pulls the optimum off the truth; the kernel lowers that pull (measured in
+        ``benchmarks/results/pose_refinement_ceiling.md``).
     """
 
     stages: tuple[tuple[float, float], ...] = ((0.3, 0.5), (0.15, 0.5))
     max_iterations: int = 10
     tolerance: float = 1e-5
+    robust_scale: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
+            raise ValueError(f"robust_scale must be > 0 or None, got {self.robust_scale!r}")
 
 
 def _small_rotation(w: np.ndarray) -> np.ndarray:
@@ -236,6 +246,9 @@ def symmetric_icp_register(
             res = residual[:total]
             res[:count_a] = ((pa - qa) * na).sum(axis=1)
             res[count_a:] = ((pb - qb) * nb).sum(axis=1)
+            if config.robust_scale is not None:
+                weight = 1.0 / np.sqrt(1.0 + (res / config.robust_scale) ** 2)
+                jac, res = jac * weight[:, None], res * weight
             step = np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(6), -(jac.T @ res))
             delta = _small_rotation(step[:3])
             rotation = delta @ rotation
@@ -270,7 +283,10 @@ def _split_clouds(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _stages(config: SymmetricICPConfig) -> np.ndarray:
-    return np.asarray(config.stages, dtype=np.float64).reshape(-1, 2)
+    """The kernels' ``(S, 3)`` stages: distance, minimum normal cosine, Cauchy scale (0: none)."""
+    stages = np.asarray(config.stages, dtype=np.float64).reshape(-1, 2)
+    scale = np.full((len(stages), 1), config.robust_scale or 0.0)
+    return np.ascontiguousarray(np.hstack([stages, scale]))
 
 
 def batched_symmetric_icp(

@@ -171,6 +171,19 @@ def _stack_rows(
 
 
 @_jit
+def _cauchy_weights(rows: np.ndarray, scale: float) -> None:
+    """Weight each row ``[J | r]`` of the system in place by the square root of the Cauchy kernel's
+    weight ``1 / (1 + (r / scale)^2)`` of its residual (iteratively reweighted least squares): matches
+    whose residual is many noise levels long, mostly points of one view with no counterpart in the other
+    matched to the nearest edge, pull the solution less."""
+    for k in range(rows.shape[0]):
+        ratio = rows[k, 6] / scale
+        weight = 1.0 / math.sqrt(1.0 + ratio * ratio)
+        for c in range(7):
+            rows[k, c] *= weight
+
+
+@_jit
 def symmetric_icp_kernel(
     points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
     init: np.ndarray, init_translation: np.ndarray, stages: np.ndarray, max_iterations: int,
@@ -180,8 +193,9 @@ def symmetric_icp_kernel(
     :func:`sb3_cher.perception.icp.symmetric_icp_register`: per stage ``(distance, normal_cos)`` of
     ``stages`` (``(S, 2)``) at most ``max_iterations`` Gauss-Newton steps on the residuals
     ``(p_i - q_j) . n_j`` (a to b, lever ``p_i``) and ``(p_i - q_j) . n_i`` (b to a, lever ``q_j``) of the
-    matches nearer than ``distance``; a stage ends when the update is below ``tolerance`` or fewer than 6
-    matches remain. Returns ``(rotation, translation, fitness, inlier_rmse)``, scored at the coarsest
+    matches nearer than ``distance``, each row weighted by the Cauchy kernel of scale ``stages[s, 2]`` where
+    ``stages`` has a third column and it is > 0; a stage ends when the update is below ``tolerance`` or fewer
+    than 6 matches remain. Returns ``(rotation, translation, fitness, inlier_rmse)``, scored at the coarsest
     stage (share of a's points with a compatible match, RMS point-to-plane residual of those).
     ``init_translation`` (3,) starts the translation; NaN entries start it at the one that aligns the
     centroids (right when both clouds show the same surface, not between two partial views)."""
@@ -205,12 +219,15 @@ def symmetric_icp_kernel(
     ridge = 1e-9 * np.eye(6)
     for stage in range(stages.shape[0]):
         distance, normal_cos = stages[stage, 0], stages[stage, 1]
+        robust_scale = stages[stage, 2] if stages.shape[1] > 2 else 0.0
         for _ in range(max_iterations):
             _transform(points_a, normals_a, rotation, translation, p, n)
             _match(p, n, target, order, axis, distance, normal_cos, row_best, row_index, col_best, col_index)
             matches = _stack_rows(p, n, points_b, normals_b, row_index, col_index, rows)
             if matches < 6:
                 break
+            if robust_scale > 0.0:
+                _cauchy_weights(rows, robust_scale)
             system = rows.T @ rows
             update = -np.linalg.solve(system[:6, :6] + ridge, system[:6, 6:].copy())[:, 0]
             _rodrigues_left(update, rotation, translation)

@@ -87,6 +87,8 @@ class RegistrationEstimate:
     fitness: float = 1.0
     source: str = "truth"
     network_calls: int = 0
+    #: ``(3, 3)`` information of the fit about its rotation (``rotation_information_weighting``), if known
+    rotation_information: np.ndarray | None = None
 
 
 class GroundTruthEstimator:
@@ -391,6 +393,20 @@ class TargetTracker:
     :param keyframe_model_span_deg: the check applies only to a reference keyframe less than this (deg)
         of turn back: over longer spans the spin filter's axis error moves the model by up to twice
         its own size (measured: with no limit, one 3 rad/s episode 0.061 -> 0.069 m).
+    :param rotation_information_weighting: give the orientation filter each estimate's uncertainty as a
+        covariance shaped by its registration's rotation information (``rotation_information`` of the
+        result, asked of estimators whose ``estimate`` takes ``information``): the same mean variance
+        as ``estimate_std_deg / fitness**2``, spread over the directions by the inverse of the
+        information's eigenvalues relative to their mean, so a registration on a view that barely pins
+        one direction moves the orientation little along it. Without it such registrations pull the
+        orientation and the spin filter with them (measured on a fresh episode at 0.5 rad/s, seed
+        33002: registrations 2-14 deg off along a direction with an information eigenvalue of 1
+        against 150-400 for the others, the orientation 5 deg off for most of the episode and 0.102 m;
+        0.014 m with it). Results without ``rotation_information`` (the network's, the ground truth's)
+        keep the scalar std. Measured on the development seeds and fresh sets in
+        ``docs/modules/tracking.md``.
+    :param min_information_share: floor of an information eigenvalue relative to their mean (a
+        direction with none at all gets ``1 / min_information_share`` times the mean variance).
     """
 
     def __init__(
