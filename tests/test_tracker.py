@@ -681,7 +681,7 @@ def test_rotation_information_weighting_keeps_the_orientation_through_a_slide_al
     them along it and the chain stays on the truth; unweighted it follows them."""
     obj = _satellite(0.5, seed=5)
     during, after = {}, {}
-    for name, kwargs in {"off": {}, "on": dict(rotation_information_weighting=True)}.items():
+    for name, kwargs in {"off": dict(rotation_information_weighting=False), "on": {}}.items():
         truth = GroundTruthEstimator()
         tracker = TargetTracker(_WeakDirectionSlide(truth, range(20, 27)), DT, **kwargs)
         errors = _orientation_errors(obj, tracker, truth, 60)
@@ -693,7 +693,7 @@ def test_rotation_information_weighting_keeps_the_orientation_through_a_slide_al
 
 
 def test_rotation_information_weighting_spreads_the_variance_by_the_information():
-    tracker = TargetTracker(GroundTruthEstimator(), DT, rotation_information_weighting=True)
+    tracker = TargetTracker(GroundTruthEstimator(), DT)  # the default weights by the information
     std = 0.01
     isotropic = RegistrationEstimate(np.eye(3), np.zeros(3), rotation_information=50.0 * np.eye(3))
     np.testing.assert_allclose(
@@ -712,7 +712,7 @@ def test_rotation_information_weighting_spreads_the_variance_by_the_information(
     # A direction with no information at all is floored, not infinite.
     flat = RegistrationEstimate(np.eye(3), np.zeros(3), rotation_information=np.diag([0.0, 3.0, 3.0]))
     assert np.all(np.isfinite(tracker._estimate_uncertainty(flat, std)["rotation_covariance"]))
-    off = TargetTracker(GroundTruthEstimator(), DT)
+    off = TargetTracker(GroundTruthEstimator(), DT, rotation_information_weighting=False)
     assert off._estimate_uncertainty(weak, std) == {"rotation_std": std}
     with pytest.raises(TypeError, match="rotation_information_weighting"):
         TargetTracker(GroundTruthEstimator(), DT, rotation_information_weighting="yes")

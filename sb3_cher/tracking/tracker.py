@@ -403,8 +403,10 @@ class TargetTracker:
         33002: registrations 2-14 deg off along a direction with an information eigenvalue of 1
         against 150-400 for the others, the orientation 5 deg off for most of the episode and 0.102 m;
         0.014 m with it). Results without ``rotation_information`` (the network's, the ground truth's)
-        keep the scalar std. Measured on the development seeds and fresh sets in
-        ``docs/modules/tracking.md``.
+        keep the scalar std. The default since 2026-12-25 (session 16): on the development seeds
+        300-304 the mean over the 30 episodes 0.0207 -> 0.0193 m, worst seed per speed 0.026 / 0.022
+        / 0.020 / 0.027 / 0.026 / 0.032 -> 0.020 / 0.016 / 0.021 / 0.021 / 0.031 / 0.030 m; fresh sets
+        in ``docs/modules/tracking.md``. ``False``: the scalar std for every estimate (the code before).
     :param min_information_share: floor of an information eigenvalue relative to their mean (a
         direction with none at all gets ``1 / min_information_share`` times the mean variance).
     """
@@ -444,7 +446,7 @@ class TargetTracker:
         reanchor_ratio: float | None = DEFAULT_REANCHOR_RATIO,
         keyframe_model_deg: float | None = None,
         keyframe_model_span_deg: float = 360.0,
-        rotation_information_weighting: bool = False,
+        rotation_information_weighting: bool = True,
         min_information_share: float = 1e-4,
     ) -> None:
         if not callable(getattr(estimator, "estimate", None)):
