@@ -1,16 +1,29 @@
-"""Time to solve SpaceRobotDualArm-v0: CHER-P against SB3's TD3 + HerReplayBuffer.
+"""Time to solve SpaceRobotDualArm-v0: CHER-P against SB3 configurations, several seeds, like for like.
 
-Both algorithms train at the same time (one torch thread each, so they share the machine alike) with
-``sb3-cher train`` from their committed configs (``zoo_configs/cher.yml`` and
-``zoo_configs/td3_her.yml``: rl-zoo's usual HER settings with the same network), evaluated every
-``--eval-freq`` steps on ``--eval-episodes`` episodes at the paper's 0.05 m success test. A run stops
-when its evaluation success first reaches ``--target`` or at ``--budget-minutes``. The script prints,
-for each, the env steps and wall-clock seconds to the target and their ratio, and writes the learning
-curves (success and e1/e2 against env steps and against wall-clock) as PNG and the raw numbers as CSV.
+Configurations (each trained with ``sb3-cher train`` from its committed config):
+
+- ``CHER-P``: ``zoo_configs/cher.yml`` (the shipped CHER-P's settings: 40 gradient steps every 2 episodes);
+- ``TD3+HER, CHER schedule``: ``zoo_configs/td3_her_cher_schedule.yml``, SB3's TD3 + ``HerReplayBuffer`` with
+  CHER-P's update schedule, batch, network and gammas, VecNormalize and Gaussian noise;
+- ``TQC+HER, CHER schedule``: ``zoo_configs/tqc_her_cher_schedule.yml``, sb3-contrib's TQC the same way;
+- ``TQC+HER, rl-zoo``: ``zoo_configs/tqc_her_rlzoo.yml``, rl-zoo's own TQC settings for its reach task (one
+  gradient step per env step).
+
+Every run is evaluated every ``--eval-freq`` env steps on ``--eval-episodes`` episodes at the paper's 0.05 m
+success test; it stops once ``--consecutive`` evaluations in a row reach ``--target`` (the time to the target
+is that of the last of them) or after ``--budget-minutes``. ``--parallel`` runs share the machine at a time
+(one torch thread each), in the order seed by seed, configuration by configuration, so every configuration
+meets the same load. Each finished run writes ``result.json`` into its folder under ``--log-root``; a run
+with one is not run again, so an interrupted benchmark resumes where it stopped.
+
+The report (``time_to_solve.md``, ``time_to_solve.csv``, ``time_to_solve.png`` under ``--output``) gives per
+configuration the median and range of env steps and wall-clock minutes to the target over its seeds (a
+run that did not reach it counts as more than its budget), and the ratio of CHER-P's median wall-clock to
+the best other configuration's.
 
 Usage::
 
-    python benchmarks/time_to_solve.py --budget-minutes 60 --output benchmarks/results
+    python benchmarks/time_to_solve.py --seeds 0 1 2 3 4 --budget-minutes 15 --output benchmarks/results
 """
 
 from __future__ import annotations
@@ -18,36 +31,205 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from sb3_cher.runs import plot_learning_curves, read_run
+import numpy as np
+
+from sb3_cher.runs import RunCurves, plot_learning_curves, read_run
 
 REPO = Path(__file__).resolve().parents[1]
+#: configuration name -> (rl-zoo algorithm, config file, folder name)
 RUNS = {
-    "CHER-P": ("cher", "zoo_configs/cher.yml"),
-    "TD3+HER (rl-zoo)": ("td3", "zoo_configs/td3_her.yml"),
+    "CHER-P": ("cher", "zoo_configs/cher.yml", "cher_p"),
+    "TD3+HER, CHER schedule": ("td3", "zoo_configs/td3_her_cher_schedule.yml", "td3_her_cher_schedule"),
+    "TQC+HER, CHER schedule": ("tqc", "zoo_configs/tqc_her_cher_schedule.yml", "tqc_her_cher_schedule"),
+    "TQC+HER, rl-zoo": ("tqc", "zoo_configs/tqc_her_rlzoo.yml", "tqc_her_rlzoo"),
 }
 
 
-def launch(name: str, algo: str, conf: str, args: argparse.Namespace, log_root: Path) -> subprocess.Popen:
+@dataclass
+class Run:
+    """One configuration at one seed."""
+
+    name: str
+    seed: int
+    folder: Path
+
+    @property
+    def algo(self) -> str:
+        return RUNS[self.name][0]
+
+    @property
+    def result_file(self) -> Path:
+        return self.folder / "result.json"
+
+    def curves(self, env_id: str) -> RunCurves:
+        return read_run(self.folder / self.algo / f"{env_id}_1")
+
+
+def launch(run: Run, args: argparse.Namespace) -> subprocess.Popen:
+    if run.folder.exists():  # an interrupted run (no result.json): start it again from nothing
+        shutil.rmtree(run.folder)
+    run.folder.mkdir(parents=True)
     cmd = [
-        sys.executable, "-m", "sb3_cher.cli", "train", "--algo", algo, "--env", args.env,
-        "--conf-file", str(REPO / conf), "--seed", str(args.seed), "-f", str(log_root),
+        sys.executable, "-m", "sb3_cher.cli", "train", "--algo", run.algo, "--env", args.env,
+        "--conf-file", str(REPO / RUNS[run.name][1]), "--seed", str(run.seed), "-f", str(run.folder),
         "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
         "--eval-env-kwargs", "distance_threshold:0.05", "--num-threads", "1", "-n", str(args.max_steps),
     ]  # fmt: skip
-    log = open(log_root / f"{algo}.log", "w")
-    print(f"[{name}] {' '.join(cmd)}")
+    print(f"[{run.name} seed {run.seed}] {' '.join(cmd)}", flush=True)
+    log = open(run.folder / "train.log", "w")
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
 
 
-def run_dir(log_root: Path, algo: str, env_id: str) -> Path:
-    return log_root / algo / f"{env_id}_1"
+def finish(run: Run, args: argparse.Namespace, started: float, reached: tuple[float, float] | None) -> dict:
+    """Write and return the run's ``result.json``."""
+    try:
+        curves = run.curves(args.env)
+        success = [float(x) for x in curves.eval_success]
+        steps = [float(x) for x in curves.eval_steps]
+    except (FileNotFoundError, KeyError, ValueError):
+        success, steps = [], []
+    result = {
+        "name": run.name,
+        "seed": run.seed,
+        "reached": reached is not None,
+        "env_steps": None if reached is None else reached[0],
+        "wall_s": None if reached is None else reached[1],
+        "budget_minutes": args.budget_minutes,
+        "run_wall_s": time.time() - started,
+        "eval_steps": steps,
+        "eval_success": success,
+        "target": args.target,
+        "consecutive": args.consecutive,
+        "eval_episodes": args.eval_episodes,
+        "finished_utc": f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M}",
+    }
+    run.result_file.write_text(json.dumps(result, indent=1))
+    return result
+
+
+def run_queue(queue: list[Run], args: argparse.Namespace) -> None:
+    """Run ``queue`` with at most ``--parallel`` runs at a time."""
+    active: dict[int, tuple[Run, subprocess.Popen, float]] = {}
+    while queue or active:
+        while queue and len(active) < args.parallel:
+            run = queue.pop(0)
+            active[id(run)] = (run, launch(run, args), time.time())
+        time.sleep(10)
+        for key, (run, proc, started) in list(active.items()):
+            try:
+                reached = run.curves(args.env).first_sustained(args.target, args.consecutive)
+            except (FileNotFoundError, KeyError, ValueError):
+                reached = None
+            over = time.time() - started > args.budget_minutes * 60
+            if reached is None and not over and proc.poll() is None:
+                continue
+            if proc.poll() is None:
+                proc.terminate()
+            proc.wait()
+            result = finish(run, args, started, reached)
+            outcome = (
+                f"reached at {result['env_steps']:.0f} steps, {result['wall_s'] / 60:.1f} min"
+                if reached
+                else "not reached"
+            )
+            print(f"[{run.name} seed {run.seed}] {outcome}", flush=True)
+            del active[key]
+
+
+def _ranked(values: list[float | None], scale: float) -> list[float]:
+    """``values / scale`` sorted, a run that did not reach the target (None) counted as infinite."""
+    return sorted(v / scale for v in values if v is not None) + [np.inf] * sum(v is None for v in values)
+
+
+def _median_text(values: list[float | None], scale: float, fmt) -> str:
+    """Median and range of ``values``; ``fmt`` writes one value (infinite: not reached)."""
+    ranked = _ranked(values, scale)
+    return f"{fmt(float(np.median(ranked)))} ({fmt(ranked[0])} - {fmt(ranked[-1])})"
+
+
+def _format_steps(value: float) -> str:
+    return f"{value:.0f}" if np.isfinite(value) else "not reached"
+
+
+def _format_minutes(value: float, budget: float) -> str:
+    return f"{value:.1f} min" if np.isfinite(value) else f"> {budget:g} min"
+
+
+def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
+    results = [json.loads(r.result_file.read_text()) for r in runs if r.result_file.is_file()]
+    by_name: dict[str, list[dict]] = {}
+    for result in results:
+        by_name.setdefault(result["name"], []).append(result)
+    with open(output / "time_to_solve.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["run", "seed", "eval_env_steps", "success_rate"])
+        for result in results:
+            for steps, success in zip(result["eval_steps"], result["eval_success"]):
+                writer.writerow([result["name"], result["seed"], int(steps), f"{success:.3f}"])
+    curves = {}
+    for run in runs:
+        if run.result_file.is_file():
+            try:
+                curves[f"{run.name}, seed {run.seed}"] = run.curves(args.env)
+            except (FileNotFoundError, KeyError, ValueError):
+                pass
+    if curves:
+        plot_learning_curves(curves, output / "time_to_solve.png", title=f"{args.env}: time to solve")
+    lines = [
+        f"# Time to solve {args.env} (eval success >= {args.target:.0%} at 0.05 m in "
+        f"{args.consecutive} consecutive evaluations)",
+        "",
+        f"Command: `python benchmarks/time_to_solve.py {' '.join(sys.argv[1:])}`  ",
+        f"Report written {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; machine: "
+        f"{platform.machine()}, {os.cpu_count()} cores (shared), {args.parallel} runs at a time, one torch "
+        f"thread each; evaluations every {args.eval_freq} env steps on {args.eval_episodes} episodes; a "
+        f"budget of {args.budget_minutes:g} min per run.",
+        "",
+        "| configuration | seeds run | reached | env steps to target, median (range) | wall-clock to target, "
+        "median (range) |",
+        "|---|---|---|---|---|",
+    ]
+    medians = {}
+    for name in RUNS:
+        group = sorted(by_name.get(name, []), key=lambda r: r["seed"])
+        if not group:
+            continue
+        walls = [r["wall_s"] for r in group]
+        steps = [r["env_steps"] for r in group]
+        medians[name] = float(np.median(_ranked(walls, 1.0)))
+        step_text = _median_text(steps, 1.0, _format_steps)
+        wall_text = _median_text(walls, 60.0, lambda x: _format_minutes(x, args.budget_minutes))
+        reached = sum(r["reached"] for r in group)
+        seeds = ", ".join(str(r["seed"]) for r in group)
+        lines.append(f"| {name} | {seeds} | {reached} of {len(group)} | {step_text} | {wall_text} |")
+    others = {n: m for n, m in medians.items() if n != "CHER-P"}
+    if "CHER-P" in medians and others:
+        best = min(others, key=others.get)
+        if np.isfinite(medians["CHER-P"]) and np.isfinite(others[best]):
+            ratio = f"**{medians['CHER-P'] / others[best]:.2f}**"
+        elif np.isfinite(medians["CHER-P"]):
+            bound = medians["CHER-P"] / (args.budget_minutes * 60)
+            ratio = f"below {bound:.2f} (the best other median is over the budget)"
+        else:
+            ratio = "undefined (CHER-P's median is over the budget)"
+        lines += ["", f"CHER-P's median wall-clock / the best other configuration's ({best}): {ratio}."]
+    lines += [
+        "",
+        "Per run: `result.json` in each run's folder; curves: `time_to_solve.png`; raw: `time_to_solve.csv`.",
+    ]
+    text = "\n".join(lines) + "\n"
+    (output / "time_to_solve.md").write_text(text)
+    return text
 
 
 def main() -> int:
@@ -55,89 +237,32 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--env", default="SpaceRobotDualArm-v0")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=list(RUNS), metavar="NAME")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--target", type=float, default=0.9)
+    parser.add_argument("--consecutive", type=int, default=2)
     parser.add_argument("--eval-freq", type=int, default=10_000)
-    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--max-steps", type=int, default=300_000)
-    parser.add_argument("--budget-minutes", type=float, default=60.0)
+    parser.add_argument("--budget-minutes", type=float, default=15.0)
+    parser.add_argument("--parallel", type=int, default=2)
     parser.add_argument("--log-root", default="logs/time_to_solve")
     parser.add_argument("--output", default="benchmarks/results")
+    parser.add_argument("--report-only", action="store_true", help="write the report from finished runs")
     args = parser.parse_args()
-
+    if args.parallel < 1 or args.consecutive < 1 or not 0 < args.target <= 1:
+        parser.error("--parallel and --consecutive must be >= 1 and --target in (0, 1]")
     log_root = (REPO / args.log_root).resolve()
-    log_root.mkdir(parents=True, exist_ok=True)
     output = (REPO / args.output).resolve()
     output.mkdir(parents=True, exist_ok=True)
-    start = time.time()
-    procs = {name: launch(name, algo, conf, args, log_root) for name, (algo, conf) in RUNS.items()}
-    solved: dict[str, tuple[float, float] | None] = dict.fromkeys(RUNS)
-    while any(p.poll() is None for p in procs.values()):
-        time.sleep(10)
-        for name, (algo, _) in RUNS.items():
-            if procs[name].poll() is not None or solved[name]:
-                continue
-            try:
-                hit = read_run(run_dir(log_root, algo, args.env)).first_reaching(args.target)
-            except (FileNotFoundError, KeyError, ValueError):
-                continue
-            if hit:
-                solved[name] = hit
-                print(f"[{name}] reached {args.target:.0%} at {hit[0]:.0f} steps, {hit[1] / 60:.1f} min")
-                procs[name].terminate()
-        if time.time() - start > args.budget_minutes * 60:
-            print(f"budget of {args.budget_minutes} min spent: stopping the runs still going")
-            for p in procs.values():
-                if p.poll() is None:
-                    p.terminate()
-        elapsed = (time.time() - start) / 60
-        print(
-            f"  {elapsed:5.1f} min: "
-            + ", ".join(f"{n}: {'solved' if solved[n] else 'running'}" for n in RUNS)
-        )
-    for p in procs.values():
-        p.wait()
-
-    curves = {name: read_run(run_dir(log_root, algo, args.env)) for name, (algo, _) in RUNS.items()}
-    with open(output / "time_to_solve.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["run", "eval_env_steps", "wall_s", "success_rate"])
-        for name, c in curves.items():
-            for steps, wall, success in zip(c.eval_steps, c.wall_time_at(c.eval_steps), c.eval_success):
-                writer.writerow([name, int(steps), f"{wall:.1f}", f"{success:.3f}"])
-    plot_learning_curves(curves, output / "time_to_solve.png", title="SpaceRobotDualArm-v0: time to solve")
-
-    lines = [
-        f"# Time to solve SpaceRobotDualArm-v0 (eval success >= {args.target:.0%} at 0.05 m)",
-        "",
-        f"Command: `python benchmarks/time_to_solve.py {' '.join(sys.argv[1:])}`  ",
-        f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
-        f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), "
-        "both runs at the same time, one torch thread each.",
-        "",
-        "| run | env steps to target | wall-clock to target | last eval success |",
-        "|---|---|---|---|",
+    runs = [
+        Run(name, seed, log_root / RUNS[name][2] / f"seed{seed}") for seed in args.seeds for name in args.runs
     ]
-    for name, c in curves.items():
-        hit = c.first_reaching(args.target)
-        last = f"{c.eval_success[-1]:.2f}" if len(c.eval_success) else "n/a"
-        cells = (f"{hit[0]:.0f}", f"{hit[1] / 60:.1f} min") if hit else ("not reached", "not reached")
-        lines.append(f"| {name} | {cells[0]} | {cells[1]} | {last} |")
-    cher, base = (curves[n].first_reaching(args.target) for n in RUNS)
-    if cher and base:
-        lines += [
-            "",
-            f"Wall-clock ratio CHER-P / TD3+HER: **{cher[1] / base[1]:.2f}**; "
-            f"env-step ratio {cher[0] / base[0]:.2f}.",
-        ]
-    elif cher:
-        lines += [
-            "",
-            f"TD3+HER did not reach the target within the budget; CHER-P did in {cher[1] / 60:.1f} min.",
-        ]
-    lines += ["", "Curves: `time_to_solve.png`; raw numbers: `time_to_solve.csv`."]
-    (output / "time_to_solve.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    if not args.report_only:
+        queue = [r for r in runs if not r.result_file.is_file()]
+        print(f"{len(runs) - len(queue)} of {len(runs)} runs already done; running {len(queue)}", flush=True)
+        run_queue(queue, args)
+    print(report(runs, args, output))
     return 0
 
 

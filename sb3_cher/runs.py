@@ -49,6 +49,20 @@ class RunCurves:
         steps = float(self.eval_steps[hits[0]])
         return steps, float(self.wall_time_at(steps))
 
+    def first_sustained(self, success_rate: float, evaluations: int = 2) -> tuple[float, float] | None:
+        """``(env steps, wall s)`` of the first evaluation that ends a run of ``evaluations`` consecutive
+        evaluations with success >= ``success_rate`` (a target that one lucky evaluation does not meet),
+        else None."""
+        if evaluations < 1:
+            raise ValueError(f"evaluations must be >= 1, got {evaluations}")
+        run = 0
+        for index, success in enumerate(self.eval_success):
+            run = run + 1 if success >= success_rate else 0
+            if run >= evaluations:
+                steps = float(self.eval_steps[index])
+                return steps, float(self.wall_time_at(steps))
+        return None
+
 
 def read_monitor(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Read an SB3 ``monitor.csv``: cumulative steps, wall times and all numeric columns.

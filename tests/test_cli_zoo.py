@@ -25,6 +25,9 @@ CONFIG_ALGOS = {
     "wang_ppo_dense.yml": "ppo",
     "sac_dense.yml": "sac",
     "td3_her.yml": "td3",
+    "td3_her_cher_schedule.yml": "td3",
+    "tqc_her_cher_schedule.yml": "tqc",
+    "tqc_her_rlzoo.yml": "tqc",
 }
 
 
