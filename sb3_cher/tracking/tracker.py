@@ -395,8 +395,8 @@ class TargetTracker:
         its own size (measured: with no limit, one 3 rad/s episode 0.061 -> 0.069 m).
     :param rotation_information_weighting: give the orientation filter each estimate's uncertainty as a
         covariance shaped by its registration's rotation information (``rotation_information`` of the
-        result, asked of estimators whose ``estimate`` takes ``information``): the same mean variance
-        as ``estimate_std_deg / fitness**2``, spread over the directions by the inverse of the
+        result, asked of estimators whose ``estimate`` takes ``information``): the same precision
+        ``(fitness**2 / estimate_std_deg)**2`` on average over the directions, spread over them by the
         information's eigenvalues relative to their mean, so a registration on a view that barely pins
         one direction moves the orientation little along it. Without it such registrations pull the
         orientation and the spin filter with them (measured on a fresh episode at 0.5 rad/s, seed
@@ -408,7 +408,7 @@ class TargetTracker:
         / 0.020 / 0.027 / 0.026 / 0.032 -> 0.020 / 0.016 / 0.021 / 0.021 / 0.031 / 0.030 m; fresh sets
         in ``docs/modules/tracking.md``. ``False``: the scalar std for every estimate (the code before).
     :param min_information_share: floor of an information eigenvalue relative to their mean (a
-        direction with none at all gets ``1 / min_information_share`` times the mean variance).
+        direction with none at all gets ``1 / min_information_share`` times the isotropic variance).
     """
 
     def __init__(
@@ -1071,8 +1071,8 @@ class TargetTracker:
     def _estimate_uncertainty(self, result: Any, std: float) -> dict[str, Any]:
         """The orientation filter's uncertainty of an estimate of standard deviation ``std`` (rad):
         ``{"rotation_std": std}``, or with ``rotation_information_weighting`` and a result that carries
-        ``rotation_information``, ``{"rotation_covariance": C}`` with the same mean variance spread by
-        the information's shape: ``C = std^2 V diag(mean(l) / l) V^T`` for the information's
+        ``rotation_information``, ``{"rotation_covariance": C}`` with the same mean precision (``1 / std^2``
+        averaged over the directions) spread by the information's shape: ``C = std^2 V diag(mean(l) / l) V^T`` for the information's
         eigenvalues ``l`` (floored at ``min_information_share`` of their mean) and eigenvectors ``V``."""
         information = getattr(result, "rotation_information", None)
         if not self.rotation_information_weighting or information is None:
