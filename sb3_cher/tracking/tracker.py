@@ -1071,9 +1071,10 @@ class TargetTracker:
     def _estimate_uncertainty(self, result: Any, std: float) -> dict[str, Any]:
         """The orientation filter's uncertainty of an estimate of standard deviation ``std`` (rad):
         ``{"rotation_std": std}``, or with ``rotation_information_weighting`` and a result that carries
-        ``rotation_information``, ``{"rotation_covariance": C}`` with the same mean precision (``1 / std^2``
-        averaged over the directions) spread by the information's shape: ``C = std^2 V diag(mean(l) / l) V^T`` for the information's
-        eigenvalues ``l`` (floored at ``min_information_share`` of their mean) and eigenvectors ``V``."""
+        ``rotation_information``, ``{"rotation_covariance": C}`` with the same mean precision (``1 /
+        std^2`` averaged over the directions) spread by the information's shape: ``C = std^2 V diag(mean(l)
+        / l) V^T`` for the information's eigenvalues ``l`` (floored at ``min_information_share`` of their
+        mean) and eigenvectors ``V``."""
         information = getattr(result, "rotation_information", None)
         if not self.rotation_information_weighting or information is None:
             return {"rotation_std": std}
