@@ -196,8 +196,8 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
         f"budget of {args.budget_minutes:g} min per run.",
         "",
         "| configuration | seeds run | reached | env steps to target, median (range) | wall-clock to target, "
-        "median (range) |",
-        "|---|---|---|---|---|",
+        "median (range) | best evaluation per run | env steps trained per run |",
+        "|---|---|---|---|---|---|---|",
     ]
     medians = {}
     for name in RUNS:
@@ -211,7 +211,10 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
         wall_text = _median_text(walls, 60.0, lambda x: _format_minutes(x, args.budget_minutes))
         reached = sum(r["reached"] for r in group)
         seeds = ", ".join(str(r["seed"]) for r in group)
-        lines.append(f"| {name} | {seeds} | {reached} of {len(group)} | {step_text} | {wall_text} |")
+        best = " / ".join(f"{max(r['eval_success'], default=0.0):.2f}" for r in group)
+        trained = " / ".join(f"{max(r['eval_steps'], default=0.0) / 1000:.0f}k" for r in group)
+        cells = (name, seeds, f"{reached} of {len(group)}", step_text, wall_text, best, trained)
+        lines.append("| " + " | ".join(cells) + " |")
     others = {n: m for n, m in medians.items() if n != "CHER-P"}
     if "CHER-P" in medians and others:
         best = min(others, key=others.get)
