@@ -43,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_cher.runs import RunCurves, plot_learning_curves, read_run
+from sb3_cher.common.figures import pyplot, save_figure
+from sb3_cher.runs import RunCurves, read_run
 
 REPO = Path(__file__).resolve().parents[1]
 #: configuration name -> (rl-zoo algorithm, config file, folder name)
@@ -55,7 +56,7 @@ RUNS = {
 }
 
 
-@dataclass
+@dataclass(frozen=True)
 class Run:
     """One configuration at one seed."""
 
@@ -165,6 +166,31 @@ def _format_minutes(value: float, budget: float) -> str:
     return f"{value:.1f} min" if np.isfinite(value) else f"> {budget:g} min"
 
 
+def plot_success(curves: dict[Run, RunCurves], args: argparse.Namespace, path: Path) -> None:
+    """Evaluation success against env steps and against wall-clock, one colour per configuration and one
+    line per seed."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    colours = {name: f"C{i}" for i, name in enumerate(RUNS)}
+    labelled: set[str] = set()
+    for run, c in curves.items():
+        label = None if run.name in labelled else run.name
+        labelled.add(run.name)
+        walls = c.wall_time_at(c.eval_steps) / 60.0
+        axes[0].plot(
+            c.eval_steps, c.eval_success, "o-", ms=3, color=colours[run.name], label=label, alpha=0.8
+        )
+        axes[1].plot(walls, c.eval_success, "o-", ms=3, color=colours[run.name], alpha=0.8)
+    for ax, xlabel in zip(axes, ("env steps", "wall-clock (min)")):
+        ax.axhline(args.target, color="grey", ls=":", lw=1)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel(f"eval success ({args.eval_episodes} episodes, 0.05 m)")
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"{args.env}: time to solve (one line per seed)")
+    save_figure(fig, path)
+
+
 def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
     results = [json.loads(r.result_file.read_text()) for r in runs if r.result_file.is_file()]
     by_name: dict[str, list[dict]] = {}
@@ -180,11 +206,11 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
     for run in runs:
         if run.result_file.is_file():
             try:
-                curves[f"{run.name}, seed {run.seed}"] = run.curves(args.env)
+                curves[run] = run.curves(args.env)
             except (FileNotFoundError, KeyError, ValueError):
                 pass
     if curves:
-        plot_learning_curves(curves, output / "time_to_solve.png", title=f"{args.env}: time to solve")
+        plot_success(curves, args, output / "time_to_solve.png")
     lines = [
         f"# Time to solve {args.env} (eval success >= {args.target:.0%} at 0.05 m in "
         f"{args.consecutive} consecutive evaluations)",
