@@ -43,11 +43,7 @@ class RunCurves:
 
     def first_reaching(self, success_rate: float) -> tuple[float, float] | None:
         """``(env steps, wall s)`` of the first evaluation with success >= ``success_rate``, else None."""
-        hits = np.flatnonzero(self.eval_success >= success_rate)
-        if len(hits) == 0:
-            return None
-        steps = float(self.eval_steps[hits[0]])
-        return steps, float(self.wall_time_at(steps))
+        return self.first_sustained(success_rate, evaluations=1)
 
     def first_sustained(self, success_rate: float, evaluations: int = 2) -> tuple[float, float] | None:
         """``(env steps, wall s)`` of the first evaluation that ends a run of ``evaluations`` consecutive
