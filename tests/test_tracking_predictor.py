@@ -407,6 +407,32 @@ def test_consensus_waits_for_agreeing_estimates_and_reports_them():
         predictor.update(np.eye(3), relative_to="previous")  # one episode, one kind of estimate
 
 
+def test_a_consensus_seed_off_along_its_weak_direction_does_not_lock_the_rate():
+    """A consensus of two where the second estimate is 14.9 deg off across the spin axis, along the one
+    direction its covariance says it hardly pins (the registration of seed 41004 at 3 rad/s): its rate
+    gathers the good first estimate (7.4 deg away), but the covariance-weighted fit of the two follows the
+    first in that direction and leaves the second 14 deg off, so the consensus waits for the third and
+    locks on the first and third, on the true rate."""
+    obj = _object(spin_rate=3.0)
+    axis = obj.axis / np.linalg.norm(obj.axis)
+    weak = np.cross(axis, [1.0, 0.0, 0.0])
+    weak /= np.linalg.norm(weak)
+    good = np.deg2rad(0.5) ** 2 * np.eye(3)
+    poor = good + np.deg2rad(4.2) ** 2 * np.outer(weak, weak)
+    predictor = TargetPredictor(DT, method="spin", consensus=2, orientation_noise=np.deg2rad(0.1))
+    predictor.reset(obj.target_positions(0.0), obj.center)
+    first = predictor.update(obj.relative_rotation(0.0, DT), relative_to="reset", rotation_covariance=good)
+    off = exp_map(weak * np.deg2rad(14.9)) @ obj.relative_rotation(0.0, 2 * DT)
+    second = predictor.update(off, relative_to="reset", rotation_covariance=poor)
+    assert (first.status, second.status) == ("pending", "pending")
+    third = predictor.update(obj.relative_rotation(0.0, 3 * DT), relative_to="reset", rotation_covariance=good)
+    assert third.status == "accepted" and third.resolved == (2, 1)
+    truth = obj.relative_rotation(0.0, 3 * DT)
+    assert np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T))) < 0.5
+    rate_error = np.linalg.norm(predictor.angular_velocity - obj.spin_rate * axis)
+    assert rate_error < 0.05 * obj.spin_rate, predictor.angular_velocity
+
+
 def test_dropped_steps_before_the_consensus_keep_the_time_base():
     """A coasted step before the spin is accepted still counts: absolute estimates after it imply the
     right rate."""

@@ -663,11 +663,42 @@ class TargetPredictor:
                     # repeats itself every other step and would gather aliased support).
                     continue
                 support = [m for m in candidates if self._agrees(m, omega, anchor)]
-                if len(support) >= self.consensus and (best is None or len(support) > len(best[0])):
-                    # The supporters' mean rate is a better fit than the seed's alone.
-                    rates = [self._rate_from(m, anchor) for m in support if not _is_anchor(m, anchor)]
-                    best = (support, np.mean(rates, axis=0), anchor)
+                if len(support) < self.consensus:
+                    continue
+                # The supporters' fitted rate is a better fit than the seed's alone, and every supporter
+                # must agree with it too: a seed that is itself off can gather support the fit then
+                # shows to be its own error (measured: a registration 14.9 deg off, the seed of a
+                # consensus of two, agreed with a good one 7.4 deg from its rate and 11 deg from the fit).
+                omega = self._consensus_rate(support, anchor)[0]
+                if not all(self._agrees(m, omega, anchor) for m in support):
+                    continue
+                if best is None or len(support) > len(best[0]):
+                    best = (support, omega, anchor)
         return best
+
+    def _consensus_rate(
+        self, support: list[_Measurement], anchor: tuple[int, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The constant angular velocity (rad/s) that best explains ``support`` from ``anchor``, and its
+        covariance ((rad/s)^2): the least-squares fit of ``log(R_i R_0^T) = omega k_i dt + e_i``, each
+        estimate weighted by its covariance ``cov(e_i)`` (for step rotations ``k_i = 1``).
+
+        An unweighted mean let one registration 14.9 deg off across the spin axis, along a direction its
+        view hardly pinned (rotation information 7 against 177 and 236), tilt the locked rate by 3.7 deg
+        per step and lose the episode (measured: tracking experiment, seed 41004 at 3 rad/s, 0.071 m);
+        weighted, the estimates that do pin that direction set it, and a later estimate, whose error is
+        spread over more steps, counts for more."""
+        information = np.zeros((3, 3))
+        weighted = np.zeros(3)
+        for measurement in support:
+            if _is_anchor(measurement, anchor):
+                continue
+            elapsed = self.dt if anchor is None else (measurement.step - anchor[0]) * self.dt
+            weight = elapsed**2 * np.linalg.inv(measurement.rotation_covariance)
+            information += weight
+            weighted += weight @ self._rate_from(measurement, anchor)
+        covariance = np.linalg.inv(information)
+        return covariance @ weighted, (covariance + covariance.T) / 2.0
 
     def _anchors(self, measurements: list[_Measurement]) -> list[tuple[int, np.ndarray] | None]:
         """Where a constant-rate motion may start: the reset's identity for absolute estimates, and each
