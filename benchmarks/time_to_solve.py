@@ -21,9 +21,19 @@ configuration the median and range of env steps and wall-clock minutes to the ta
 run that did not reach it counts as more than its budget), and the ratio of CHER-P's median wall-clock to
 the best other configuration's.
 
+The ablation (``ABLATIONS``, run with ``--runs`` and their names) trains CHER-P's own config with one
+ingredient removed through a ``--hyperparams`` override: observation normalisation, random exploration,
+the action L2 penalty, the cost critic (``cost_method='none'``) or the threshold curriculum. Its table (and
+``time_to_solve_ablation.png``) comes after the baselines'; the report covers every finished run under
+``--log-root``, so an ablation run with CHER-P in the same log root is compared on the same load.
+
 Usage::
 
     python benchmarks/time_to_solve.py --seeds 0 1 2 3 4 --budget-minutes 15 --output benchmarks/results
+    python benchmarks/time_to_solve.py --seeds 0 1 2 --budget-minutes 12 --runs CHER-P \
+        "CHER-P without observation normalisation" "CHER-P without random exploration" \
+        "CHER-P without action L2" "CHER-P without the cost critic" "CHER-P without the curriculum" \
+        --log-root logs/time_to_solve_ablation --output benchmarks/results/time_to_solve_ablation
 """
 
 from __future__ import annotations
@@ -48,11 +58,27 @@ from sb3_cher.runs import RunCurves, read_run
 
 REPO = Path(__file__).resolve().parents[1]
 #: configuration name -> (rl-zoo algorithm, config file, folder name)
-RUNS = {
+BASELINES = {
     "CHER-P": ("cher", "zoo_configs/cher.yml", "cher_p"),
     "TD3+HER, CHER schedule": ("td3", "zoo_configs/td3_her_cher_schedule.yml", "td3_her_cher_schedule"),
     "TQC+HER, CHER schedule": ("tqc", "zoo_configs/tqc_her_cher_schedule.yml", "tqc_her_cher_schedule"),
     "TQC+HER, rl-zoo": ("tqc", "zoo_configs/tqc_her_rlzoo.yml", "tqc_her_rlzoo"),
+}
+#: the ablation: CHER-P's config with one ingredient removed, name -> (``--hyperparams`` item, folder name)
+ABLATIONS = {
+    "CHER-P without observation normalisation": (
+        "policy_kwargs:dict(net_arch=[256, 256, 256], share_cost_trunk=False, normalize_observations=False)",
+        "ablation_no_normalisation",
+    ),
+    "CHER-P without random exploration": ("random_exploration:0.0", "ablation_no_random_exploration"),
+    "CHER-P without action L2": ("action_l2:0.0", "ablation_no_action_l2"),
+    "CHER-P without the cost critic": ("cost_method:'none'", "ablation_no_cost_critic"),
+    "CHER-P without the curriculum": ("callback:None", "ablation_no_curriculum"),
+}
+#: every configuration: name -> (rl-zoo algorithm, config file, folder name, ``--hyperparams`` items)
+RUNS = {name: (*spec, ()) for name, spec in BASELINES.items()} | {
+    name: ("cher", "zoo_configs/cher.yml", folder, (override,))
+    for name, (override, folder) in ABLATIONS.items()
 }
 
 
@@ -86,6 +112,8 @@ def launch(run: Run, args: argparse.Namespace) -> subprocess.Popen:
         "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
         "--eval-env-kwargs", "distance_threshold:0.05", "--num-threads", "1", "-n", str(args.max_steps),
     ]  # fmt: skip
+    if RUNS[run.name][3]:
+        cmd += ["--hyperparams", *RUNS[run.name][3]]
     print(f"[{run.name} seed {run.seed}] {' '.join(cmd)}", flush=True)
     log = open(run.folder / "train.log", "w")
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
@@ -166,7 +194,9 @@ def _format_minutes(value: float, budget: float) -> str:
     return f"{value:.1f} min" if np.isfinite(value) else f"> {budget:g} min"
 
 
-def plot_success(curves: dict[Run, RunCurves], args: argparse.Namespace, path: Path) -> None:
+def plot_success(
+    curves: dict[Run, RunCurves], args: argparse.Namespace, path: Path, title: str = "time to solve"
+) -> None:
     """Evaluation success against env steps and against wall-clock, one colour per configuration and one
     line per seed."""
     plt = pyplot()
@@ -187,7 +217,7 @@ def plot_success(curves: dict[Run, RunCurves], args: argparse.Namespace, path: P
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(f"eval success ({args.eval_episodes} episodes, 0.05 m)")
     axes[0].legend(fontsize=8, loc="lower right")
-    fig.suptitle(f"{args.env}: time to solve (one line per seed)")
+    fig.suptitle(f"{args.env}: {title} (one line per seed)")
     save_figure(fig, path)
 
 
@@ -209,8 +239,12 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
                 curves[run] = run.curves(args.env)
             except (FileNotFoundError, KeyError, ValueError):
                 pass
-    if curves:
-        plot_success(curves, args, output / "time_to_solve.png")
+    baseline_curves = {run: c for run, c in curves.items() if run.name in BASELINES}
+    if baseline_curves:
+        plot_success(baseline_curves, args, output / "time_to_solve.png")
+    ablation_curves = {run: c for run, c in curves.items() if run.name in ABLATIONS or run.name == "CHER-P"}
+    if any(run.name in ABLATIONS for run in ablation_curves):
+        plot_success(ablation_curves, args, output / "time_to_solve_ablation.png", "CHER-P ablation")
     lines = [
         f"# Time to solve {args.env} (eval success >= {args.target:.0%} at 0.05 m in "
         f"{args.consecutive} consecutive evaluations)",
@@ -225,22 +259,8 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
         "median (range) | best evaluation per run | env steps trained per run |",
         "|---|---|---|---|---|---|---|",
     ]
-    medians = {}
-    for name in RUNS:
-        group = sorted(by_name.get(name, []), key=lambda r: r["seed"])
-        if not group:
-            continue
-        walls = [r["wall_s"] for r in group]
-        steps = [r["env_steps"] for r in group]
-        medians[name] = float(np.median(_ranked(walls, 1.0)))
-        step_text = _median_text(steps, 1.0, _format_steps)
-        wall_text = _median_text(walls, 60.0, lambda x: _format_minutes(x, args.budget_minutes))
-        reached = sum(r["reached"] for r in group)
-        seeds = ", ".join(str(r["seed"]) for r in group)
-        best = " / ".join(f"{max(r['eval_success'], default=0.0):.2f}" for r in group)
-        trained = " / ".join(f"{max(r['eval_steps'], default=0.0) / 1000:.0f}k" for r in group)
-        cells = (name, seeds, f"{reached} of {len(group)}", step_text, wall_text, best, trained)
-        lines.append("| " + " | ".join(cells) + " |")
+    medians = {name: _table_row(by_name.get(name, []), args, lines) for name in BASELINES}
+    medians = {name: median for name, median in medians.items() if median is not None}
     others = {n: m for n, m in medians.items() if n != "CHER-P"}
     if "CHER-P" in medians and others:
         best = min(others, key=others.get)
@@ -252,6 +272,20 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
         else:
             ratio = "undefined (CHER-P's median is over the budget)"
         lines += ["", f"CHER-P's median wall-clock / the best other configuration's ({best}): {ratio}."]
+    if any(name in by_name for name in ABLATIONS):
+        lines += [
+            "",
+            "## Ablation: CHER-P with one ingredient removed",
+            "",
+            "Each row is CHER-P's config (`zoo_configs/cher.yml`) with one `--hyperparams` override; seeds "
+            "as listed, the same budget and evaluations. Curves: `time_to_solve_ablation.png`.",
+            "",
+            "| configuration | seeds run | reached | env steps to target, median (range) | wall-clock to "
+            "target, median (range) | best evaluation per run | env steps trained per run | override |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, (override, _) in ABLATIONS.items():
+            _table_row(by_name.get(name, []), args, lines, f"`{override}`")
     lines += [
         "",
         "Per run: `result.json` in each run's folder; curves: `time_to_solve.png`; raw: `time_to_solve.csv`.",
@@ -261,12 +295,52 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
     return text
 
 
+def _table_row(group: list[dict], args: argparse.Namespace, lines: list[str], *extra: str) -> float | None:
+    """Append one configuration's row (its runs ``group``) to ``lines``; return its median wall-clock (s,
+    infinite if over the budget), or ``None`` without runs."""
+    group = sorted(group, key=lambda r: r["seed"])
+    if not group:
+        return None
+    walls = [r["wall_s"] for r in group]
+    steps = [r["env_steps"] for r in group]
+    step_text = _median_text(steps, 1.0, _format_steps)
+    wall_text = _median_text(walls, 60.0, lambda x: _format_minutes(x, args.budget_minutes))
+    reached = sum(r["reached"] for r in group)
+    seeds = ", ".join(str(r["seed"]) for r in group)
+    best = " / ".join(f"{max(r['eval_success'], default=0.0):.2f}" for r in group)
+    trained = " / ".join(f"{max(r['eval_steps'], default=0.0) / 1000:.0f}k" for r in group)
+    cells = (
+        group[0]["name"],
+        seeds,
+        f"{reached} of {len(group)}",
+        step_text,
+        wall_text,
+        best,
+        trained,
+        *extra,
+    )
+    lines.append("| " + " | ".join(cells) + " |")
+    return float(np.median(_ranked(walls, 1.0)))
+
+
+def _finished_runs(log_root: Path) -> list[Run]:
+    """Every run under ``log_root`` with a ``result.json``, whatever the command line asked for."""
+    runs = []
+    for name, spec in RUNS.items():
+        for result in sorted((log_root / spec[2]).glob("seed*/result.json")):
+            runs.append(Run(name, int(result.parent.name.removeprefix("seed")), result.parent))
+    return runs
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--env", default="SpaceRobotDualArm-v0")
-    parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=list(RUNS), metavar="NAME")
+    parser.add_argument(
+        "--runs", nargs="+", default=list(BASELINES), choices=list(RUNS), metavar="NAME",
+        help="configurations to run (default: the baselines; the ablation's names are in ABLATIONS)",
+    )  # fmt: skip
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--target", type=float, default=0.9)
     parser.add_argument("--consecutive", type=int, default=2)
@@ -291,7 +365,7 @@ def main() -> int:
         queue = [r for r in runs if not r.result_file.is_file()]
         print(f"{len(runs) - len(queue)} of {len(runs)} runs already done; running {len(queue)}", flush=True)
         run_queue(queue, args)
-    print(report(runs, args, output))
+    print(report(_finished_runs(log_root), args, output))
     return 0
 
 

@@ -425,7 +425,9 @@ def test_a_consensus_seed_off_along_its_weak_direction_does_not_lock_the_rate():
     off = exp_map(weak * np.deg2rad(14.9)) @ obj.relative_rotation(0.0, 2 * DT)
     second = predictor.update(off, relative_to="reset", rotation_covariance=poor)
     assert (first.status, second.status) == ("pending", "pending")
-    third = predictor.update(obj.relative_rotation(0.0, 3 * DT), relative_to="reset", rotation_covariance=good)
+    third = predictor.update(
+        obj.relative_rotation(0.0, 3 * DT), relative_to="reset", rotation_covariance=good
+    )
     assert third.status == "accepted" and third.resolved == (2, 1)
     truth = obj.relative_rotation(0.0, 3 * DT)
     assert np.degrees(np.linalg.norm(axis_angle_vector(predictor.orientation @ truth.T))) < 0.5
