@@ -44,6 +44,7 @@ import datetime
 import json
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -249,7 +250,7 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
         f"# Time to solve {args.env} (eval success >= {args.target:.0%} at 0.05 m in "
         f"{args.consecutive} consecutive evaluations)",
         "",
-        f"Command: `python benchmarks/time_to_solve.py {' '.join(sys.argv[1:])}`  ",
+        f"Command: `python benchmarks/time_to_solve.py {shlex.join(sys.argv[1:])}`  ",
         f"Report written {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; machine: "
         f"{platform.machine()}, {os.cpu_count()} cores (shared), {args.parallel} runs at a time, one torch "
         f"thread each; evaluations every {args.eval_freq} env steps on {args.eval_episodes} episodes; a "
