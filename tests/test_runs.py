@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -31,3 +37,54 @@ def test_first_reaching_takes_one_evaluation_and_first_sustained_takes_consecuti
     assert _curves([]).first_sustained(0.9) is None
     with pytest.raises(ValueError, match="evaluations"):
         curves.first_sustained(0.9, evaluations=0)
+
+
+def _time_to_solve_benchmark():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
+    spec = importlib.util.spec_from_file_location("time_to_solve_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_time_to_solve_reports_the_ablation_apart_from_the_baselines(tmp_path):
+    """Every finished run under the log root is reported, the ablation in its own table (with its
+    override), and the ratio compares CHER-P with the SB3 baselines only, never with an ablation."""
+    benchmark = _time_to_solve_benchmark()
+    cases = [
+        ("CHER-P", 0, 50_000.0, 300.0),
+        ("CHER-P", 1, 40_000.0, 260.0),
+        ("CHER-P without the curriculum", 0, 40_000.0, 200.0),  # faster than CHER-P: not "the best other"
+        ("CHER-P without observation normalisation", 0, None, None),
+        ("TD3+HER, CHER schedule", 0, None, None),
+    ]
+    for name, seed, steps, wall in cases:
+        folder = tmp_path / "logs" / benchmark.RUNS[name][2] / f"seed{seed}"
+        folder.mkdir(parents=True)
+        result = {
+            "name": name, "seed": seed, "reached": steps is not None, "env_steps": steps, "wall_s": wall,
+            "eval_steps": [10_000.0, 20_000.0], "eval_success": [0.5, 0.95 if steps else 0.1],
+        }  # fmt: skip
+        (folder / "result.json").write_text(json.dumps(result))
+    runs = benchmark._finished_runs(tmp_path / "logs")
+    assert sorted((r.name, r.seed) for r in runs) == sorted((c[0], c[1]) for c in cases)
+    args = argparse.Namespace(
+        env="SpaceRobotDualArm-v0", target=0.9, consecutive=2, eval_freq=10_000, eval_episodes=100,
+        budget_minutes=12.0, parallel=2,
+    )  # fmt: skip
+    text = benchmark.report(runs, args, tmp_path)
+    baselines, ablation = text.split("## Ablation")
+    assert "| CHER-P | 0, 1 | 2 of 2 |" in baselines and "without" not in baselines
+    assert "(TD3+HER, CHER schedule): below 0.39" in baselines  # 280 s of a 12 min budget
+    assert "| CHER-P without the curriculum | 0 | 1 of 1 | 40000 (40000 - 40000) | 3.3 min" in ablation
+    assert (
+        "`callback:None` |" in ablation
+        and "| CHER-P without observation normalisation | 0 | 0 of 1 |" in ablation
+    )
+    # An ablation run's command is CHER-P's config with its override.
+    assert benchmark.RUNS["CHER-P without action L2"][1:] == (
+        "zoo_configs/cher.yml",
+        "ablation_no_action_l2",
+        ("action_l2:0.0",),
+    )
