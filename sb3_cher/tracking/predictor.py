@@ -669,7 +669,7 @@ class TargetPredictor:
                 # must agree with it too: a seed that is itself off can gather support the fit then
                 # shows to be its own error (measured: a registration 14.9 deg off, the seed of a
                 # consensus of two, agreed with a good one 7.4 deg from its rate and 11 deg from the fit).
-                omega = self._consensus_rate(support, anchor)[0]
+                omega = self._consensus_rate(support, anchor)
                 if not all(self._agrees(m, omega, anchor) for m in support):
                     continue
                 if best is None or len(support) > len(best[0]):
@@ -678,10 +678,10 @@ class TargetPredictor:
 
     def _consensus_rate(
         self, support: list[_Measurement], anchor: tuple[int, np.ndarray] | None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The constant angular velocity (rad/s) that best explains ``support`` from ``anchor``, and its
-        covariance ((rad/s)^2): the least-squares fit of ``log(R_i R_0^T) = omega k_i dt + e_i``, each
-        estimate weighted by its covariance ``cov(e_i)`` (for step rotations ``k_i = 1``).
+    ) -> np.ndarray:
+        """The constant angular velocity (rad/s) that best explains ``support`` from ``anchor``: the
+        least-squares fit of ``log(R_i R_0^T) = omega k_i dt + e_i``, each estimate weighted by its
+        covariance ``cov(e_i)`` (for step rotations ``k_i = 1``).
 
         An unweighted mean let one registration 14.9 deg off across the spin axis, along a direction its
         view hardly pinned (rotation information 7 against 177 and 236), tilt the locked rate by 3.7 deg
@@ -697,8 +697,7 @@ class TargetPredictor:
             weight = elapsed**2 * np.linalg.inv(measurement.rotation_covariance)
             information += weight
             weighted += weight @ self._rate_from(measurement, anchor)
-        covariance = np.linalg.inv(information)
-        return covariance @ weighted, (covariance + covariance.T) / 2.0
+        return np.linalg.solve(information, weighted)
 
     def _anchors(self, measurements: list[_Measurement]) -> list[tuple[int, np.ndarray] | None]:
         """Where a constant-rate motion may start: the reset's identity for absolute estimates, and each
