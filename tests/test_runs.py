@@ -88,3 +88,16 @@ def test_time_to_solve_reports_the_ablation_apart_from_the_baselines(tmp_path):
         "ablation_no_action_l2",
         ("action_l2:0.0",),
     )
+
+
+def test_the_normalisation_ablation_changes_nothing_but_the_normaliser():
+    """The override restates CHER-P's policy_kwargs (rl-zoo replaces the entry whole): it must stay the
+    config's own with ``normalize_observations=False`` added."""
+    from sb3_cher.zoo import load_zoo_config
+
+    benchmark = _time_to_solve_benchmark()
+    override = benchmark.ABLATIONS["CHER-P without observation normalisation"][0]
+    key, _, value = override.partition(":")
+    config = load_zoo_config(str(Path(benchmark.REPO) / "zoo_configs" / "cher.yml"), "SpaceRobotDualArm-v0")
+    assert key == "policy_kwargs"
+    assert eval(value) == {**eval(config["policy_kwargs"]), "normalize_observations": False}
