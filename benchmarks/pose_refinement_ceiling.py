@@ -55,6 +55,11 @@ COLUMNS = ("hybrid, no polish", "hybrid", "from truth: refinement", "from truth:
 GLOBAL_COLUMNS = ("best fit of N starts", "truth fits best")
 
 
+def columns_for(global_starts: int) -> tuple[str, ...]:
+    """The columns of a run: :data:`COLUMNS`, and :data:`GLOBAL_COLUMNS` with ``global_starts``."""
+    return COLUMNS + (GLOBAL_COLUMNS if global_starts else ())
+
+
 def best_fit_of_starts(na: np.ndarray, nb: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, float, float]:
     """The refinement (:data:`FAST_REFINEMENT`, the centroids aligned) of one normalised pair from every
     rotation of ``starts`` ``(N, 3, 3)``: the best-fitting rotation (highest fitness, then lowest inlier
@@ -87,7 +92,7 @@ def errors_for_seed(
     meshes = default_object_split()[1].meshes
     maker = PairMaker("partial", noise, ViewConfig(grid=grid), points_per_frame=points)
     rotations = rotations_in_bin(low, high, count, rng)
-    columns = COLUMNS + (GLOBAL_COLUMNS if global_starts else ())
+    columns = columns_for(global_starts)
     errors: dict[str, list[float]] = {c: [] for c in columns}
     starts = random_rotations(global_starts, np.random.default_rng(0)) if global_starts else None
     mug, refused = [], 0
@@ -142,7 +147,7 @@ def main(argv: list[str] | None = None) -> None:
             f"need --points >= 16, --grid >= 4 and --global-starts >= 0, got {args.points}, {args.grid} "
             f"and {args.global_starts}"
         )
-    columns = COLUMNS + (GLOBAL_COLUMNS if args.global_starts else ())
+    columns = columns_for(args.global_starts)
     torch.set_num_threads(1)
     low, high = args.bin
     lines = [

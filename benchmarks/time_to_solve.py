@@ -256,9 +256,7 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
         f"thread each; evaluations every {args.eval_freq} env steps on {args.eval_episodes} episodes; a "
         f"budget of {args.budget_minutes:g} min per run.",
         "",
-        "| configuration | seeds run | reached | env steps to target, median (range) | wall-clock to target, "
-        "median (range) | best evaluation per run | env steps trained per run |",
-        "|---|---|---|---|---|---|---|",
+        *_table_header(),
     ]
     medians = {name: _table_row(by_name.get(name, []), args, lines) for name in BASELINES}
     medians = {name: median for name, median in medians.items() if median is not None}
@@ -281,9 +279,7 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
             "Each row is CHER-P's config (`zoo_configs/cher.yml`) with one `--hyperparams` override; seeds "
             "as listed, the same budget and evaluations. Curves: `time_to_solve_ablation.png`.",
             "",
-            "| configuration | seeds run | reached | env steps to target, median (range) | wall-clock to "
-            "target, median (range) | best evaluation per run | env steps trained per run | override |",
-            "|---|---|---|---|---|---|---|---|",
+            *_table_header("override"),
         ]
         for name, (override, _) in ABLATIONS.items():
             _table_row(by_name.get(name, []), args, lines, f"`{override}`")
@@ -294,6 +290,19 @@ def report(runs: list[Run], args: argparse.Namespace, output: Path) -> str:
     text = "\n".join(lines) + "\n"
     (output / "time_to_solve.md").write_text(text)
     return text
+
+
+#: the columns of a configuration's row (:func:`_table_row`)
+TABLE_COLUMNS = (
+    "configuration", "seeds run", "reached", "env steps to target, median (range)",
+    "wall-clock to target, median (range)", "best evaluation per run", "env steps trained per run",
+)  # fmt: skip
+
+
+def _table_header(*extra: str) -> list[str]:
+    """The Markdown header of a table of configurations: :data:`TABLE_COLUMNS`, then ``extra``."""
+    columns = (*TABLE_COLUMNS, *extra)
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
 
 
 def _table_row(group: list[dict], args: argparse.Namespace, lines: list[str], *extra: str) -> float | None:

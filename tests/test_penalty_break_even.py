@@ -4,8 +4,6 @@ scores with, and the planner of the penalised objective."""
 from __future__ import annotations
 
 import importlib.util
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -14,17 +12,12 @@ import pytest
 import sb3_cher  # noqa: F401  (registers the environments)
 from sb3_cher.envs.constrained.scripted import FREE, STRAIGHT
 
-BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "penalty_break_even.py"
 ENVS = ["ConstrainedPointGoal-v0", "ConstrainedPointDetour-v0", "ConstrainedPointWall-v0"]
 
 
 @pytest.fixture(scope="module")
-def benchmark():
-    spec = importlib.util.spec_from_file_location("penalty_break_even_benchmark", BENCHMARK)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+def benchmark(benchmark_module):
+    return benchmark_module("penalty_break_even")
 
 
 @pytest.mark.parametrize("env_id", ENVS)

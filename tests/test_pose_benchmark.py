@@ -2,9 +2,6 @@
 handful of pairs: the clouds are view_pair's, the overlap and the bins measure what they say, the
 RPM-Net crop keeps 70 %, the goals are judged from the numbers."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -22,15 +19,10 @@ from sb3_cher.perception.benchmark_pairs import (
 from sb3_cher.perception.objects import box_mesh
 from sb3_cher.perception.views import view_pair
 
-BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "pose_estimation.py"
-
 
 @pytest.fixture(scope="module")
-def benchmark():
-    spec = importlib.util.spec_from_file_location("pose_estimation_benchmark", BENCHMARK)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def benchmark(benchmark_module):
+    return benchmark_module("pose_estimation")
 
 
 @pytest.fixture(scope="module")
@@ -215,11 +207,8 @@ def test_latency_only_refuses_other_weights_and_old_reports(benchmark, tmp_path)
         benchmark.load_report_for_latency(report, other)
 
 
-def test_the_refinement_ceiling_script_prints_a_row_per_seed(tmp_path, capsys):
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "pose_refinement_ceiling.py"
-    spec = importlib.util.spec_from_file_location("pose_refinement_ceiling", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def test_the_refinement_ceiling_script_prints_a_row_per_seed(tmp_path, capsys, benchmark_module):
+    module = benchmark_module("pose_refinement_ceiling")
     output = tmp_path / "ceiling.md"
     module.main(["--seeds", "5", "6", "--pairs", "3", "--output", str(output)])
     rows = [line for line in output.read_text().splitlines() if line.startswith(("| 5 |", "| 6 |"))]

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -39,19 +37,10 @@ def test_first_reaching_takes_one_evaluation_and_first_sustained_takes_consecuti
         curves.first_sustained(0.9, evaluations=0)
 
 
-def _time_to_solve_benchmark():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
-    spec = importlib.util.spec_from_file_location("time_to_solve_benchmark", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_time_to_solve_reports_the_ablation_apart_from_the_baselines(tmp_path):
+def test_time_to_solve_reports_the_ablation_apart_from_the_baselines(tmp_path, benchmark_module):
     """Every finished run under the log root is reported, the ablation in its own table (with its
     override), and the ratio compares CHER-P with the SB3 baselines only, never with an ablation."""
-    benchmark = _time_to_solve_benchmark()
+    benchmark = benchmark_module("time_to_solve")
     cases = [
         ("CHER-P", 0, 50_000.0, 300.0),
         ("CHER-P", 1, 40_000.0, 260.0),
@@ -90,12 +79,12 @@ def test_time_to_solve_reports_the_ablation_apart_from_the_baselines(tmp_path):
     )
 
 
-def test_the_normalisation_ablation_changes_nothing_but_the_normaliser():
+def test_the_normalisation_ablation_changes_nothing_but_the_normaliser(benchmark_module):
     """The override restates CHER-P's policy_kwargs (rl-zoo replaces the entry whole): it must stay the
     config's own with ``normalize_observations=False`` added."""
     from sb3_cher.zoo import load_zoo_config
 
-    benchmark = _time_to_solve_benchmark()
+    benchmark = benchmark_module("time_to_solve")
     override = benchmark.ABLATIONS["CHER-P without observation normalisation"][0]
     key, _, value = override.partition(":")
     config = load_zoo_config(str(Path(benchmark.REPO) / "zoo_configs" / "cher.yml"), "SpaceRobotDualArm-v0")
