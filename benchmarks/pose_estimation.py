@@ -68,9 +68,13 @@ SPIN_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)  # rad/s: the paper's tracking rang
 DT = 0.05  # s, the control step of the tracking task
 POINTS_PER_FRAME = 128
 NETWORK_FIRST = "hybrid (network first)"  # the fast hybrid with its identity-first cascade turned off
+GLOBAL_STARTS = 64
+#: The hybrid with its global search (``PoseEstimator(global_starts=64)``): fit and free space over 64 starts.
+GLOBAL_SEARCH = f"hybrid ({GLOBAL_STARTS} global starts)"
 DEFAULT_METHODS = (
     "network",
     "hybrid",
+    GLOBAL_SEARCH,
     NETWORK_FIRST,
     "icp",
     "symmetric_icp",
@@ -977,7 +981,10 @@ def write_report(results: dict, output: Path) -> None:
         'clouds. Methods: `network` = the network alone (`PoseEstimator(method="network")`, with its '
         "learned alignment iterations if the weights have them; no ICP); `hybrid` = network + symmetric ICP "
         "with the identity-first cascade, then the polish (the full estimator); `hybrid (network first)` = "
-        "cascade off; `icp` = open3d point-to-plane ICP from the identity; `symmetric_icp` = this package's "
+        "cascade off; `hybrid (64 global starts)` = the hybrid whose pairs the cascade sends on to the "
+        "network also refine 64 fixed starting rotations, the best pose by fit and free space kept "
+        "(`PoseEstimator(global_starts=64)`); `icp` = open3d point-to-plane ICP from the identity; "
+        "`symmetric_icp` = this package's "
         "symmetric ICP from the identity; `fpfh_ransac` = open3d FPFH + RANSAC, then ICP; `hybrid_reference` "
         "= the hybrid on its original, slow path (no polish).",
     ]
@@ -1019,10 +1026,11 @@ def build_estimators(methods: Sequence[str], weights: Path) -> tuple[dict[str, P
             network
             if m == "network"
             else PoseEstimator(
-                method="hybrid" if m == NETWORK_FIRST else m,
+                method="hybrid" if m in (NETWORK_FIRST, GLOBAL_SEARCH) else m,
                 model=network.model,
                 class_names=network.class_names,
                 cascade_fitness=None if m == NETWORK_FIRST else CASCADE_FITNESS,
+                global_starts=GLOBAL_STARTS if m == GLOBAL_SEARCH else 0,
             )
         )
         for m in methods
@@ -1050,7 +1058,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--methods",
         nargs="+",
         default=list(DEFAULT_METHODS),
-        help=f"PoseEstimator methods, and {NETWORK_FIRST!r}: the fast hybrid with the cascade off",
+        help=f"PoseEstimator methods, {NETWORK_FIRST!r} (the fast hybrid with the cascade off) and "
+        f"{GLOBAL_SEARCH!r} (the hybrid with its global search)",
     )
     parser.add_argument("--output", type=Path, default=Path("benchmarks/results/pose_estimation.md"))
     parser.add_argument(

@@ -20,7 +20,11 @@ search that picks its answer by the fit could reach: the refinement from ``N`` f
 (uniform over SO(3), seed 0), the one with the highest fitness (then the lowest inlier RMSE) kept
 (``best fit of N starts``), and the share of pairs where the refinement from the truth fits at least as well
 as that best start (``truth fits best``, no error: a share of the pairs). Where the truth does not fit best,
-a search by fit picks a wrong pose however many starts it tries.
+a search by fit picks a wrong pose however many starts it tries. ``best by fit and free space of N starts``
+picks among the same refinements by the hybrid's global-search score (fitness minus
+:data:`~sb3_cher.perception.estimator.FREE_SPACE_WEIGHT` times the free-space violations,
+:mod:`sb3_cher.perception.free_space`), and ``any of N starts`` is the nearest of the refinements to the
+truth: what any choice among them could reach.
 
 Run::
 
@@ -46,13 +50,23 @@ from pose_estimation import POINTS_PER_FRAME, PairMaker  # noqa: E402  (the benc
 from sb3_cher.common.so3 import random_rotations  # noqa: E402
 from sb3_cher.perception import PoseEstimator, angular_distance  # noqa: E402
 from sb3_cher.perception.benchmark_pairs import rotations_in_bin  # noqa: E402
-from sb3_cher.perception.estimator import FAST_REFINEMENT, POLISH_REFINEMENT  # noqa: E402
+from sb3_cher.perception.estimator import (  # noqa: E402
+    FAST_REFINEMENT,
+    FREE_SPACE_WEIGHT,
+    POLISH_REFINEMENT,
+)
+from sb3_cher.perception.free_space import free_space_violations, view_direction  # noqa: E402
 from sb3_cher.perception.icp import batched_symmetric_icp  # noqa: E402
 from sb3_cher.perception.objects import default_object_split  # noqa: E402
 from sb3_cher.perception.views import ViewConfig  # noqa: E402
 
 COLUMNS = ("hybrid, no polish", "hybrid", "from truth: refinement", "from truth: refinement + polish")
-GLOBAL_COLUMNS = ("best fit of N starts", "truth fits best")
+GLOBAL_COLUMNS = (
+    "best fit of N starts",
+    "truth fits best",
+    "best by fit and free space of N starts",
+    "any of N starts",
+)
 
 
 def columns_for(global_starts: int) -> tuple[str, ...]:
@@ -60,16 +74,22 @@ def columns_for(global_starts: int) -> tuple[str, ...]:
     return COLUMNS + (GLOBAL_COLUMNS if global_starts else ())
 
 
-def best_fit_of_starts(na: np.ndarray, nb: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, float, float]:
+def best_of_starts(
+    na: np.ndarray, nb: np.ndarray, starts: np.ndarray
+) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
     """The refinement (:data:`FAST_REFINEMENT`, the centroids aligned) of one normalised pair from every
     rotation of ``starts`` ``(N, 3, 3)``: the best-fitting rotation (highest fitness, then lowest inlier
-    RMSE), its fitness and RMSE."""
+    RMSE), its fitness and RMSE, the best rotation by fit and free space (``fitness -``
+    :data:`~sb3_cher.perception.estimator.FREE_SPACE_WEIGHT` ``* violations``, the hybrid's global search),
+    and every refined rotation ``(N, 3, 3)``."""
     count = len(starts)
-    rotations, _, fitness, rmse = batched_symmetric_icp(
+    rotations, translations, fitness, rmse = batched_symmetric_icp(
         np.repeat(na[None], count, 0), np.repeat(nb[None], count, 0), starts, FAST_REFINEMENT
     )
     best = np.lexsort((rmse, -fitness))[0]
-    return rotations[best], float(fitness[best]), float(rmse[best])
+    violations = free_space_violations(na, nb, rotations, translations, view_direction(na, nb))
+    by_free_space = int(np.argmax(fitness - FREE_SPACE_WEIGHT * violations))
+    return rotations[best], float(fitness[best]), float(rmse[best]), rotations[by_free_space], rotations
 
 
 def errors_for_seed(
@@ -117,13 +137,16 @@ def errors_for_seed(
         final, _, _, _ = polished._symmetric_icp(pair, refined, POLISH_REFINEMENT, translation)
         answers = [plain.relative_rotation(a, b), polished.relative_rotation(a, b), refined[0], final[0]]
         if starts is not None:
-            best, fitness, rmse = best_fit_of_starts(na, nb, starts)
-            answers.append(best)
+            best, fitness, rmse, by_free_space, refined_starts = best_of_starts(na, nb, starts)
+            answers += [best, None, by_free_space]
         for column, answer in zip(columns, answers):
-            errors[column].append(float(np.rad2deg(angular_distance(answer[None], truth[None]))[0]))
+            if answer is not None:
+                errors[column].append(float(np.rad2deg(angular_distance(answer[None], truth[None]))[0]))
         if starts is not None:
             truth_wins = (truth_fitness[0], -truth_rmse[0]) >= (fitness, -rmse)
             errors["truth fits best"].append(float(truth_wins))
+            nearest = np.rad2deg(angular_distance(refined_starts, np.repeat(truth[None], len(starts), 0)))
+            errors["any of N starts"].append(float(nearest.min()))
     return {c: np.array(e) for c, e in errors.items()}, np.array(mug), refused
 
 

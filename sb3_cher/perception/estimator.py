@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sb3_cher.common.so3 import validate_rotation
+from sb3_cher.common.so3 import random_rotations, validate_rotation
 from sb3_cher.common.threads import torch_threads
+from sb3_cher.perception.free_space import free_space_violations, view_direction
 from sb3_cher.perception.icp import (
     FPFHConfig,
     ICPConfig,
@@ -110,6 +111,13 @@ NETWORK_ALONE_EXTRA_BETA_FACTORS = (4.0,) * 6 + (16.0,) * 4
 #: At most this many extra inference iterations (the default ten add about 1.1 ms per pair at batch 1:
 #: the network alone 2.4-2.9 against 1.4 ms CPU on single pairs, 2026-12-24, one thread).
 MAX_EXTRA_ITERATIONS = 64
+
+#: Weight of the free-space violations against the fit in the hybrid's global search
+#: (:func:`~sb3_cher.perception.free_space.free_space_violations`): a candidate scores its fitness minus this
+#: times its violations. Chosen on the 45-180 deg pairs of seeds 4242 and 4243 of
+#: ``benchmarks/pose_refinement_ceiling.py`` (weights 1, 2, 4, 8 against the fit: 4 picked a pose within
+#: 5 deg most often, 26 / 31 % of the pairs against 14.5 / 12 % by the fit alone, out of 256 starts).
+FREE_SPACE_WEIGHT = 4.0
 
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 #: The methods whose estimate ends in symmetric ICP (and so has its matches' information).
@@ -408,6 +416,8 @@ class PoseEstimator:
         network_starts: int | None = None,
         network_extra_beta_factors: Sequence[float] | None = None,
         polish_config: SymmetricICPConfig | None = POLISH_REFINEMENT,
+        global_starts: int = 0,
+        free_space_weight: float = FREE_SPACE_WEIGHT,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
@@ -466,6 +476,17 @@ class PoseEstimator:
             self._inference = InferenceRotationNet(self.model, self.network_extra_beta_factors)
         #: Starting poses of the network's alignment iterations on the fast path (``None``: the weights').
         self.network_starts = network_starts
+        global_starts = _count(global_starts, "global_starts (0: no global search)", 0)
+        if global_starts and method != "hybrid":
+            raise ValueError(f"global_starts is an option of method 'hybrid', not {method!r}")
+        if isinstance(free_space_weight, (bool, np.bool_)) or not isinstance(free_space_weight, numbers.Real):
+            raise ValueError(f"free_space_weight must be a real number >= 0, got {free_space_weight!r}")
+        if not (np.isfinite(free_space_weight) and free_space_weight >= 0):
+            raise ValueError(f"free_space_weight must be a finite number >= 0, got {free_space_weight!r}")
+        self.global_starts = global_starts
+        self.free_space_weight = float(free_space_weight)
+        #: The global search's fixed starting rotations (uniform over SO(3), seed 0): the same for every pair.
+        self._global_start_rotations = random_rotations(global_starts, np.random.default_rng(0))
 
     @classmethod
     def pretrained(
@@ -640,6 +661,41 @@ class PoseEstimator:
             translation[retry[better]] = alt_translation[better]
         return rotation, translation
 
+    def _global_search(
+        self, pairs: list[tuple[np.ndarray, np.ndarray]], rotation: np.ndarray, translation: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """With :attr:`global_starts`, each pair's pose out of its refined estimate ``(rotation (B, 3, 3),
+        translation (B, 3))`` and the refinements of the fixed starting rotations, the best by
+        ``fitness - free_space_weight * violations``; unchanged without global starts.
+
+        On two partial views that share little surface, a wrong pose that slides the shared part into a
+        tighter fit nearly always exists, so the fit alone picks worse the more starts it sees; most
+        such poses put points where the sensor's rays passed through empty space, which the free-space
+        term counts (``benchmarks/results/pose_refinement_ceiling.md``). Pairs whose normals are not
+        oriented towards one sensor (full-surface clouds) are scored by the fit alone."""
+        if not self.global_starts:
+            return rotation, translation
+        count = self.global_starts + 1
+        rotation, translation = rotation.copy(), translation.copy()
+        for i, (a, b) in enumerate(pairs):
+            # The pair's own estimate first, from its own translation; the starts with the centroids aligned.
+            init = np.concatenate([rotation[i][None], self._global_start_rotations])
+            shift = np.full((count, 3), np.nan)
+            shift[0] = translation[i]
+            clouds_a, clouds_b = np.repeat(a[None], count, 0), np.repeat(b[None], count, 0)
+            r, t, fitness, _ = batched_symmetric_icp(clouds_a, clouds_b, init, self.refinement_config, shift)
+            score = fitness
+            if self.free_space_weight > 0:
+                try:
+                    direction = view_direction(a, b)
+                except ValueError:  # no common viewpoint: the fit alone
+                    direction = None
+                if direction is not None:
+                    score = fitness - self.free_space_weight * free_space_violations(a, b, r, t, direction)
+            best = int(np.argmax(score))
+            rotation[i], translation[i] = r[best], t[best]
+        return rotation, translation
+
     def _cascade(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
         """The hybrid, identity first: refine the identity for every pair (fast, batched); accept the
         pairs whose fit matches at least ``cascade_fitness`` of the points (and, if set, has an inlier
@@ -656,7 +712,8 @@ class PoseEstimator:
         if len(rest):
             subset = [pairs[i] for i in rest]
             identity = (rotation[rest], translation[rest], fitness[rest])
-            rotation[rest], translation[rest] = self._refine(subset, self._network(subset), identity)
+            refined = self._refine(subset, self._network(subset), identity)
+            rotation[rest], translation[rest] = self._global_search(subset, *refined)
         return rotation, translation
 
     def _estimate(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
@@ -668,7 +725,7 @@ class PoseEstimator:
             else:
                 # Candidates: the network's estimate, then the identity (right for the small rotations
                 # between consecutive scans, where a wrong network basin would otherwise stick).
-                rotation, translation = self._refine(pairs, self._network(pairs))
+                rotation, translation = self._global_search(pairs, *self._refine(pairs, self._network(pairs)))
             return self._polish(pairs, rotation, translation)[0]
         if self.method == "hybrid_reference":
             network = self._network(pairs, reference=True)
