@@ -222,3 +222,31 @@ def test_the_refinement_ceiling_script_prints_a_row_per_seed(tmp_path, capsys, b
             assert mug in ("0 of 1)", "1 of 1)")
     with pytest.raises(ValueError, match="--pairs"):
         module.main(["--pairs", "0"])
+
+
+def test_the_ceiling_scripts_search_columns_bound_each_other(tmp_path, benchmark_module):
+    """With ``--global-starts`` the nearest of the refined starts is at least as often within 5 deg as either
+    choice among them (by the fit, or by fit and free space)."""
+    module = benchmark_module("pose_refinement_ceiling")
+    output = tmp_path / "ceiling.md"
+    module.main(
+        [
+            "--seeds",
+            "7",
+            "--pairs",
+            "4",
+            "--bin",
+            "45",
+            "180",
+            "--global-starts",
+            "8",
+            "--output",
+            str(output),
+        ]
+    )
+    header = next(line for line in output.read_text().splitlines() if line.startswith("| seed |"))
+    assert header.rstrip(" |").endswith("best by fit and free space of 8 starts | any of 8 starts")
+    row = next(line for line in output.read_text().splitlines() if line.startswith("| 7 |"))
+    cells = row.strip("| ").split(" | ")
+    share = {name: float(cells[i].split("%")[0]) for i, name in ((6, "fit"), (8, "free space"), (9, "any"))}
+    assert share["any"] >= max(share["fit"], share["free space"])

@@ -115,8 +115,8 @@ MAX_EXTRA_ITERATIONS = 64
 #: Weight of the free-space violations against the fit in the hybrid's global search
 #: (:func:`~sb3_cher.perception.free_space.free_space_violations`): a candidate scores its fitness minus this
 #: times its violations. Chosen on the 45-180 deg pairs of seeds 4242 and 4243 of
-#: ``benchmarks/pose_refinement_ceiling.py`` (weights 1, 2, 4, 8 against the fit: 4 picked a pose within
-#: 5 deg most often, 26 / 31 % of the pairs against 14.5 / 12 % by the fit alone, out of 256 starts).
+#: ``benchmarks/pose_refinement_ceiling.py`` out of 0.25, 0.5, 1, 2 and 4: 4 picked a pose within 5 deg out
+#: of 256 refined starts most often (26 / 31 % of the pairs, the fit alone 14.5 / 12 %).
 FREE_SPACE_WEIGHT = 4.0
 
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
