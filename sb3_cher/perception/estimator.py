@@ -394,6 +394,16 @@ class PoseEstimator:
         ``None``: :data:`NETWORK_ALONE_EXTRA_BETA_FACTORS` for ``"network"``, none for the hybrids (their
         ICP does the last degree, and in the tracking loop sharper matching settled the hybrid's global
         estimates on symmetric copies of the satellite, ``docs/modules/perception.md``); ``()``: none.
+    :param global_starts: ``"hybrid"`` only: for a pair the cascade sends on to the network, also refine
+        this many fixed starting rotations (uniform over SO(3)) and keep, out of them and the pair's own
+        refined estimate, the pose that scores best by fit and free space (:meth:`_global_search`). It is
+        for large rotations between two views from one sensor (re-acquisition after lost scans), where
+        the network's basin is often wrong; each start costs one refinement (about 0.3 ms here). ``0``
+        (default): none, which keeps the latency goals (``benchmarks/results/pose_estimation.md``).
+    :param free_space_weight: the global search's score is ``fitness - free_space_weight * violations``
+        (:func:`~sb3_cher.perception.free_space.free_space_violations`, the sensor's direction from the
+        normals); ``0`` scores by the fit alone. Default :data:`FREE_SPACE_WEIGHT`. Pairs that are not
+        two views from one sensor skip the search.
     """
 
     def __init__(
@@ -671,27 +681,28 @@ class PoseEstimator:
         On two partial views that share little surface, a wrong pose that slides the shared part into a
         tighter fit nearly always exists, so the fit alone picks worse the more starts it sees; most
         such poses put points where the sensor's rays passed through empty space, which the free-space
-        term counts (``benchmarks/results/pose_refinement_ceiling.md``). Pairs whose normals are not
-        oriented towards one sensor (full-surface clouds) are scored by the fit alone."""
+        term counts (``benchmarks/results/pose_refinement_ceiling.md``). A pair whose normals are not
+        oriented towards one sensor (:func:`~sb3_cher.perception.free_space.view_direction`: whole or
+        cropped surfaces) keeps its own estimate: there the fit alone would choose, and it chooses worse
+        the more starts it sees."""
         if not self.global_starts:
             return rotation, translation
         count = self.global_starts + 1
         rotation, translation = rotation.copy(), translation.copy()
         for i, (a, b) in enumerate(pairs):
+            try:
+                direction = view_direction(a, b)
+            except ValueError:
+                # Not two views from one sensor: no free space, and the fit alone picks worse the more
+                # starts it sees, so the pair keeps its own estimate.
+                continue
             # The pair's own estimate first, from its own translation; the starts with the centroids aligned.
             init = np.concatenate([rotation[i][None], self._global_start_rotations])
             shift = np.full((count, 3), np.nan)
             shift[0] = translation[i]
             clouds_a, clouds_b = np.repeat(a[None], count, 0), np.repeat(b[None], count, 0)
             r, t, fitness, _ = batched_symmetric_icp(clouds_a, clouds_b, init, self.refinement_config, shift)
-            score = fitness
-            if self.free_space_weight > 0:
-                try:
-                    direction = view_direction(a, b)
-                except ValueError:  # no common viewpoint: the fit alone
-                    direction = None
-                if direction is not None:
-                    score = fitness - self.free_space_weight * free_space_violations(a, b, r, t, direction)
+            score = fitness - self.free_space_weight * free_space_violations(a, b, r, t, direction)
             best = int(np.argmax(score))
             rotation[i], translation[i] = r[best], t[best]
         return rotation, translation
