@@ -127,3 +127,24 @@ def test_pairs_not_seen_from_one_sensor_skip_the_global_search() -> None:
         np.testing.assert_array_equal(kept[0], rotation)
         np.testing.assert_array_equal(kept[1], translation)
         np.testing.assert_array_equal(search.relative_rotation(a, b), plain.relative_rotation(a, b))
+
+
+def test_estimate_runs_the_global_search_as_the_batched_path_does(large_rotation_pairs) -> None:
+    """``estimate`` (one pair, the tracker's call) ends its network path in the same search as
+    ``relative_rotation``'s batched path; given the sensor's position it uses its true direction."""
+    plain = PoseEstimator.pretrained()
+    search = PoseEstimator(method="hybrid", model=plain.model, global_starts=16, polish_config=None)
+    moved = 0
+    for pair in large_rotation_pairs[:8]:
+        single = search.estimate(pair.cloud_a, pair.cloud_b)
+        np.testing.assert_allclose(
+            single.rotation, search.relative_rotation(pair.cloud_a, pair.cloud_b), atol=1e-9
+        )
+        unsearched = plain.estimate(pair.cloud_a, pair.cloud_b)
+        if single.source == "network":
+            moved += not np.allclose(single.rotation, unsearched.rotation)
+        # A sensor far along the normals' own direction: the same answer as without the viewpoint.
+        far = pair.cloud_a[:, :3].mean(0) + 1e6 * view_direction(pair.cloud_a, pair.cloud_b)
+        with_viewpoint = search.estimate(pair.cloud_a, pair.cloud_b, viewpoint=far)
+        np.testing.assert_allclose(with_viewpoint.rotation, single.rotation, atol=1e-9)
+    assert moved >= 1  # the search changed some network answers

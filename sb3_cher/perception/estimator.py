@@ -672,7 +672,11 @@ class PoseEstimator:
         return rotation, translation
 
     def _global_search(
-        self, pairs: list[tuple[np.ndarray, np.ndarray]], rotation: np.ndarray, translation: np.ndarray
+        self,
+        pairs: list[tuple[np.ndarray, np.ndarray]],
+        rotation: np.ndarray,
+        translation: np.ndarray,
+        viewpoint: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """With :attr:`global_starts`, each pair's pose out of its refined estimate ``(rotation (B, 3, 3),
         translation (B, 3))`` and the refinements of the fixed starting rotations, the best by
@@ -684,14 +688,15 @@ class PoseEstimator:
         term counts (``benchmarks/results/pose_refinement_ceiling.md``). A pair whose normals are not
         oriented towards one sensor (:func:`~sb3_cher.perception.free_space.view_direction`: whole or
         cropped surfaces) keeps its own estimate: there the fit alone would choose, and it chooses worse
-        the more starts it sees."""
+        the more starts it sees. ``viewpoint``: the sensor's position in a single pair's normalised frame
+        a, if known (:meth:`estimate`); else its direction comes from the normals."""
         if not self.global_starts:
             return rotation, translation
         count = self.global_starts + 1
         rotation, translation = rotation.copy(), translation.copy()
         for i, (a, b) in enumerate(pairs):
             try:
-                direction = view_direction(a, b)
+                direction = view_direction(a, b, viewpoint)
             except ValueError:
                 # Not two views from one sensor: no free space, and the fit alone picks worse the more
                 # starts it sees, so the pair keeps its own estimate.
@@ -781,8 +786,10 @@ class PoseEstimator:
         prediction; the identity if ``None``); a fit matching at least ``cascade_fitness`` of the points
         is accepted without the network (``source="icp"``). Otherwise the network's estimate is refined
         too and kept unless the first fit is ``switch_margin`` better (``source="network"``). Without a
-        cascade (``cascade_fitness=None``) the network always runs. ``"symmetric_icp"`` and ``"icp"``
-        refine ``init``; ``"network"`` ignores it (a global estimate).
+        cascade (``cascade_fitness=None``) the network always runs; with :attr:`global_starts` the network's
+        path ends in the global search (:meth:`_global_search`, the sensor's direction from ``viewpoint``
+        if given), its answer still ``source="network"``. ``"symmetric_icp"`` and ``"icp"`` refine
+        ``init``; ``"network"`` ignores it (a global estimate).
 
         :param cloud_a: ``(N, 3)`` or ``(N, 6)`` float array, frame a (any frame, position and scale).
         :param cloud_b: ``(M, 3)`` or ``(M, 6)`` float array of the same dtype and width, frame b.
@@ -831,6 +838,14 @@ class PoseEstimator:
                 )
                 if f_net >= self.accept_fitness or not fitness > f_net + self.switch_margin:
                     rotation, translation, fitness, source = r_net, t_net, f_net, "network"
+                if self.global_starts:
+                    # The batched path's search, with the sensor's true direction where it is known.
+                    sensor = None if viewpoint is None else (viewpoint - centroid_a) / scale
+                    pose = (rotation[None], np.asarray(translation)[None])
+                    found = self._global_search([(a, b)], *pose, viewpoint=sensor)
+                    rotation, translation = found[0][0], found[1][0]
+                    scoring = replace(self.refinement_config, max_iterations=0)
+                    _, _, fitness = self._refine_one(a, b, rotation, translation, scoring)
             if self.method == "hybrid" and start is None and self.polish_config is not None:
                 rotation, translation, _ = self._refine_one(a, b, rotation, translation, self.polish_config)
                 # Scored as every other hybrid fit (the refinement's coarsest stage, no iteration), so
