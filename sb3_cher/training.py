@@ -12,6 +12,9 @@ from sb3_cher.envs.tasks.dual_arm_reach import SUCCESS_DISTANCE
 
 #: Model attribute holding the curriculum's current threshold (saved with the model).
 CURRICULUM_ATTRIBUTE = "curriculum_distance_threshold"
+#: Model attribute holding the exploration the curriculum scales, as it was before the first step
+#: (``(random_exploration, noise std)``, saved with the model so that a resumed run scales the same base).
+EXPLORATION_BASE_ATTRIBUTE = "curriculum_exploration_base"
 
 
 class ThresholdCurriculumCallback(BaseCallback):
@@ -37,6 +40,12 @@ class ThresholdCurriculumCallback(BaseCallback):
     :param success_rate: training success rate (over ``window`` episodes) that triggers a step.
     :param window: number of recent episodes the success rate is measured on; after a step the
         window is emptied so the rate is measured at the new threshold.
+    :param exploration_exponent: if set, the model's exploration shrinks with the threshold: its
+        ``random_exploration`` probability and its Gaussian action noise's std are those at the start
+        times ``(threshold / initial) ** exploration_exponent``. Success is judged at the episode's last
+        step, and a uniformly random action there (CHER's default: 30 % of the steps) throws the hand
+        out of a 15 mm ball as often as the policy brings it in, so training success at tight
+        thresholds stalls the curriculum (``docs/algorithms/cher.md``). ``None``: exploration untouched.
     :param verbose: 1 prints each step.
     """
 
@@ -47,9 +56,15 @@ class ThresholdCurriculumCallback(BaseCallback):
         factor: float = 0.8,
         success_rate: float = 0.8,
         window: int = 50,
+        exploration_exponent: float | None = None,
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose)
+        if exploration_exponent is not None:
+            _check_real("exploration_exponent", exploration_exponent)
+            if exploration_exponent <= 0:
+                raise ValueError(f"exploration_exponent must be > 0 or None, got {exploration_exponent!r}")
+        self.exploration_exponent = None if exploration_exponent is None else float(exploration_exponent)
         for name, value in (("initial", initial), ("final", final), ("factor", factor)):
             _check_real(name, value)
         _check_real("success_rate", success_rate)
@@ -79,6 +94,30 @@ class ThresholdCurriculumCallback(BaseCallback):
     def _apply(self) -> None:
         self.training_env.env_method("set_distance_threshold", self.threshold)
         setattr(self.model, CURRICULUM_ATTRIBUTE, self.threshold)
+        if self.exploration_exponent is not None:
+            self._scale_exploration()
+
+    def _scale_exploration(self) -> None:
+        """Set the model's random-action probability and noise std to their base times the scale."""
+        noise = getattr(self.model, "action_noise", None)
+        noises = getattr(noise, "noises", [noise] if noise is not None else [])
+        if any(not hasattr(n, "_sigma") for n in noises):
+            raise TypeError(
+                "exploration_exponent scales Gaussian action noise (NormalActionNoise), got "
+                f"{type(noise).__name__}"
+            )
+        base = getattr(self.model, EXPLORATION_BASE_ATTRIBUTE, None)
+        if base is None:
+            sigma = float(np.mean(noises[0]._sigma)) if noises else 0.0
+            base = (float(getattr(self.model, "random_exploration", 0.0)), sigma)
+            setattr(self.model, EXPLORATION_BASE_ATTRIBUTE, base)
+        scale = (self.threshold / self.initial) ** self.exploration_exponent
+        if hasattr(self.model, "random_exploration"):
+            self.model.random_exploration = base[0] * scale
+        for n in noises:
+            n._sigma = np.full_like(n._sigma, base[1] * scale)
+        self.logger.record("train/random_exploration", base[0] * scale)
+        self.logger.record("train/noise_std", base[1] * scale)
 
     def _on_step(self) -> bool:
         for info, done in zip(self.locals["infos"], self.locals["dones"]):

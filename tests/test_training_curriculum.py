@@ -9,7 +9,7 @@ from stable_baselines3.common.logger import configure
 import sb3_cher  # noqa: F401
 from sb3_cher import CHER
 from sb3_cher.envs.point_goal import ConstrainedPointGoalEnv
-from sb3_cher.training import CURRICULUM_ATTRIBUTE, ThresholdCurriculumCallback
+from sb3_cher.training import CURRICULUM_ATTRIBUTE, EXPLORATION_BASE_ATTRIBUTE, ThresholdCurriculumCallback
 
 
 class PointGoalWithThreshold(ConstrainedPointGoalEnv):
@@ -73,8 +73,36 @@ def test_resumed_run_continues_at_saved_threshold(tmp_path):
         (dict(factor=1.0), "factor"),
         (dict(success_rate=0.0), "success_rate"),
         (dict(window=0), "window"),
+        (dict(exploration_exponent=0.0), "exploration_exponent"),
     ],
 )
 def test_bad_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         ThresholdCurriculumCallback(**kwargs)
+
+
+def test_exploration_shrinks_with_the_threshold_and_a_resumed_run_scales_the_same_base(tmp_path):
+    model = make_model()  # CHER's defaults: random_exploration 0.3, noise std 0.2
+    callback = ThresholdCurriculumCallback(
+        initial=0.1, final=0.01, factor=0.5, success_rate=0.5, window=2, exploration_exponent=1.0
+    )
+    callback.init_callback(model)
+    callback.on_training_start({}, {})
+    assert model.random_exploration == pytest.approx(0.3)
+    feed(callback, [1, 1])  # 0.1 -> 0.05 m: exploration halves
+    assert model.random_exploration == pytest.approx(0.15)
+    assert model.action_noise._sigma == pytest.approx([0.1, 0.1])
+    assert getattr(model, EXPLORATION_BASE_ATTRIBUTE) == pytest.approx((0.3, 0.2))
+    model.save(tmp_path / "model")
+
+    env = gym.wrappers.TimeLimit(PointGoalWithThreshold(), max_episode_steps=50)
+    resumed = CHER.load(tmp_path / "model", env=env)
+    resumed.set_logger(configure(None, []))
+    fresh = ThresholdCurriculumCallback(
+        initial=0.1, final=0.01, factor=0.5, success_rate=0.5, window=2, exploration_exponent=1.0
+    )
+    fresh.init_callback(resumed)
+    fresh.on_training_start({}, {})
+    assert resumed.random_exploration == pytest.approx(0.15)  # the saved base, not the scaled value
+    feed(fresh, [1, 1])
+    assert resumed.random_exploration == pytest.approx(0.075)
