@@ -106,3 +106,24 @@ def test_exploration_shrinks_with_the_threshold_and_a_resumed_run_scales_the_sam
     assert resumed.random_exploration == pytest.approx(0.15)  # the saved base, not the scaled value
     feed(fresh, [1, 1])
     assert resumed.random_exploration == pytest.approx(0.075)
+
+
+def test_every_zoo_config_with_the_curriculum_builds_it():
+    """The curriculum entries of the committed rl-zoo files construct (a typo in a key would otherwise
+    surface only minutes into a training run)."""
+    from pathlib import Path
+
+    from sb3_cher.zoo import load_zoo_config
+
+    built = 0
+    for path in sorted((Path(__file__).resolve().parents[1] / "zoo_configs").glob("*.yml")):
+        config = (
+            load_zoo_config(str(path), "SpaceRobotDualArm-v0")
+            if "SpaceRobotDualArm-v0" in path.read_text()
+            else {}
+        )
+        for entry in config.get("callback", []):
+            if isinstance(entry, dict) and "sb3_cher.training.ThresholdCurriculumCallback" in entry:
+                ThresholdCurriculumCallback(**entry["sb3_cher.training.ThresholdCurriculumCallback"])
+                built += 1
+    assert built >= 3  # cher.yml, cher_fast.yml, cher_fast_explore.yml at least
