@@ -43,9 +43,10 @@ class ThresholdCurriculumCallback(BaseCallback):
     :param exploration_exponent: if set, the model's exploration shrinks with the threshold: its
         ``random_exploration`` probability and its Gaussian action noise's std are those at the start
         times ``(threshold / initial) ** exploration_exponent``. Success is judged at the episode's last
-        step, and a uniformly random action there (CHER's default: 30 % of the steps) throws the hand
-        out of a 15 mm ball as often as the policy brings it in, so training success at tight
-        thresholds stalls the curriculum (``docs/algorithms/cher.md``). ``None``: exploration untouched.
+        step, where a uniformly random action (CHER's default: on 30 % of the steps) can throw the hand
+        out of a 15 mm ball the policy had reached; with 0.5 the dual arm's curriculum reached 0.015 m
+        where it had stalled at 0.018 m (``docs/algorithms/cher.md``, "A 15-minute recipe").
+        ``None``: exploration untouched.
     :param verbose: 1 prints each step.
     """
 
