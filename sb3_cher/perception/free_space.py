@@ -39,7 +39,7 @@ MIN_FACING_COSINE = 0.2
 #: Without a viewpoint, the normals of both views must average to at least this length, and at least
 #: :data:`MIN_FACING_SHARE` of each view's normals face their mean, for the pair to count as seen from
 #: one sensor (:func:`view_direction`).
-MIN_MEAN_NORMAL = 0.45
+MIN_MEAN_NORMAL = 0.3
 MIN_FACING_SHARE = 0.8
 
 
@@ -63,7 +63,8 @@ def view_direction(
         towards = np.concatenate([cloud_a[:, 3:6], cloud_b[:, 3:6]]).mean(axis=0)
         # Normals oriented to one sensor share a side: on the pose benchmark's partial views their mean
         # is 0.65-0.90 long and 86-100 % of each view's normals face it; on cropped or whole surfaces
-        # (RPM-Net's protocol, full-surface pairs) 0.02-0.26 and 39-71 %, measured on 60 pairs each.
+        # (RPM-Net's protocol, full-surface pairs) 0.02-0.26 and 39-71 %, measured on 60 pairs each. A
+        # partial pair of the 45-180 deg bin (seed 4242) had 0.44 and 100 %: the length is the looser test.
         length = float(np.linalg.norm(towards))
         facing = min(np.mean(c[:, 3:6] @ towards > 0) for c in (cloud_a, cloud_b)) if length > 0 else 0.0
         if length < MIN_MEAN_NORMAL or facing < MIN_FACING_SHARE:
