@@ -87,7 +87,12 @@ def best_of_starts(
         np.repeat(na[None], count, 0), np.repeat(nb[None], count, 0), starts, FAST_REFINEMENT
     )
     best = np.lexsort((rmse, -fitness))[0]
-    violations = free_space_violations(na, nb, rotations, translations, view_direction(na, nb))
+    try:
+        violations = free_space_violations(na, nb, rotations, translations, view_direction(na, nb))
+    except (
+        ValueError
+    ):  # not two views from one sensor (never on the benchmark's views so far): the fit's pick
+        violations = np.zeros(count)
     by_free_space = int(np.argmax(fitness - FREE_SPACE_WEIGHT * violations))
     return rotations[best], float(fitness[best]), float(rmse[best]), rotations[by_free_space], rotations
 

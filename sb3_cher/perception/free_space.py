@@ -36,11 +36,12 @@ SILHOUETTE_REACH = 2.0
 #: Only points whose moved normal faces the sensor at least this much (cosine) are tested: a surface seen
 #: edge-on may be missed by the rays without contradiction.
 MIN_FACING_COSINE = 0.2
-#: Without a viewpoint, the normals of both views must average to at least this length, and at least
-#: :data:`MIN_FACING_SHARE` of each view's normals face their mean, for the pair to count as seen from
-#: one sensor (:func:`view_direction`).
-MIN_MEAN_NORMAL = 0.3
-MIN_FACING_SHARE = 0.8
+#: Without a viewpoint, the normals of both views must average to at least this length for the pair to
+#: count as seen from one sensor (:func:`view_direction`). Measured: 0.64-0.98 on 400 of the pose
+#: benchmark's partial-view pairs (0-180 deg) and 0.44 on one 45-180 deg pair of seed 4242; 0.02-0.26 on
+#: 210 pairs of RPM-Net's cropped protocol and 0.01-0.21 on 150 full-surface pairs. (The share of normals
+#: facing the mean does not separate them: 77-100 % against up to 78 %.)
+MIN_MEAN_NORMAL = 0.35
 
 
 def view_direction(
@@ -53,25 +54,20 @@ def view_direction(
         differ by a translation and a common scale, as the estimator's normalised pair does).
     :param viewpoint: the sensor position in a's frame, if known; the direction is then from a's
         centroid to it.
-    :raises ValueError: if the normals do not point to a common side (:data:`MIN_MEAN_NORMAL`,
-        :data:`MIN_FACING_SHARE`: clouds whose normals were not oriented towards one sensor, such as
-        whole or cropped surfaces), or the viewpoint lies at a's centroid.
+    :raises ValueError: if the normals do not point to a common side (:data:`MIN_MEAN_NORMAL`: clouds
+        whose normals were not oriented towards one sensor, such as whole or cropped surfaces), or the
+        viewpoint lies at a's centroid.
     """
     if viewpoint is not None:
         towards = np.asarray(viewpoint, dtype=np.float64).reshape(3) - cloud_a[:, :3].mean(axis=0)
     else:
         towards = np.concatenate([cloud_a[:, 3:6], cloud_b[:, 3:6]]).mean(axis=0)
-        # Normals oriented to one sensor share a side: on the pose benchmark's partial views their mean
-        # is 0.65-0.90 long and 86-100 % of each view's normals face it; on cropped or whole surfaces
-        # (RPM-Net's protocol, full-surface pairs) 0.02-0.26 and 39-71 %, measured on 60 pairs each. A
-        # partial pair of the 45-180 deg bin (seed 4242) had 0.44 and 100 %: the length is the looser test.
+        # Normals oriented to one sensor share a side, so their mean is long (MIN_MEAN_NORMAL).
         length = float(np.linalg.norm(towards))
-        facing = min(np.mean(c[:, 3:6] @ towards > 0) for c in (cloud_a, cloud_b)) if length > 0 else 0.0
-        if length < MIN_MEAN_NORMAL or facing < MIN_FACING_SHARE:
+        if length < MIN_MEAN_NORMAL:
             raise ValueError(
                 f"the normals are not oriented towards one sensor (their mean has length {length:.2f}, "
-                f"needs {MIN_MEAN_NORMAL}; {facing:.0%} of a view's normals face it, needs "
-                f"{MIN_FACING_SHARE:.0%}): free space needs views from one viewpoint"
+                f"needs {MIN_MEAN_NORMAL}): free space needs views from one viewpoint"
             )
     norm = float(np.linalg.norm(towards))
     if not norm > 1e-9:
