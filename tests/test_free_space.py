@@ -7,11 +7,11 @@ import pytest
 
 from sb3_cher.common.so3 import random_rotations, rotation_angle
 from sb3_cher.perception import PoseEstimator, angular_distance
-from sb3_cher.perception.benchmark_pairs import rotations_in_bin, rpm_net_pair, view_pair_with_truth
+from sb3_cher.perception.benchmark_pairs import rotations_in_bin, view_pair_with_truth
 from sb3_cher.perception.free_space import free_space_violations, view_direction
 from sb3_cher.perception.objects import box_mesh, default_object_split
 from sb3_cher.perception.preprocess import estimate_normals
-from sb3_cher.perception.sampling import sample_surface
+from sb3_cher.perception.sampling import sample_pair, sample_surface
 from sb3_cher.perception.views import ViewConfig, render_view
 
 
@@ -111,21 +111,21 @@ def test_the_global_search_options_are_checked() -> None:
 
 
 def test_pairs_not_seen_from_one_sensor_skip_the_global_search() -> None:
-    """Cropped whole surfaces (RPM-Net's protocol) have normals facing every way: no sensor direction, so
-    the search keeps the hybrid's own estimate (the fit alone would pick worse the more starts it sees)."""
+    """Whole surfaces (the paper's full-surface pairs) have normals facing every way: no sensor direction,
+    so the search keeps the hybrid's own estimate (the fit alone would pick worse the more starts it sees)."""
     rng = np.random.default_rng(2)
     plain = PoseEstimator.pretrained()
     search = PoseEstimator(method="hybrid", model=plain.model, global_starts=16)
-    mesh = default_object_split()[1].meshes[1]
-    for _ in range(3):
-        a, b, _ = rpm_net_pair(mesh, rng)
+    meshes = default_object_split()[1].meshes
+    for mesh, rotation in zip(meshes[:3], rotations_in_bin(45.0, 180.0, 3, rng)):
+        a, b = sample_pair(mesh, rotation, rng, 128, 0.01)
         na, nb = search._prepare(a, b)
         with pytest.raises(ValueError, match="not oriented towards one sensor"):
             view_direction(na, nb)
-        rotation, translation = random_rotations(1, rng), rng.normal(size=(1, 3))
-        kept = search._global_search([(na, nb)], rotation, translation)
-        np.testing.assert_array_equal(kept[0], rotation)
-        np.testing.assert_array_equal(kept[1], translation)
+        start, shift = random_rotations(1, rng), rng.normal(size=(1, 3))
+        kept = search._global_search([(na, nb)], start, shift)
+        np.testing.assert_array_equal(kept[0], start)
+        np.testing.assert_array_equal(kept[1], shift)
         np.testing.assert_array_equal(search.relative_rotation(a, b), plain.relative_rotation(a, b))
 
 

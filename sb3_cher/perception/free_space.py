@@ -37,10 +37,12 @@ SILHOUETTE_REACH = 2.0
 #: edge-on may be missed by the rays without contradiction.
 MIN_FACING_COSINE = 0.2
 #: Without a viewpoint, the normals of both views must average to at least this length for the pair to
-#: count as seen from one sensor (:func:`view_direction`). Measured: 0.64-0.98 on 400 of the pose
-#: benchmark's partial-view pairs (0-180 deg) and 0.44 on one 45-180 deg pair of seed 4242; 0.02-0.26 on
-#: 210 pairs of RPM-Net's cropped protocol and 0.01-0.21 on 150 full-surface pairs. (The share of normals
-#: facing the mean does not separate them: 77-100 % against up to 78 %.)
+#: count as seen from one sensor (:func:`view_direction`). A guard against the obvious misuse, not a proof:
+#: measured 0.64-0.98 on 400 of the pose benchmark's partial-view pairs (0-180 deg) and 0.44 on one 45-180 deg
+#: pair of seed 4242; 0.01-0.21 on 150 full-surface pairs and 0.02-0.26 on 210 pairs of RPM-Net's cropped
+#: protocol, but 0.50 on a crop of the mug (its outer wall cut by a plane). Neither the share of normals
+#: facing the mean (77-100 % against up to 78 %) nor the share of points hidden behind others separated
+#: them better. Pass the viewpoint where it is known.
 MIN_MEAN_NORMAL = 0.35
 
 
