@@ -89,9 +89,8 @@ def best_of_starts(
     best = np.lexsort((rmse, -fitness))[0]
     try:
         violations = free_space_violations(na, nb, rotations, translations, view_direction(na, nb))
-    except (
-        ValueError
-    ):  # not two views from one sensor (never on the benchmark's views so far): the fit's pick
+    except ValueError:
+        # Not two views from one sensor by the normals (view_direction): the pick of the fit alone.
         violations = np.zeros(count)
     by_free_space = int(np.argmax(fitness - FREE_SPACE_WEIGHT * violations))
     return rotations[best], float(fitness[best]), float(rmse[best]), rotations[by_free_space], rotations
