@@ -22,7 +22,7 @@ search that picks its answer by the fit could reach: the refinement from ``N`` f
 as that best start (``truth fits best``, no error: a share of the pairs). Where the truth does not fit best,
 a search by fit picks a wrong pose however many starts it tries. ``best by fit and free space of N starts``
 picks among the same refinements by the hybrid's global-search score (fitness minus
-:data:`~sb3_cher.perception.estimator.FREE_SPACE_WEIGHT` times the free-space violations,
+:data:`~sb3_cher.perception.free_space.FREE_SPACE_WEIGHT` times the free-space violations,
 :mod:`sb3_cher.perception.free_space`), and ``any of N starts`` is the nearest of the refinements to the
 truth: what any choice among them could reach.
 
@@ -50,12 +50,8 @@ from pose_estimation import POINTS_PER_FRAME, PairMaker  # noqa: E402  (the benc
 from sb3_cher.common.so3 import random_rotations  # noqa: E402
 from sb3_cher.perception import PoseEstimator, angular_distance  # noqa: E402
 from sb3_cher.perception.benchmark_pairs import rotations_in_bin  # noqa: E402
-from sb3_cher.perception.estimator import (  # noqa: E402
-    FAST_REFINEMENT,
-    FREE_SPACE_WEIGHT,
-    POLISH_REFINEMENT,
-)
-from sb3_cher.perception.free_space import free_space_violations, view_direction  # noqa: E402
+from sb3_cher.perception.estimator import FAST_REFINEMENT, POLISH_REFINEMENT  # noqa: E402
+from sb3_cher.perception.free_space import fit_and_free_space  # noqa: E402
 from sb3_cher.perception.icp import batched_symmetric_icp  # noqa: E402
 from sb3_cher.perception.objects import default_object_split  # noqa: E402
 from sb3_cher.perception.views import ViewConfig  # noqa: E402
@@ -80,7 +76,7 @@ def best_of_starts(
     """The refinement (:data:`FAST_REFINEMENT`, the centroids aligned) of one normalised pair from every
     rotation of ``starts`` ``(N, 3, 3)``: the best-fitting rotation (highest fitness, then lowest inlier
     RMSE), its fitness and RMSE, the best rotation by fit and free space (``fitness -``
-    :data:`~sb3_cher.perception.estimator.FREE_SPACE_WEIGHT` ``* violations``, the hybrid's global search),
+    :data:`~sb3_cher.perception.free_space.FREE_SPACE_WEIGHT` ``* violations``, the hybrid's global search),
     and every refined rotation ``(N, 3, 3)``."""
     count = len(starts)
     rotations, translations, fitness, rmse = batched_symmetric_icp(
@@ -88,11 +84,10 @@ def best_of_starts(
     )
     best = np.lexsort((rmse, -fitness))[0]
     try:
-        violations = free_space_violations(na, nb, rotations, translations, view_direction(na, nb))
+        score = fit_and_free_space(na, nb, rotations, translations, fitness)
     except ValueError:
-        # Not two views from one sensor by the normals (view_direction): the pick of the fit alone.
-        violations = np.zeros(count)
-    by_free_space = int(np.argmax(fitness - FREE_SPACE_WEIGHT * violations))
+        score = fitness  # not two views from one sensor by the normals: the pick of the fit alone
+    by_free_space = int(np.argmax(score))
     return rotations[best], float(fitness[best]), float(rmse[best]), rotations[by_free_space], rotations
 
 

@@ -26,8 +26,7 @@ from pose_estimation import PairMaker  # noqa: E402  (the benchmark's own pairs)
 from sb3_cher.common.so3 import random_rotations  # noqa: E402
 from sb3_cher.perception import PoseEstimator, angular_distance  # noqa: E402
 from sb3_cher.perception.benchmark_pairs import rotations_in_bin  # noqa: E402
-from sb3_cher.perception.estimator import FREE_SPACE_WEIGHT  # noqa: E402
-from sb3_cher.perception.free_space import free_space_violations, view_direction  # noqa: E402
+from sb3_cher.perception.free_space import fit_and_free_space  # noqa: E402
 from sb3_cher.perception.icp import batched_symmetric_icp  # noqa: E402
 from sb3_cher.perception.objects import default_object_split  # noqa: E402
 from sb3_cher.perception.views import ViewConfig  # noqa: E402
@@ -40,7 +39,7 @@ def principal_flips(cloud: np.ndarray) -> list[np.ndarray]:
     return [2.0 * np.outer(axis, axis) - np.eye(3) for axis in axes]
 
 
-def best_by_free_space(estimator, a, b, rotation, translation, candidates, direction):
+def best_by_free_space(estimator, a, b, rotation, translation, candidates):
     """The refinement of ``rotation`` (from ``translation``) and of every candidate (centroids aligned)
     scoring best by fit and free space: ``(rotation, translation)``."""
     init = np.concatenate([rotation[None], candidates])
@@ -51,7 +50,7 @@ def best_by_free_space(estimator, a, b, rotation, translation, candidates, direc
     r, t, fitness, _ = batched_symmetric_icp(
         np.repeat(a[None], count, 0), np.repeat(b[None], count, 0), init, config, shift
     )
-    best = int(np.argmax(fitness - FREE_SPACE_WEIGHT * free_space_violations(a, b, r, t, direction)))
+    best = int(np.argmax(fit_and_free_space(a, b, r, t, fitness)))
     return r[best], t[best]
 
 
@@ -86,13 +85,12 @@ def main(seed: int, count: int) -> None:
             "flips of a and b + 8 random": flips_b + flips_a + list(random_8),
             "64 random": list(random_64),
         }
-        direction = view_direction(na, nb)
         for name, extra in candidates.items():
             r, t = rotation, translation
             if extra is not None:
                 start = time.process_time()
                 pose = (rotation, translation)
-                r, t = best_by_free_space(unpolished, na, nb, *pose, np.array(extra), direction)
+                r, t = best_by_free_space(unpolished, na, nb, *pose, np.array(extra))
                 seconds[name] += time.process_time() - start
             final = polished._polish([(na, nb)], r[None], t[None])[0]
             errors[name].append(float(np.rad2deg(angular_distance(final, truth[None]))[0]))

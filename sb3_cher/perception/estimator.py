@@ -31,7 +31,7 @@ import torch
 
 from sb3_cher.common.so3 import random_rotations, validate_rotation
 from sb3_cher.common.threads import torch_threads
-from sb3_cher.perception.free_space import free_space_violations, view_direction
+from sb3_cher.perception.free_space import FREE_SPACE_WEIGHT, fit_and_free_space, view_direction
 from sb3_cher.perception.icp import (
     FPFHConfig,
     ICPConfig,
@@ -111,13 +111,6 @@ NETWORK_ALONE_EXTRA_BETA_FACTORS = (4.0,) * 6 + (16.0,) * 4
 #: At most this many extra inference iterations (the default ten add about 1.1 ms per pair at batch 1:
 #: the network alone 2.4-2.9 against 1.4 ms CPU on single pairs, 2026-12-24, one thread).
 MAX_EXTRA_ITERATIONS = 64
-
-#: Weight of the free-space violations against the fit in the hybrid's global search
-#: (:func:`~sb3_cher.perception.free_space.free_space_violations`): a candidate scores its fitness minus this
-#: times its violations. Chosen on the 45-180 deg pairs of seeds 4242 and 4243 of
-#: ``benchmarks/pose_refinement_ceiling.py`` out of 0.25, 0.5, 1, 2 and 4: 4 picked a pose within 5 deg out
-#: of 256 refined starts most often (26 / 31 % of the pairs, the fit alone 14.5 / 12 %).
-FREE_SPACE_WEIGHT = 4.0
 
 METHODS = ("network", "icp", "symmetric_icp", "fpfh_ransac", "hybrid", "hybrid_reference")
 #: The methods whose estimate ends in symmetric ICP (and so has its matches' information).
@@ -401,9 +394,10 @@ class PoseEstimator:
         the network's basin is often wrong; each start costs one refinement (about 0.3 ms here). ``0``
         (default): none, which keeps the latency goals (``benchmarks/results/pose_estimation.md``).
     :param free_space_weight: the global search's score is ``fitness - free_space_weight * violations``
-        (:func:`~sb3_cher.perception.free_space.free_space_violations`, the sensor's direction from the
-        normals); ``0`` scores by the fit alone. Default :data:`FREE_SPACE_WEIGHT`. Pairs that are not
-        two views from one sensor skip the search.
+        (:func:`~sb3_cher.perception.free_space.fit_and_free_space`, the sensor's direction from the
+        normals); ``0`` scores by the fit alone. Default
+        :data:`~sb3_cher.perception.free_space.FREE_SPACE_WEIGHT`. Pairs that are not two views from one
+        sensor skip the search.
     """
 
     def __init__(
@@ -489,9 +483,11 @@ class PoseEstimator:
         global_starts = _count(global_starts, "global_starts (0: no global search)", 0)
         if global_starts and method != "hybrid":
             raise ValueError(f"global_starts is an option of method 'hybrid', not {method!r}")
-        if isinstance(free_space_weight, (bool, np.bool_)) or not isinstance(free_space_weight, numbers.Real):
-            raise ValueError(f"free_space_weight must be a real number >= 0, got {free_space_weight!r}")
-        if not (np.isfinite(free_space_weight) and free_space_weight >= 0):
+        if (
+            isinstance(free_space_weight, (bool, np.bool_))
+            or not isinstance(free_space_weight, numbers.Real)
+            or not (np.isfinite(free_space_weight) and free_space_weight >= 0)
+        ):
             raise ValueError(f"free_space_weight must be a finite number >= 0, got {free_space_weight!r}")
         self.global_starts = global_starts
         self.free_space_weight = float(free_space_weight)
@@ -696,7 +692,7 @@ class PoseEstimator:
         rotation, translation = rotation.copy(), translation.copy()
         for i, (a, b) in enumerate(pairs):
             try:
-                direction = view_direction(a, b, viewpoint)
+                view_direction(a, b, viewpoint)  # checked before the refinements it would waste
             except ValueError:
                 # Not two views from one sensor: no free space, and the fit alone picks worse the more
                 # starts it sees, so the pair keeps its own estimate.
@@ -707,7 +703,7 @@ class PoseEstimator:
             shift[0] = translation[i]
             clouds_a, clouds_b = np.repeat(a[None], count, 0), np.repeat(b[None], count, 0)
             r, t, fitness, _ = batched_symmetric_icp(clouds_a, clouds_b, init, self.refinement_config, shift)
-            score = fitness - self.free_space_weight * free_space_violations(a, b, r, t, direction)
+            score = fit_and_free_space(a, b, r, t, fitness, self.free_space_weight, viewpoint)
             best = int(np.argmax(score))
             rotation[i], translation[i] = r[best], t[best]
         return rotation, translation
@@ -770,6 +766,13 @@ class PoseEstimator:
         ``(rotation, translation, fitness)``."""
         result = symmetric_icp_pair(a, b, start, config or self.refinement_config, shift)
         return result.rotation, result.translation, result.fitness
+
+    def _fit(self, a: np.ndarray, b: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> float:
+        """The fitness of a pose of one normalised pair scored as every other hybrid fit (the
+        refinement's coarsest stage, no iteration), so that a caller's fitness thresholds mean the same
+        after the polish or the global search."""
+        scoring = replace(self.refinement_config, max_iterations=0)
+        return self._refine_one(a, b, rotation, translation, scoring)[2]
 
     def estimate(
         self,
@@ -844,14 +847,10 @@ class PoseEstimator:
                     pose = (rotation[None], np.asarray(translation)[None])
                     found = self._global_search([(a, b)], *pose, viewpoint=sensor)
                     rotation, translation = found[0][0], found[1][0]
-                    scoring = replace(self.refinement_config, max_iterations=0)
-                    _, _, fitness = self._refine_one(a, b, rotation, translation, scoring)
+                    fitness = self._fit(a, b, rotation, translation)
             if self.method == "hybrid" and start is None and self.polish_config is not None:
                 rotation, translation, _ = self._refine_one(a, b, rotation, translation, self.polish_config)
-                # Scored as every other hybrid fit (the refinement's coarsest stage, no iteration), so
-                # that a caller's fitness thresholds mean the same with the polish.
-                scoring = replace(self.refinement_config, max_iterations=0)
-                _, _, fitness = self._refine_one(a, b, rotation, translation, scoring)
+                fitness = self._fit(a, b, rotation, translation)
         elif self.method == "network":
             calls, source = 1, "network"
             rotation, translation, fitness = self._network([(a, b)])[0], np.zeros(3), float("nan")

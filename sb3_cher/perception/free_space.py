@@ -44,6 +44,11 @@ MIN_FACING_COSINE = 0.2
 #: facing the mean (77-100 % against up to 78 %) nor the share of points hidden behind others separated
 #: them better. Pass the viewpoint where it is known.
 MIN_MEAN_NORMAL = 0.35
+#: Weight of the free-space violations against the fit (:func:`fit_and_free_space`): a pose scores its
+#: fitness minus this times its violations. Chosen on the 45-180 deg pairs of seeds 4242 and 4243 of
+#: ``benchmarks/pose_refinement_ceiling.py`` out of 0.25, 0.5, 1, 2 and 4: 4 picked a pose within 5 deg out
+#: of 256 refined starts most often (26 / 31 % of the pairs, the fit alone 14.5 / 12 %).
+FREE_SPACE_WEIGHT = 4.0
 
 
 def view_direction(
@@ -160,3 +165,25 @@ def free_space_violations(
     return _seen_through(a_in_b, a_normals, b[:, :3], d, margin, reach, min_facing) + _seen_through(
         b_in_a, b_normals, a[:, :3], d, margin, reach, min_facing
     )
+
+
+def fit_and_free_space(
+    cloud_a: np.ndarray,
+    cloud_b: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    fitness: np.ndarray,
+    weight: float = FREE_SPACE_WEIGHT,
+    viewpoint: np.ndarray | None = None,
+) -> np.ndarray:
+    """The score ``(K,)`` of poses ``b ~ R_k a + t_k`` by fit and free space, ``fitness - weight *``
+    :func:`free_space_violations`, the sensor's direction from :func:`view_direction` (``viewpoint`` if
+    given, else the normals); higher is better. What the hybrid's global search picks by.
+
+    :param fitness: ``(K,)`` each pose's fit (the share of matched points, as the refinement scores it).
+    :raises ValueError: as :func:`view_direction` when the pair is not two views from one sensor, and as
+        :func:`free_space_violations` on bad shapes or values.
+    """
+    direction = view_direction(cloud_a, cloud_b, viewpoint)
+    violations = free_space_violations(cloud_a, cloud_b, rotations, translations, direction)
+    return np.asarray(fitness, dtype=np.float64) - weight * violations
