@@ -84,6 +84,14 @@ ENV_SETTINGS: dict[str, dict[str, Any]] = {
         "cost_limit": 2.0,
         "kwargs": {"batch_size": 256, "gamma": 0.95, "learning_starts": 1000},
     },
+    "ConstrainedPandaPushNear-v0": {
+        # plain HER on the screening seed 7 (not a reported seed): 0.67 at 50 000 and 90 000 steps
+        # (30 test episodes), while on the full 0.3 m range it stayed at 0.07-0.17 up to 90 000
+        "timesteps": 100_000,
+        # about a fifth of plain HER's cost on seed 7 (15 per 50-step episode), as for the other tasks
+        "cost_limit": 3.0,
+        "kwargs": {"batch_size": 256, "gamma": 0.95, "learning_starts": 1000},
+    },
 }
 NET_ARCH = [64, 64]
 EVAL_SEED = 10_000

@@ -66,3 +66,9 @@ if _find_spec("panda_gym") is not None:
         entry_point="sb3_cher.envs.constrained.panda:make_constrained_panda_push",
         max_episode_steps=50,
     )
+    _register(
+        "ConstrainedPandaPushNear-v0",
+        entry_point="sb3_cher.envs.constrained.panda:make_constrained_panda_push",
+        max_episode_steps=50,
+        kwargs={"xy_range": 0.15},
+    )

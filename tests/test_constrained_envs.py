@@ -440,3 +440,31 @@ def test_cher_p_with_default_arguments_goes_round_the_hazard(seed, penalty_coef,
     success, cost = _success_and_cost(model, gym.make(env_id), 50)
     assert success >= 0.9, (success, cost)
     assert cost <= 3.5, (success, cost)
+
+
+@needs_panda
+def test_panda_push_near_draws_block_and_goal_from_the_smaller_square():
+    env = gym.make("ConstrainedPandaPushNear-v0")
+    for episode in range(20):
+        observation, _ = env.reset(seed=episode)
+        for key in ("achieved_goal", "desired_goal"):  # the block's start and the goal
+            assert np.all(np.abs(observation[key][:2]) <= 0.075 + 1e-6), (key, observation[key])
+    env.close()
+    with pytest.raises(ValueError, match="xy_range must be in"):
+        gym.make("ConstrainedPandaPush-v0", xy_range=0.0)
+
+
+@needs_panda
+def test_panda_push_tasks_follow_from_the_first_seed():
+    """panda-gym reseeds its task from the OS at every unseeded reset; the tasks must not."""
+
+    def goals(seed: int) -> np.ndarray:
+        env = gym.make("ConstrainedPandaPush-v0")
+        drawn = [env.reset(seed=seed)[0]["desired_goal"]]
+        drawn += [env.reset()[0]["desired_goal"] for _ in range(3)]
+        env.close()
+        return np.array(drawn)
+
+    np.testing.assert_array_equal(goals(3), goals(3))
+    assert not np.array_equal(goals(3), goals(4))
+    assert len({tuple(goal) for goal in goals(3)}) == 4

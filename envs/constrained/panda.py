@@ -5,6 +5,8 @@
   crosses the region; going round is allowed but longer. Goals inside the region are never drawn.
 - ``ConstrainedPandaPush-v0``: ``PandaPush-v3`` with a cost on every step whose end-effector speed
   exceeds a limit (pushing the block fast is cheap in steps, slow pushing is safe).
+- ``ConstrainedPandaPushNear-v0``: the same with block and goal drawn from a 0.15 m square instead of
+  panda-gym's 0.3 m (a push that HER learns in about 100 000 steps rather than a million).
 
 panda-gym is imported only when one of these environments is made.
 """
@@ -75,6 +77,26 @@ class GoalOutsideRegion(gym.Wrapper):
         return observation, info
 
 
+class SeededResets(gym.Wrapper):
+    """Make every reset of a panda-gym task reproducible from the first seeded one.
+
+    panda-gym's ``RobotTaskEnv.reset`` reseeds its task's generator from ``seed``, so an unseeded reset
+    (every reset after the first in SB3's training loop) draws block and goal from the OS's entropy and
+    no two runs of the same seed see the same tasks. This wrapper passes the task a seed drawn from the
+    environment's own generator instead, which ``reset(seed=...)`` seeds: the chain of tasks then
+    follows from the first seed, as with the package's own environments.
+
+    :param env: a panda-gym ``RobotTaskEnv``
+    """
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if seed is None:
+            seed = int(self.env.unwrapped.np_random.integers(2**31 - 1))
+        return self.env.reset(seed=seed, options=options)
+
+
 def make_constrained_panda_reach(
     keep_out: str = "sphere",
     reward_type: str = "sparse",
@@ -103,19 +125,28 @@ def make_constrained_panda_reach(
     return ConstrainedGoalWrapper(GoalOutsideRegion(env, region, goal_margin), region)
 
 
+#: Side of the square (m) that panda-gym's push task draws block and goal from (``goal_xy_range`` and
+#: ``obj_xy_range`` of ``panda_gym.envs.tasks.push.Push``).
+PANDA_PUSH_XY_RANGE = 0.3
+
+
 def make_constrained_panda_push(
     max_speed: float = 0.5,
+    xy_range: float = PANDA_PUSH_XY_RANGE,
     reward_type: str = "sparse",
     control_type: str = "ee",
     render_mode: str = "rgb_array",
 ) -> gym.Env:
-    """``PandaPush-v3`` with a cost on end-effector speed (``ConstrainedPandaPush-v0``).
+    """``PandaPush-v3`` with a cost on end-effector speed (``ConstrainedPandaPush-v0``; with
+    ``xy_range=0.15``, ``ConstrainedPandaPushNear-v0``).
 
     The cost is 1 for each step whose end-effector velocity (coordinates 3-5 of panda-gym's
     ``observation``, m/s) has a norm above ``max_speed``; ``compute_cost`` reads it back from
     ``info["cost_state"]``.
 
     :param max_speed: the end-effector speed limit (m/s)
+    :param xy_range: side (m) of the square, centred on the table, that the block's start and the goal
+        are each drawn from (panda-gym's ``goal_xy_range`` and ``obj_xy_range``; its default 0.3)
     :param reward_type: panda-gym's ``"sparse"`` or ``"dense"``
     :param control_type: panda-gym's ``"ee"`` or ``"joints"``
     :param render_mode: panda-gym's render mode (``"rgb_array"``: no window, ``"human"``: a GUI)
@@ -123,7 +154,15 @@ def make_constrained_panda_push(
     """
     from panda_gym.envs import PandaPushEnv
 
+    if not 0 < xy_range <= PANDA_PUSH_XY_RANGE:
+        raise ValueError(f"xy_range must be in (0, {PANDA_PUSH_XY_RANGE}] m, got {xy_range}")
     env = PandaPushEnv(reward_type=reward_type, control_type=control_type, render_mode=render_mode)
+    # PandaPushEnv does not pass the ranges on to its task; the task reads them only when it samples,
+    # so setting them after construction is what Push(goal_xy_range=..., obj_xy_range=...) would do
+    half = np.array([xy_range / 2, xy_range / 2, 0.0])
+    task = env.task
+    task.goal_range_low, task.goal_range_high = -half + 0.0, half.copy()
+    task.obj_range_low, task.obj_range_high = -half + 0.0, half.copy()
     return ConstrainedGoalWrapper(
-        env, SpeedLimit(max_speed, observation_key="observation", indices=(3, 4, 5))
+        SeededResets(env), SpeedLimit(max_speed, observation_key="observation", indices=(3, 4, 5))
     )
