@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 import pytest
 import torch as th
 
@@ -80,3 +82,96 @@ def test_bad_arguments_raise(kwargs):
 def test_non_finite_signal_raises():
     with pytest.raises(ValueError, match="not finite"):
         LagrangeMultiplier().update(float("nan"), 1.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# greedy_every: the episodic signal from deterministic episodes only
+# --------------------------------------------------------------------------------------------------
+def _greedy_model(greedy_every, **kwargs):
+    import gymnasium as gym
+
+    import sb3_cher  # noqa: F401  (registers the environments)
+    from sb3_cher.cher import CHER
+
+    env = gym.make("ConstrainedPointGoal-v0")
+    model = CHER(
+        "MultiInputPolicy",
+        env,
+        cost_method="lagrangian",
+        cost_limit=1.0,
+        learning_starts=100,
+        batch_size=32,
+        random_exploration=1.0,  # every step off the greedy episodes is a random action
+        policy_kwargs={"net_arch": [16, 16]},
+        lagrangian_kwargs={"greedy_every": greedy_every},
+        seed=0,
+        **kwargs,
+    )
+    # no updates: the policy stays what it was, so its actions can be checked afterwards, and the
+    # costs the multiplier would read stay pending
+    model.train = lambda gradient_steps, batch_size=256: None
+    return model
+
+
+def _episodes(buffer):
+    """(start, length) of every complete episode in a one-env HerReplayBuffer."""
+    starts, lengths = buffer.ep_start[: buffer.pos, 0], buffer.ep_length[: buffer.pos, 0]
+    return sorted({(int(s), int(n)) for s, n in zip(starts, lengths) if n > 0})
+
+
+def test_greedy_every_runs_every_nth_episode_deterministically_and_feeds_only_those_to_the_multiplier(
+    one_torch_thread,
+):
+    model = _greedy_model(3)
+    model.learn(1000)  # 20 episodes of 50 steps; the first two start before learning_starts
+    buffer = model.replay_buffer
+    episodes = _episodes(buffer)
+    assert len(episodes) == 20
+    greedy = []
+    for index, (start, length) in enumerate(episodes):
+        observations = {key: value[start : start + length, 0] for key, value in buffer.observations.items()}
+        policy_actions, _ = model.predict(observations, deterministic=True)
+        stored = buffer.actions[start : start + length, 0]
+        deterministic = np.allclose(stored, model.policy.scale_action(policy_actions), atol=1e-6)
+        greedy.append(deterministic)
+        costs = float(buffer.costs[start : start + length, 0].sum())
+        if deterministic:
+            assert index % 3 == 0 and index > 0, index  # every third, none before learning_starts
+            assert costs in model._pending_episode_costs
+    assert greedy == [index % 3 == 0 and index > 0 for index in range(20)]
+    # the multiplier's signal: the greedy episodes' costs only; the log still sees every episode
+    assert len(model._pending_episode_costs) == sum(greedy) == 6
+    assert len(model.ep_cost_buffer) == 20
+
+
+def test_without_greedy_every_every_episode_feeds_the_multiplier(one_torch_thread):
+    model = _greedy_model(None)
+    model.learn(500)
+    assert len(model._pending_episode_costs) == 10
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"greedy_every": 0}, "greedy_every must be an integer >= 1"),
+        ({"greedy_every": 2.5}, "greedy_every must be an integer >= 1"),
+        ({"greedy_every": True}, "greedy_every must be a finite number"),
+        ({"greedy_every": 2, "update": "qc"}, "the 'qc' signal reads the cost critic"),
+    ],
+)
+def test_bad_greedy_every_is_refused(options, match):
+    from sb3_cher.cher.cost_td3 import _lagrangian_options
+
+    with pytest.raises(ValueError, match=match):
+        _lagrangian_options(options)
+
+
+def test_greedy_every_survives_save_and_load(tmp_path, one_torch_thread):
+    from sb3_cher.cher import CHER
+
+    model = _greedy_model(4)
+    model.learn(200)
+    model.save(tmp_path / "model")
+    loaded = CHER.load(tmp_path / "model", env=model.get_env())
+    assert loaded.greedy_every == 4
+    assert loaded.lagrangian_kwargs["greedy_every"] == 4

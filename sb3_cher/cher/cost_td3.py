@@ -53,6 +53,7 @@ LAGRANGIAN_DEFAULTS: dict[str, Any] = dict(
     pid_ki=0.01,
     pid_kd=0.01,
     pid_ema_alpha=0.9,
+    greedy_every=None,
 )
 #: Keys of final errors logged as ``rollout/<key>_final`` when the env's infos report them.
 FINAL_ERROR_KEYS = ("e1", "e2")
@@ -136,7 +137,11 @@ class CostTD3(TD3):
         every actor update; ``"pid"``, the PID Lagrangian of Stooke et al. 2020 on the episodic
         cost), ``learning_rate`` (step :math:`\\zeta`), ``initial_value``, ``upper_bound``,
         ``optimizer_class`` (``th.optim.SGD`` is Eq. 15 exactly), ``pid_kp``, ``pid_ki``,
-        ``pid_kd``, ``pid_ema_alpha``; defaults in :data:`LAGRANGIAN_DEFAULTS`
+        ``pid_kd``, ``pid_ema_alpha``, ``greedy_every`` (``n``: every ``n``-th training episode of
+        each env, from ``learning_starts`` on, runs the deterministic policy, without action noise or
+        random actions, and the episodic and PID signals average those episodes' costs only, so
+        that the cost the exploration causes does not count against the budget; ``None``: every
+        episode counts); defaults in :data:`LAGRANGIAN_DEFAULTS`
     :param normalize_actor_loss: divide the actor loss by :math:`1 + \\lambda` (OmniSafe's
         stabilisation of large multipliers)
     :param penalty_ramp_success: ramp the cost term of the actor loss in with the training success
@@ -354,6 +359,10 @@ class CostTD3(TD3):
         self._normalizer_pending: list[dict[str, np.ndarray]] = []
         self._ep_cost_running: np.ndarray | None = None
         self._pending_episode_costs: list[float] = []
+        # per env: is its current episode one of greedy_every's deterministic ones, and how many
+        # episodes it has finished (None until the first step of a run)
+        self._greedy_episodes: np.ndarray | None = None
+        self._episodes_finished: np.ndarray | None = None
         self._episode_start_distances: dict[int, float | None] = {}
         self.collapse_monitor = (
             None if self.collapse_window is None else CollapseMonitor(self.collapse_window)
@@ -362,6 +371,7 @@ class CostTD3(TD3):
         if self.cost_method == "lagrangian":
             options = dict(self.lagrangian_kwargs)
             update = options.pop("update")
+            options.pop("greedy_every", None)
             self.lagrange = LagrangeMultiplier(rule="pid" if update == "pid" else "gradient", **options).to(
                 self.device
             )
@@ -608,7 +618,30 @@ class CostTD3(TD3):
                     -1.0, 1.0, size=(int(random_mask.sum()), buffer_action.shape[1])
                 )
                 action = self.policy.unscale_action(buffer_action)
+        greedy = self._greedy_mask(n_envs)
+        if greedy.any():
+            # greedy_every's episodes: the deterministic policy, what the budget is meant for
+            policy_action, _ = self.predict(self._last_obs, deterministic=True)
+            buffer_action = buffer_action.copy()
+            buffer_action[greedy] = self.policy.scale_action(np.asarray(policy_action))[greedy]
+            action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
+
+    @property
+    def greedy_every(self) -> int | None:
+        """``lagrangian_kwargs["greedy_every"]`` of a Lagrangian run, else ``None``."""
+        if self.lagrange is None:
+            return None
+        return self.lagrangian_kwargs.get("greedy_every")
+
+    def _greedy_mask(self, n_envs: int) -> np.ndarray:
+        """Which envs run the deterministic policy in their current episode (``greedy_every``)."""
+        if self.greedy_every is None:
+            return np.zeros(n_envs, dtype=bool)
+        if self._greedy_episodes is None or len(self._greedy_episodes) != n_envs:
+            self._greedy_episodes = np.zeros(n_envs, dtype=bool)
+            self._episodes_finished = np.zeros(n_envs, dtype=np.int64)
+        return self._greedy_episodes
 
     def _store_transition(
         self,
@@ -644,6 +677,7 @@ class CostTD3(TD3):
             }
         if reset_num_timesteps or self._ep_cost_running is None:
             self._ep_cost_running = None
+            self._greedy_episodes = self._episodes_finished = None
             # a new run resets the envs: episodes start again
             self._episode_start_distances = {}
         if (
@@ -677,7 +711,8 @@ class CostTD3(TD3):
                 if cost is not None:
                     episode_cost = float(self._ep_cost_running[idx])
                     self.ep_cost_buffer.append(episode_cost)
-                    self._pending_episode_costs.append(episode_cost)
+                    if self._counts_for_multiplier(idx):
+                        self._pending_episode_costs.append(episode_cost)
                 self._ep_cost_running[idx] = 0.0
                 for key in FINAL_ERROR_KEYS:
                     if key in info:
@@ -689,6 +724,21 @@ class CostTD3(TD3):
                     goal_distance(info.get("terminal_observation")),
                 )
                 self._check_collapse(info.get("is_success"), episode_cost, progress)
+
+    def _counts_for_multiplier(self, env_index: int) -> bool:
+        """Whether the episode env ``env_index`` just finished feeds the episodic / PID signal, and
+        (with ``greedy_every``) whether its next episode is a deterministic one."""
+        every = self.greedy_every
+        if every is None:
+            return True
+        greedy = self._greedy_mask(len(self._ep_cost_running))
+        counts = bool(greedy[env_index])
+        assert self._episodes_finished is not None
+        self._episodes_finished[env_index] += 1
+        greedy[env_index] = (
+            self._episodes_finished[env_index] % every == 0 and self.num_timesteps >= self.learning_starts
+        )
+        return counts
 
     def _check_collapse(
         self, success: Any, episode_cost: float | None, progress: float | None = None
@@ -939,6 +989,19 @@ def _lagrangian_options(options: dict[str, Any] | None) -> dict[str, Any]:
         raise ValueError(f"lagrangian_kwargs learning_rate must be > 0, got {options['learning_rate']}")
     if options["upper_bound"] is not None:
         options["upper_bound"] = _number("lagrangian_kwargs upper_bound", options["upper_bound"])
+    greedy_every = options["greedy_every"]
+    if greedy_every is not None:
+        number = _number("lagrangian_kwargs greedy_every", greedy_every)
+        if not number.is_integer() or number < 1:
+            raise ValueError(
+                f"lagrangian_kwargs greedy_every must be an integer >= 1 or None, got {greedy_every!r}"
+            )
+        if options["update"] == "qc":
+            raise ValueError(
+                "lagrangian_kwargs greedy_every chooses the episodes of the episodic and PID signals; "
+                "the 'qc' signal reads the cost critic, not episodes"
+            )
+        options["greedy_every"] = int(greedy_every)
     return options
 
 
