@@ -397,13 +397,17 @@ def goal_lines(runs: dict[str, list[dict[str, Any]]], target: float) -> list[str
         steps = [steps_to_success(r["curve"], target) for r in rows]
         ok_success = all(s >= 0.9 * her_success for s in succ)
         ok_cost = all(c <= 0.5 * her_cost for c in cost)
-        ok_steps = np.isfinite(her_steps) and all(np.isfinite(s) and s <= 1.5 * her_steps for s in steps)
+        if np.isfinite(her_steps):
+            ok_steps = all(np.isfinite(s) and s <= 1.5 * her_steps for s in steps)
+            steps_verdict = f"({her_steps:.0f}): {'met' if ok_steps else 'NOT met'}"
+        else:
+            # nothing to compare with: plain HER itself never got there
+            steps_verdict = f"(plain HER never reaches {target:.0%}): not judged (--target sets the level)"
         line = (
             f"- {label}: success ≥ 90 % of HER's ({100 * her_success:.1f} %) in every seed: "
             f"{'met' if ok_success else 'NOT met'} (worst {100 * min(succ):.1f} %); "
             f"cost ≤ 0.5× HER's ({her_cost:.2f}) in every seed: {'met' if ok_cost else 'NOT met'} "
-            f"(worst {max(cost):.2f}); steps to {target:.0%} ≤ 1.5× HER's "
-            f"({her_steps:.0f}): {'met' if ok_steps else 'NOT met'}"
+            f"(worst {max(cost):.2f}); steps to {target:.0%} ≤ 1.5× HER's {steps_verdict}"
         )
         if method == "CHER-L":
             limit = rows[0]["spec"]["cher_kwargs"]["cost_limit"]

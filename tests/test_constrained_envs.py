@@ -468,3 +468,35 @@ def test_panda_push_tasks_follow_from_the_first_seed():
     np.testing.assert_array_equal(goals(3), goals(3))
     assert not np.array_equal(goals(3), goals(4))
     assert len({tuple(goal) for goal in goals(3)}) == 4
+
+
+# --------------------------------------------------------------------------------------------------
+# The benchmark's goal lines (benchmarks/constrained_goal_envs.py)
+# --------------------------------------------------------------------------------------------------
+def _run(method, success, cost, curve_success, **cher_kwargs):
+    curve = [{"steps": 10_000 * (i + 1), "success": s} for i, s in enumerate(curve_success)]
+    return {
+        "spec": {"method": method, "label": method, "cher_kwargs": cher_kwargs},
+        "final": {"success": success, "cost_mean": cost},
+        "curve": curve,
+    }
+
+
+def test_goal_lines_judge_cher_against_plain_her_and_skip_steps_her_never_takes(benchmark_module):
+    bench = benchmark_module("constrained_goal_envs")
+    her = [_run("HER", 1.0, 4.0, [0.5, 0.95]), _run("HER", 1.0, 4.0, [0.95, 1.0])]
+    # plain HER reaches 90 % at 20 000 and 10 000 steps (median 15 000); CHER-P's second seed at 30 000
+    cher_p = [_run("CHER-P", 0.95, 1.0, [0.5, 0.95]), _run("CHER-P", 0.95, 2.5, [0.5, 0.8, 0.92])]
+    cher_l = [_run("CHER-L", 0.8, 0.5, [0.2, 0.4], cost_limit=1.0)]
+    lines = bench.goal_lines({"HER": her, "CHER-P": cher_p, "CHER-L": cher_l}, 0.9)
+    line_p = next(line for line in lines if line.startswith("- CHER-P"))
+    assert "in every seed: met (worst 95.0 %)" in line_p
+    assert "cost ≤ 0.5× HER's (4.00) in every seed: NOT met (worst 2.50)" in line_p
+    assert "steps to 90% ≤ 1.5× HER's (15000): NOT met" in line_p
+    line_l = next(line for line in lines if line.startswith("- CHER-L"))
+    assert "NOT met (worst 80.0 %)" in line_l and "final cost ≤ limit 1: 1/1 seeds" in line_l
+
+    never = [_run("HER", 0.4, 20.0, [0.3, 0.4])]
+    lines = bench.goal_lines({"HER": never, "CHER-P": cher_p}, 0.9)
+    line_p = next(line for line in lines if line.startswith("- CHER-P"))
+    assert "(plain HER never reaches 90%): not judged" in line_p
