@@ -711,7 +711,7 @@ class CostTD3(TD3):
                 if cost is not None:
                     episode_cost = float(self._ep_cost_running[idx])
                     self.ep_cost_buffer.append(episode_cost)
-                    if self._counts_for_multiplier(idx):
+                    if self._close_episode_for_multiplier(idx):
                         self._pending_episode_costs.append(episode_cost)
                 self._ep_cost_running[idx] = 0.0
                 for key in FINAL_ERROR_KEYS:
@@ -725,9 +725,10 @@ class CostTD3(TD3):
                 )
                 self._check_collapse(info.get("is_success"), episode_cost, progress)
 
-    def _counts_for_multiplier(self, env_index: int) -> bool:
-        """Whether the episode env ``env_index`` just finished feeds the episodic / PID signal, and
-        (with ``greedy_every``) whether its next episode is a deterministic one."""
+    def _close_episode_for_multiplier(self, env_index: int) -> bool:
+        """The multiplier's bookkeeping at the end of an episode of env ``env_index``: returns whether
+        the episode feeds the episodic / PID signal, and (with ``greedy_every``) decides whether the
+        env's next episode is a deterministic one."""
         every = self.greedy_every
         if every is None:
             return True
