@@ -159,10 +159,10 @@ def make_constrained_panda_push(
     env = PandaPushEnv(reward_type=reward_type, control_type=control_type, render_mode=render_mode)
     # PandaPushEnv does not pass the ranges on to its task; the task reads them only when it samples,
     # so setting them after construction is what Push(goal_xy_range=..., obj_xy_range=...) would do
-    half = np.array([xy_range / 2, xy_range / 2, 0.0])
     task = env.task
-    task.goal_range_low, task.goal_range_high = -half + 0.0, half.copy()
-    task.obj_range_low, task.obj_range_high = -half + 0.0, half.copy()
+    for name in ("goal", "obj"):
+        setattr(task, f"{name}_range_low", np.array([-xy_range / 2, -xy_range / 2, 0.0]))
+        setattr(task, f"{name}_range_high", np.array([xy_range / 2, xy_range / 2, 0.0]))
     return ConstrainedGoalWrapper(
         SeededResets(env), SpeedLimit(max_speed, observation_key="observation", indices=(3, 4, 5))
     )
