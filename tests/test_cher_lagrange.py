@@ -20,6 +20,39 @@ def test_sgd_rule_is_eq15_exactly():
     assert int(multiplier.n_updates) == 10
 
 
+def test_weighted_sgd_update_is_weight_times_the_step():
+    """With SGD, an update of weight n is lambda <- max(0, lambda + n zeta (J_c - d))."""
+    zeta = 0.05
+    multiplier = LagrangeMultiplier(initial_value=0.2, learning_rate=zeta, optimizer_class=th.optim.SGD)
+    assert multiplier.update(3.0, cost_limit=1.0, weight=4.0) == pytest.approx(0.2 + 4 * zeta * 2.0)
+    # the learning rate itself is unchanged afterwards
+    assert multiplier.update(3.0, cost_limit=1.0) == pytest.approx(0.2 + 5 * zeta * 2.0)
+
+
+def test_weighted_adam_update_moves_weight_times_as_far():
+    """Adam's first step is about its learning rate whatever the gradient: weight n moves n times as far."""
+    single = LagrangeMultiplier(learning_rate=0.01)
+    weighted = LagrangeMultiplier(learning_rate=0.01)
+    for _ in range(5):
+        single.update(5.0, cost_limit=1.0)
+        weighted.update(5.0, cost_limit=1.0, weight=4.0)
+    assert single.value == pytest.approx(0.05, rel=1e-3)
+    assert weighted.value == pytest.approx(4 * single.value, rel=1e-3)
+    assert weighted.optimizer.param_groups[0]["lr"] == 0.01
+
+
+def test_weighted_pid_update_adds_weight_times_the_error_to_the_integral():
+    multiplier = LagrangeMultiplier(rule="pid", pid_kp=0.0, pid_ki=0.1, pid_kd=0.0)
+    assert multiplier.update(3.0, cost_limit=1.0, weight=3.0) == pytest.approx(0.1 * 3 * 2.0)
+    assert float(multiplier.pid_integral) == pytest.approx(6.0)
+
+
+@pytest.mark.parametrize("weight", [0.0, -1.0, math.nan, math.inf])
+def test_bad_update_weight_raises(weight):
+    with pytest.raises(ValueError, match="weight of a Lagrange multiplier update"):
+        LagrangeMultiplier().update(2.0, 1.0, weight=weight)
+
+
 @pytest.mark.parametrize("rule", ["gradient", "pid"])
 def test_multiplier_rises_while_violated_and_falls_once_met(rule):
     multiplier = LagrangeMultiplier(initial_value=0.0, rule=rule, learning_rate=0.05)
@@ -86,7 +119,7 @@ def test_non_finite_signal_raises():
 # --------------------------------------------------------------------------------------------------
 # greedy_every: the episodic signal from deterministic episodes only
 # --------------------------------------------------------------------------------------------------
-def _greedy_model(greedy_every, **kwargs):
+def _greedy_model(greedy_every, lagrangian_kwargs_extra=None, **kwargs):
     import gymnasium as gym
 
     import sb3_cher  # noqa: F401  (registers the environments)
@@ -102,7 +135,7 @@ def _greedy_model(greedy_every, **kwargs):
         batch_size=32,
         random_exploration=1.0,  # every step off the greedy episodes is a random action
         policy_kwargs={"net_arch": [16, 16]},
-        lagrangian_kwargs={"greedy_every": greedy_every},
+        lagrangian_kwargs={"greedy_every": greedy_every, **(lagrangian_kwargs_extra or {})},
         seed=0,
         **kwargs,
     )
@@ -141,6 +174,14 @@ def test_greedy_every_runs_every_nth_episode_deterministically_and_feeds_only_th
     # the multiplier's signal: the greedy episodes' costs only; the log still sees every episode
     assert len(model._pending_episode_costs) == sum(greedy) == 6
     assert len(model.ep_cost_buffer) == 20
+
+
+def test_greedy_every_weights_each_multiplier_update_by_n(one_torch_thread):
+    """One update from greedy_every=n's signal moves the multiplier as n updates would."""
+    model = _greedy_model(3, lagrangian_kwargs_extra={"optimizer_class": th.optim.SGD, "learning_rate": 0.01})
+    model._pending_episode_costs = [4.0]
+    model._update_multiplier_from_episodes()
+    assert model.lagrange_multiplier == pytest.approx(3 * 0.01 * (4.0 - 1.0))
 
 
 def test_without_greedy_every_every_episode_feeds_the_multiplier(one_torch_thread):

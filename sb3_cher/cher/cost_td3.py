@@ -590,7 +590,9 @@ class CostTD3(TD3):
             return
         signal = float(np.mean(self._pending_episode_costs))
         self._pending_episode_costs = []
-        self.lagrange.update(signal, float(self.cost_limit))
+        # greedy_every's signal reads one episode in n: each of its updates stands for n, so that the
+        # multiplier moves as fast per env step as with every episode counted
+        self.lagrange.update(signal, float(self.cost_limit), weight=float(self.greedy_every or 1))
 
     def _flush_normalizer(self) -> None:
         """Merge the observations collected since the last update into the running statistics."""

@@ -98,13 +98,21 @@ class LagrangeMultiplier(nn.Module):
         return float(self.value_param.detach())
 
     @th.no_grad()
-    def update(self, cost_signal: float, cost_limit: float) -> float:
+    def update(self, cost_signal: float, cost_limit: float, weight: float = 1.0) -> float:
         """One update from a measured cost signal :math:`J_c` and its limit :math:`d`.
 
         :param cost_signal: the constraint's current estimate (mean :math:`Q_c` or mean episodic cost)
         :param cost_limit: the budget :math:`d` in the same units
+        :param weight: how many updates this one stands for (> 0): the gradient rule's step is
+            ``weight`` times the learning rate's, the PID integral adds ``weight`` times the error.
+            A signal read from every ``n``-th episode only takes weight ``n`` to move the multiplier
+            as fast per env step as one read from every episode
         :return: the new value of :math:`\\lambda`
         """
+        if not (math.isfinite(weight) and weight > 0):
+            raise ValueError(
+                f"the weight of a Lagrange multiplier update must be finite and > 0, got {weight}"
+            )
         if not math.isfinite(cost_signal):
             raise ValueError(
                 f"the cost signal of the Lagrange multiplier update is not finite: {cost_signal}"
@@ -113,7 +121,13 @@ class LagrangeMultiplier(nn.Module):
         if self.rule == "gradient":
             # ascent on lambda * (J_c - d) = descent on its negative, whose gradient is -(J_c - d)
             self.value_param.grad = th.tensor(-violation, dtype=self.value_param.dtype)
+            # a weighted step: Adam's step is about its learning rate whatever the gradient's scale,
+            # so the weight scales the rate (for SGD the same as scaling the gradient)
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.learning_rate * weight
             self.optimizer.step()
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.learning_rate
             self.value_param.grad = None
         else:
             if math.isnan(float(self.pid_smoothed)):
@@ -125,7 +139,7 @@ class LagrangeMultiplier(nn.Module):
             previous = float(self.pid_previous)
             smoothed = float(self.pid_smoothed)
             derivative = 0.0 if math.isnan(previous) else max(0.0, smoothed - previous)
-            self.pid_integral.fill_(max(0.0, float(self.pid_integral) + violation))
+            self.pid_integral.fill_(max(0.0, float(self.pid_integral) + weight * violation))
             value = (
                 self.pid_kp * (smoothed - float(cost_limit))
                 + self.pid_ki * float(self.pid_integral)
