@@ -217,3 +217,42 @@ def test_non_box_actions_and_unreadable_entries_are_refused():
     nested = gym.spaces.Dict({"inner": gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (1,))})})
     with pytest.raises(ValueError, match="observation entry 'inner' is a Dict"):
         CHERPolicy(nested, gym.spaces.Box(-1, 1, (2,)), lambda _: 1e-3)
+
+
+@pytest.mark.parametrize("algo", [CostTD3, CostDDPG, CHER])
+def test_update_threads_apply_to_the_updates_only(algo, monkeypatch, tmp_path):
+    """The gradient updates run on ``update_threads`` torch threads; the env steps keep the process's."""
+    env = gym.make("ConstrainedPointGoal-v0") if algo is CHER else _pendulum()
+    model = algo(
+        "MultiInputPolicy" if algo is CHER else "MlpPolicy",
+        env,
+        learning_starts=60,
+        batch_size=16,
+        policy_kwargs=dict(net_arch=[16]),
+        update_threads=2,
+        seed=0,
+    )
+    seen: dict[str, set[int]] = {"train": set(), "predict": set()}
+    train, predict = model._train, model.policy.predict
+
+    def counted_train(*args, **kwargs):
+        seen["train"].add(th.get_num_threads())
+        return train(*args, **kwargs)
+
+    def counted_predict(*args, **kwargs):
+        seen["predict"].add(th.get_num_threads())
+        return predict(*args, **kwargs)
+
+    monkeypatch.setattr(model, "_train", counted_train)
+    monkeypatch.setattr(model.policy, "predict", counted_predict)
+    model.learn(150)
+    assert seen == {"train": {2}, "predict": {1}}  # the fixture runs the test on one thread
+    assert th.get_num_threads() == 1
+    model.save(tmp_path / "model")
+    assert algo.load(tmp_path / "model", env=env).update_threads == 2
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, True, "2"])
+def test_bad_update_threads_are_refused(value):
+    with pytest.raises(ValueError, match="update_threads must be an int >= 1"):
+        CostTD3("MlpPolicy", _pendulum(), update_threads=value)
