@@ -37,7 +37,6 @@ from sb3_cher.cher.save_util import (
     with_critic_layout,
     with_defaults_of_the_time,
 )
-from sb3_cher.common.threads import torch_threads
 
 SelfCostTD3 = TypeVar("SelfCostTD3", bound="CostTD3")
 
@@ -69,11 +68,7 @@ COLLAPSE_CAUSES = {
 }
 #: Attributes added after models were first saved, with the behaviour files saved before them had:
 #: loading such a file restores it (the stored hyperparameters win over a later default).
-ATTRIBUTES_OF_OLDER_FILES: dict[str, Any] = {
-    "penalty_ramp_success": None,
-    "penalty_warm_start": None,
-    "update_threads": None,
-}
+ATTRIBUTES_OF_OLDER_FILES: dict[str, Any] = {"penalty_ramp_success": None, "penalty_warm_start": None}
 
 
 class CriticTargets(NamedTuple):
@@ -177,11 +172,6 @@ class CostTD3(TD3):
         :class:`~sb3_cher.cher.collapse.CollapseMonitor`; ``None`` disables it): a warning names
         the arguments to look at when success stays 0 while actions and cost fall toward 0
     :param stats_window_size: episodes averaged in the rollout logs
-    :param update_threads: torch CPU threads for the gradient updates (:meth:`train`), restored
-        afterwards, so that the env steps keep the process's own setting (``None``: the process's
-        setting throughout). Batch-1 action selection is fastest on one thread and a batch of 256
-        updates faster on several: on the 2-core development machine ``--num-threads 1`` with
-        ``update_threads=2`` trains fastest (``benchmarks/results/training_threads.md``)
     :param tensorboard_log: TensorBoard log folder
     :param policy_kwargs: policy arguments, e.g. ``net_arch``, ``n_cost_critics``,
         ``normalize_observations`` (off by default here, as in SB3's TD3)
@@ -235,7 +225,6 @@ class CostTD3(TD3):
         random_exploration: float = 0.0,
         collapse_window: int | None = 100,
         stats_window_size: int = 100,
-        update_threads: int | None = None,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -268,7 +257,6 @@ class CostTD3(TD3):
             )
         if collapse_window is not None:
             CollapseMonitor(collapse_window)  # validates the window
-        update_threads = _thread_count("update_threads", update_threads)
         lagrangian_kwargs = _lagrangian_options(lagrangian_kwargs)
 
         policy_kwargs = dict(policy_kwargs or {})
@@ -326,7 +314,6 @@ class CostTD3(TD3):
         self.clip_reward_q = clip_reward_q
         self.random_exploration = random_exploration
         self.collapse_window = collapse_window
-        self.update_threads = update_threads
 
         self.lagrange: LagrangeMultiplier | None = None
         self.ep_cost_buffer: deque[float] | None = None
@@ -462,11 +449,6 @@ class CostTD3(TD3):
         return str(self.lagrangian_kwargs["update"])
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        with torch_threads(self.update_threads):
-            self._train(gradient_steps, batch_size)
-
-    def _train(self, gradient_steps: int, batch_size: int) -> None:
-        """:meth:`train` on the threads it runs with."""
         self.policy.set_training_mode(True)
         self._flush_normalizer()
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
@@ -930,14 +912,6 @@ def _int_at_least(name: str, value: Any, low: int) -> None:
         or value < low
     ):
         raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-
-
-def _thread_count(name: str, value: Any) -> int | None:
-    """``None`` or a thread count >= 1, as a Python int."""
-    if value is None:
-        return None
-    _int_at_least(name, value, 1)
-    return int(value)
 
 
 def _check_algorithm_numbers(
