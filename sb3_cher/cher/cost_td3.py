@@ -140,8 +140,9 @@ class CostTD3(TD3):
         ``pid_kd``, ``pid_ema_alpha``, ``greedy_every`` (``n``: every ``n``-th training episode of
         each env, from ``learning_starts`` on, runs the deterministic policy, without action noise or
         random actions, and the episodic and PID signals average those episodes' costs only, so
-        that the cost the exploration causes does not count against the budget; ``None``: every
-        episode counts); defaults in :data:`LAGRANGIAN_DEFAULTS`
+        that the cost the exploration causes does not count against the budget, each multiplier
+        update then weighted by ``n`` so that the multiplier moves as fast per env step; ``None``:
+        every episode counts); defaults in :data:`LAGRANGIAN_DEFAULTS`
     :param normalize_actor_loss: divide the actor loss by :math:`1 + \\lambda` (OmniSafe's
         stabilisation of large multipliers)
     :param penalty_ramp_success: ramp the cost term of the actor loss in with the training success
