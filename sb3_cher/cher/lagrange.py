@@ -125,9 +125,11 @@ class LagrangeMultiplier(nn.Module):
             # so the weight scales the rate (for SGD the same as scaling the gradient)
             for group in self.optimizer.param_groups:
                 group["lr"] = self.learning_rate * weight
-            self.optimizer.step()
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.learning_rate
+            try:
+                self.optimizer.step()
+            finally:
+                for group in self.optimizer.param_groups:
+                    group["lr"] = self.learning_rate
             self.value_param.grad = None
         else:
             if math.isnan(float(self.pid_smoothed)):
