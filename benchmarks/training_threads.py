@@ -10,8 +10,8 @@ cost network, batch 256, 40 updates every 2 episodes of 100 steps, random starts
 - ``1 thread``: ``torch.set_num_threads(1)`` (``sb3-cher train --num-threads 1``);
 - ``N threads``: ``torch.set_num_threads(N)``.
 
-Run it on an otherwise idle machine to choose the setting of a single run, and beside the other work
-you will train beside (e.g. a second run) to choose it for that case.
+Run it on an otherwise idle machine to choose the setting of a single run, and beside the work a run
+will share the machine with (e.g. a second seed) to choose it for that case.
 
 Rounds alternate between the settings so that a shared machine slows all of them alike; the median
 round is reported, with its ratio to ``1 thread`` of the same rounds.
