@@ -29,18 +29,23 @@ import datetime
 import os
 import platform
 import statistics
-import subprocess
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import torch as th
 
-import sb3_cher  # noqa: F401  (registers the environments)
-from sb3_cher import CHER
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from constrained_goal_envs import code_version  # noqa: E402  (the benchmarks' commit stamp)
+
+import sb3_cher  # noqa: F401, E402  (registers the environments)
+from sb3_cher import CHER  # noqa: E402
 
 
 def recipe_model(env_id: str, warmup_steps: int, seed: int) -> CHER:
-    """CHER with the 15-minute recipe's settings (``zoo_configs/cher_fast_explore.yml``)."""
+    """CHER with the 15-minute recipe's settings (``zoo_configs/cher_fast_explore.yml``, written out here:
+    rl_zoo3's own preprocessing turns the file's entries into these arguments during ``sb3-cher train``)."""
     env = gym.make(env_id, random_start=True)
     return CHER(
         "MultiInputPolicy",
@@ -75,15 +80,6 @@ def time_setting(env_id: str, threads: int, args: argparse.Namespace) -> float:
     return args.steps / elapsed
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="SpaceRobotDualArm-v0", help="goal environment ID with info['cost']")
@@ -113,7 +109,7 @@ def main() -> None:
         "",
         f"Command: `{command}`",
         "",
-        f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC. Code: {_commit()}. "
+        f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC. Code: {code_version()}. "
         f"Machine: {os.cpu_count()} CPUs ({platform.machine()}), no GPU, torch {th.__version__}.",
         "",
         f"Setting: CHER on {args.env} with the 15-minute recipe's settings "
